@@ -1,0 +1,107 @@
+"""Command line: ``python -m restirjax render scene=cornell_1al spp=64 out=cornell.exr``.
+
+Renders with the vanilla integrator, writes the EXR and a PNG preview next to it, ensures the cached
+reference and prints every metric against it together with the cost (ms/frame, rays).
+
+Keys (``key=value``): scene, spp, out, width, height (default 64; ``res=N`` sets both), sampler
+(uniform|power), seed, warmup, reference_spp (default 4096), assets (default $RESTIRJAX_ASSETS),
+results (default ./results), flip (1|0).
+"""
+from __future__ import annotations
+
+import logging
+import sys
+import time
+from pathlib import Path
+
+DEFAULTS = {"scene": "cornell_1al", "spp": "64", "out": "render.exr", "width": None, "height": None,
+            "res": "64", "sampler": "power", "seed": "0", "warmup": "0", "reference_spp": "4096",
+            "assets": None, "results": "results", "flip": "1"}
+
+
+def _parse(argv):
+    kv = dict(DEFAULTS)
+    for a in argv:
+        if "=" not in a:
+            raise SystemExit(f"error: expected key=value, got {a!r}; keys: {', '.join(DEFAULTS)}")
+        k, v = a.split("=", 1)
+        if k not in DEFAULTS:
+            raise SystemExit(f"error: unknown key {k!r}; keys: {', '.join(DEFAULTS)}")
+        kv[k] = v
+    return kv
+
+
+def _int(kv, k, lo, hi=None):
+    try:
+        v = int(kv[k])
+    except (TypeError, ValueError):
+        raise SystemExit(f"error: {k}={kv[k]!r} must be an integer") from None
+    if v < lo or (hi is not None and v > hi):
+        rng = f"[{lo}, {hi}]" if hi is not None else f">= {lo}"
+        raise SystemExit(f"error: {k}={v} outside the allowed range {rng}")
+    return v
+
+
+def render_main(argv) -> int:
+    kv = _parse(argv)
+    res = _int(kv, "res", 1, 8192)
+    width = _int(kv, "width", 1, 8192) if kv["width"] else res
+    height = _int(kv, "height", 1, 8192) if kv["height"] else res
+    spp = _int(kv, "spp", 1)
+    seed = _int(kv, "seed", 0, 2**32 - 1)
+    warmup = _int(kv, "warmup", 0)
+    ref_spp = _int(kv, "reference_spp", 1)
+
+    from tqdm import tqdm
+
+    from .io import write_exr, write_png
+    from .metrics import compute_metrics
+    from .reference import ensure_reference
+    from .render import ConfigError, RenderConfig, render
+    from .scene import SceneError, load_scene
+
+    try:
+        scene = load_scene(kv["scene"], assets_dir=kv["assets"])
+        cfg = RenderConfig(variant="vanilla", sampler=kv["sampler"], width=width, height=height)
+    except (SceneError, ConfigError) as e:
+        raise SystemExit(f"error: {e}") from None
+    from .accel import build_accel
+    accel = build_accel(scene)
+    print(f"scene {scene.label}: {scene.features.n_tris} triangles, {scene.features.n_lights} lights, "
+          f"accel={accel.kind}, {width}x{height}, sampler={cfg.sampler}")
+    t0 = time.perf_counter()
+    with tqdm(total=ref_spp, desc="reference", unit="spp", leave=False, file=sys.stderr) as bar:
+        ref, _, ref_path = ensure_reference(scene, width, height, spp=ref_spp, sampler=cfg.sampler,
+                                            results_dir=kv["results"], progress=bar, accel=accel)
+    print(f"reference: {ref_path} ({time.perf_counter() - t0:.1f} s)")
+    with tqdm(total=spp, desc="render", unit="spp", leave=False, file=sys.stderr) as bar:
+        r = render(scene, cfg, spp, seed=seed, warmup=warmup, accel=accel, progress=bar)
+    out = Path(kv["out"])
+    write_exr(out, r.image)
+    write_png(out.with_suffix(".png"), r.image, exposure=float(scene.exposure))
+    m = compute_metrics(r.image, ref, exposure=float(scene.exposure), flip=kv["flip"] != "0")
+    print(f"wrote {out} and {out.with_suffix('.png')}")
+    print(f"{'metric':<20} value")
+    rows = [("err%", m["err_pct"]), ("art5", m["art5"]), ("rmse", m["rmse"]), ("relmse", m["relmse"]),
+            ("psnr [dB]", m["psnr"]), ("flip", m["flip"]), ("ms/frame (median)", r.ms_per_frame),
+            ("compile+1st frame s", r.compile_s), ("rays_traced_pct", r.stats["rays_traced_pct"]),
+            ("shadow_rays_per_px", r.stats["shadow_rays_per_px"]), ("rays_per_px", r.stats["rays_per_px"]),
+            ("Mrays/s", r.stats["rays"] / max(sum(r.frame_ms), 1e-9) / 1e3), ("nonfinite", r.stats["nonfinite"])]
+    for k, v in rows:
+        print(f"{k:<20} {v:.4f}")
+    return 1 if r.stats["nonfinite"] else 0
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    if not argv or argv[0] in ("-h", "--help"):
+        print(__doc__)
+        return 0
+    if argv[0] == "render":
+        return render_main(argv[1:])
+    raise SystemExit(f"error: unknown command {argv[0]!r}; commands: render")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,60 @@
+"""Primary visibility: camera rays, closest hits and the G-buffer every integrator shades."""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from .. import rng
+from ..accel import closest_hit
+from ..lights.lights import emitted, env_radiance, sun_radiance_along
+from ..sampling import dot, normalize
+from ..types import pytree_dataclass
+
+
+@pytree_dataclass
+class GBuffer:
+    """Primary-hit surface per pixel, flattened to N = H * W lanes (row-major, row 0 at the top)."""
+
+    hit: jax.Array  # (N,) bool: the camera ray hit geometry
+    x: jax.Array  # (N, 3) hit position
+    n: jax.Array  # (N, 3) shading normal, flipped to face the camera
+    tri: jax.Array  # (N,) int32 triangle id (-1 on miss)
+    mat: jax.Array  # (N,) int32 material id (0 on miss)
+    wo: jax.Array  # (N, 3) unit direction from x back to the camera
+    depth: jax.Array  # (N,) distance from the camera (inf on miss)
+    Le: jax.Array  # (N, 3) radiance the camera sees directly (emitters, sky, sun)
+
+
+def camera_rays(scene, height: int, width: int, jitter):
+    """Pinhole rays through pixel (i, j) + jitter; jitter (N, 2) in [0, 1). Returns (o, d unit)."""
+    cam = scene.camera
+    n = height * width
+    idx = jnp.arange(n, dtype=jnp.int32)
+    row = (idx // width).astype(jnp.float32)
+    col = (idx % width).astype(jnp.float32)
+    aspect = width / height
+    sx = (2.0 * (col + jitter[:, 0]) / width - 1.0) * cam.tan_half_fov * aspect
+    sy = (1.0 - 2.0 * (row + jitter[:, 1]) / height) * cam.tan_half_fov
+    d = normalize(cam.forward + sx[:, None] * cam.right + sy[:, None] * cam.up)
+    o = jnp.broadcast_to(cam.origin, d.shape)
+    return o, d
+
+
+def primary(scene, accel, height: int, width: int, seed, frame) -> GBuffer:
+    """Trace one jittered camera ray per pixel (box pixel filter) and build the G-buffer."""
+    n_px = height * width
+    o, d = camera_rays(scene, height, width, rng.uniforms(seed, frame, rng.CAMERA, (n_px, 2)))
+    h = closest_hit(accel, o, d, jnp.zeros(n_px), jnp.full(n_px, jnp.inf))
+    hit = h.tri >= 0
+    tri = jnp.clip(h.tri, 0, scene.features.n_tris - 1)
+    x = o + h.t[:, None] * d
+    ng = scene.tri_normal[tri]
+    wo = -d
+    side = dot(ng, wo)
+    n = jnp.where((side >= 0)[:, None], ng, -ng)
+    Le_surf = emitted(scene, jnp.where(hit, h.tri, -1), side)
+    Le_miss = env_radiance(scene, d) + sun_radiance_along(scene, d)
+    Le = jnp.where(hit[:, None], Le_surf, Le_miss)
+    x = jnp.where(hit[:, None], x, 0.0)
+    return GBuffer(hit=hit, x=x, n=n, tri=jnp.where(hit, h.tri, -1), mat=scene.tri_mat[tri],
+                   wo=wo, depth=jnp.where(hit, h.t, jnp.inf), Le=Le)

@@ -1,0 +1,4 @@
+"""Image I/O: float32 EXR (ZIP) and sRGB PNG previews, written atomically."""
+from .exr import ImageReadError, read_exr, write_exr, write_png
+
+__all__ = ["ImageReadError", "read_exr", "write_exr", "write_png"]

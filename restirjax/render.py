@@ -1,0 +1,184 @@
+"""Frames and renders: the one jit-compiled ``frame`` and the host loop that accumulates frames.
+
+``frame(cfg, scene, accel, state, params, frame_index) -> (state, radiance, stats)`` is compiled once
+per static ``RenderConfig`` (and scene shape); everything numeric (seed, frame index, knobs) is traced,
+so sweeping it never recompiles.  ``render`` accumulates ``spp`` 1-spp frames after ``warmup`` frames
+(DESIGN.md §8); same config + seed + backend gives the same image bit for bit.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .accel import Accel, build_accel
+from .integrators.gbuffer import primary
+from .integrators.vanilla import shade_vanilla
+from .lights.samplers import SAMPLERS
+from .types import pytree_dataclass
+
+VARIANTS = ("vanilla",)
+MAX_RESOLUTION = 8192
+
+
+class ConfigError(ValueError):
+    """A config value outside its allowed range; the message names the key, the value and the range."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RenderConfig:
+    """Static render configuration: changing any field recompiles ``frame``."""
+
+    variant: str = "vanilla"
+    sampler: str = "power"
+    width: int = 64
+    height: int = 64
+
+    def __post_init__(self):
+        if self.variant not in VARIANTS:
+            raise ConfigError(f"variant={self.variant!r} is not one of {VARIANTS}")
+        if self.sampler not in SAMPLERS:
+            raise ConfigError(f"sampler={self.sampler!r} is not one of {SAMPLERS}")
+        for k in ("width", "height"):
+            v = getattr(self, k)
+            if not isinstance(v, int) or not (1 <= v <= MAX_RESOLUTION):
+                raise ConfigError(f"{k}={v!r} must be an integer in [1, {MAX_RESOLUTION}]")
+
+    @property
+    def n_pixels(self) -> int:
+        return self.width * self.height
+
+
+@pytree_dataclass
+class Params:
+    """Traced knobs (a sweep over them never recompiles)."""
+
+    seed: jax.Array  # () uint32
+
+
+def make_params(seed: int = 0) -> Params:
+    if not (0 <= int(seed) < 2**32):
+        raise ConfigError(f"seed={seed} must be in [0, 2**32)")
+    return Params(seed=jnp.asarray(seed, dtype=jnp.uint32))
+
+
+@pytree_dataclass
+class FrameStats:
+    """Per-frame counters (int32 scalars)."""
+
+    shaded: jax.Array  # pixels whose camera ray hit geometry
+    shadow_rays: jax.Array  # shadow rays actually traced
+    vis_queries: jax.Array  # visibility queries the estimator would issue with no early-out / cache
+    rays: jax.Array  # all rays: camera + shadow + BSDF
+    nonfinite: jax.Array  # NaN/Inf pixel values in this frame's radiance
+
+
+def init_state(cfg: RenderConfig, scene) -> dict:
+    """Persistent per-frame state (vanilla has none)."""
+    return {}
+
+
+def _frame(cfg: RenderConfig, scene, accel, state, params, frame_index):
+    g = primary(scene, accel, cfg.height, cfg.width, params.seed, frame_index)
+    L, c = shade_vanilla(scene, accel, g, cfg.sampler, params.seed, frame_index)
+    bad = ~jnp.isfinite(L)
+    stats = FrameStats(
+        shaded=c["shaded"].astype(jnp.int32), shadow_rays=c["shadow_rays"].astype(jnp.int32),
+        vis_queries=c["vis_queries"].astype(jnp.int32),
+        rays=(cfg.n_pixels + c["shadow_rays"] + c["bsdf_rays"]).astype(jnp.int32),
+        nonfinite=jnp.sum(jnp.any(bad, axis=-1)).astype(jnp.int32))
+    return state, L.reshape(cfg.height, cfg.width, 3), stats
+
+
+# Module-level jitted entry points: their caches persist across calls and Hydra jobs in one process.
+frame = jax.jit(_frame, static_argnums=(0,))
+
+
+def _accumulate(cfg: RenderConfig, scene, accel, state, params, frame0, n_frames):
+    """Sum and sum of squares of ``n_frames`` frames from ``frame0`` in one compiled loop.
+
+    Used for references and statistical tests. Returns (state, sum, sum_sq, stats totals).
+    """
+    def body(i, carry):
+        st, acc, acc2, tot = carry
+        st, L, s = _frame(cfg, scene, accel, st, params, frame0 + i.astype(jnp.uint32))
+        L = jnp.where(jnp.isfinite(L), L, 0.0)  # counted in s.nonfinite, never averaged in silently
+        tot = jax.tree.map(lambda a, b: a + b, tot, s)
+        return st, acc + L, acc2 + L * L, tot
+    zero = FrameStats(*(jnp.int32(0),) * 5)
+    acc0 = jnp.zeros((cfg.height, cfg.width, 3), jnp.float32)
+    return jax.lax.fori_loop(0, n_frames, body, (state, acc0, acc0, zero))
+
+
+accumulate = jax.jit(_accumulate, static_argnums=(0,))
+
+
+@jax.jit
+def _add_frame(acc, total, L, s):
+    acc = acc + jnp.where(jnp.isfinite(L), L, 0.0)
+    return acc, jax.tree.map(lambda a, b: a + b, total, s)
+
+
+@dataclasses.dataclass
+class RenderResult:
+    image: np.ndarray  # (H, W, 3) float32 mean of the accumulated frames
+    spp: int
+    stats: dict[str, float]  # totals and per-pixel rates over the measured frames
+    ms_per_frame: float  # median device-synchronised time per measured frame
+    frame_ms: list[float]
+    compile_s: float
+
+
+def stats_summary(total: FrameStats, cfg: RenderConfig, n_frames: int) -> dict[str, float]:
+    t = {k: float(np.asarray(getattr(total, k))) for k in ("shaded", "shadow_rays", "vis_queries", "rays", "nonfinite")}
+    n = cfg.n_pixels * max(n_frames, 1)
+    return {
+        **t,
+        "rays_traced_pct": 100.0 * t["shadow_rays"] / t["vis_queries"] if t["vis_queries"] else 0.0,
+        "shadow_rays_per_px": t["shadow_rays"] / n,
+        "rays_per_px": t["rays"] / n,
+    }
+
+
+def render(scene, cfg: RenderConfig, spp: int, *, seed: int = 0, warmup: int = 0,
+           accel: Accel | None = None, params: Params | None = None, progress: Any = None,
+           timing: bool = True) -> RenderResult:
+    """Accumulate ``spp`` 1-spp frames after ``warmup`` frames (frames are timed one by one).
+
+    ``progress``: a tqdm-like object with ``update(n)`` or None.  Non-finite pixel values are counted
+    in ``stats['nonfinite']`` and left out of the mean (they are never silently averaged in).
+    """
+    if not isinstance(spp, int) or spp <= 0:
+        raise ConfigError(f"spp={spp!r} must be an integer > 0")
+    if not isinstance(warmup, int) or warmup < 0:
+        raise ConfigError(f"warmup={warmup!r} must be an integer >= 0")
+    accel = accel if accel is not None else build_accel(scene)
+    params = params if params is not None else make_params(seed)
+    state = init_state(cfg, scene)
+    t0 = time.perf_counter()
+    _, L, _ = frame(cfg, scene, accel, state, params, jnp.uint32(0))  # throwaway: compile
+    jax.block_until_ready(L)
+    compile_s = time.perf_counter() - t0  # first call: compile + one frame
+    for i in range(warmup):
+        state, L, s = frame(cfg, scene, accel, state, params, jnp.uint32(i))
+    acc = jnp.zeros((cfg.height, cfg.width, 3), jnp.float32)
+    total = FrameStats(*(jnp.int32(0),) * 5)
+    times = []
+    for i in range(spp):
+        t1 = time.perf_counter()
+        state, L, s = frame(cfg, scene, accel, state, params, jnp.uint32(warmup + i))
+        if timing:
+            jax.block_until_ready(L)
+            times.append(1e3 * (time.perf_counter() - t1))
+        acc, total = _add_frame(acc, total, L, s)
+        if progress is not None:
+            progress.update(1)
+    image = np.asarray(acc) / spp
+    if not times:
+        times = [float("nan")]
+    return RenderResult(image=image.astype(np.float32), spp=spp, stats=stats_summary(total, cfg, spp),
+                        ms_per_frame=float(np.median(times)), frame_ms=times, compile_s=compile_s)

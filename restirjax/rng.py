@@ -1,0 +1,24 @@
+"""Deterministic random numbers: one key per (seed, frame, stage), uniforms as explicit arrays.
+
+Each stage draws a fixed, documented number of uniforms per pixel, so changing one stage never shifts
+another stage's random numbers.  Same seed + frame + stage -> the same numbers, bit for bit.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+# Stage ids (never renumber: they are part of every cached reference's key).
+CAMERA = 0  # 2 per pixel: sub-pixel jitter (box filter)
+NEE = 1  # 3 per pixel: light selection, uv on the light
+BSDF = 2  # 3 per pixel: direction, lobe choice
+
+
+def stage_key(seed, frame, stage: int):
+    k = jax.random.key(jnp.asarray(seed, jnp.uint32))
+    return jax.random.fold_in(jax.random.fold_in(k, jnp.asarray(frame, jnp.uint32)), stage)
+
+
+def uniforms(seed, frame, stage: int, shape) -> jax.Array:
+    """Uniform float32 in [0, 1) of the given shape for (seed, frame, stage)."""
+    return jax.random.uniform(stage_key(seed, frame, stage), shape, dtype=jnp.float32)
