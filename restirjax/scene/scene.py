@@ -295,7 +295,7 @@ def make_scene(
         n_materials=len(materials),
         n_emissive=int(len(light_tri)),
         n_points=int(len(pl_pos)),
-        has_sun=sun is not None and luminance(sun_rad) > 0,
+        has_sun=bool(sun is not None and luminance(sun_rad) > 0),
         has_env=env is not None,
         env_kind=env_kind,
         has_glossy=bool(np.any(spec > 0)),
