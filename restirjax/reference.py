@@ -17,13 +17,15 @@ import numpy as np
 
 from .accel import build_accel
 from .io import read_exr, write_exr
+from .lights.samplers import prepare_scene
 from .render import RenderConfig, accumulate, init_state, make_params
 
 # Reference seeds are disjoint from the small seeds that experiment runs use.
 REFERENCE_SEED = 0x5EED0000
 DEFAULT_SPP = 4096
 _CODE_FILES = ("render.py", "rng.py", "sampling.py", "bsdf.py", "integrators/gbuffer.py",
-               "integrators/vanilla.py", "lights/lights.py", "lights/samplers.py")
+               "integrators/vanilla.py", "lights/lights.py", "lights/samplers.py", "lights/light_bvh.py",
+               "lights/pdf_mipmap.py")
 
 
 def code_version() -> str:
@@ -56,6 +58,7 @@ def ensure_reference(scene, width: int, height: int, *, spp: int = DEFAULT_SPP, 
     if path.exists() and vpath.exists():
         return read_exr(path), read_exr(vpath), path
     cfg = RenderConfig(variant="vanilla", sampler=sampler, width=width, height=height)
+    scene = prepare_scene(scene, sampler)
     accel = accel if accel is not None else build_accel(scene)
     params = make_params(REFERENCE_SEED)
     state = init_state(cfg, scene)

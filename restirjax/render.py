@@ -18,7 +18,7 @@ import numpy as np
 from .accel import Accel, build_accel
 from .integrators.gbuffer import primary
 from .integrators.vanilla import shade_vanilla
-from .lights.samplers import SAMPLERS
+from .lights.samplers import SAMPLERS, prepare_scene
 from .types import pytree_dataclass
 
 VARIANTS = ("vanilla",)
@@ -156,6 +156,7 @@ def render(scene, cfg: RenderConfig, spp: int, *, seed: int = 0, warmup: int = 0
         raise ConfigError(f"spp={spp!r} must be an integer > 0")
     if not isinstance(warmup, int) or warmup < 0:
         raise ConfigError(f"warmup={warmup!r} must be an integer >= 0")
+    scene = prepare_scene(scene, cfg.sampler)
     accel = accel if accel is not None else build_accel(scene)
     params = params if params is not None else make_params(seed)
     state = init_state(cfg, scene)

@@ -17,6 +17,7 @@ from scipy import stats
 from restirjax.accel import build_accel
 from restirjax.integrators.gbuffer import GBuffer
 from restirjax.integrators.vanilla import shade_vanilla
+from restirjax.lights.samplers import SAMPLERS, prepare_scene
 from restirjax.scene.scene import CameraSpec, Environment, Material, make_scene
 
 ALPHA = 0.01  # family-wise false-alarm rate of each Z-test
@@ -84,6 +85,7 @@ def _shade_many(scene, accel, sampler, g, seed):
 
 def shade_many(scene, sampler, seed):
     """K frames of shade_vanilla at POINTS, as float64 (K, points, 3)."""
+    scene = prepare_scene(scene, sampler)
     return np.asarray(_shade_many(scene, build_accel(scene), sampler, gbuffer_at(POINTS), jnp.uint32(seed)),
                       np.float64)
 
@@ -97,7 +99,7 @@ def z_test(samples, expected):
     return z, z_crit, mean
 
 
-@pytest.mark.parametrize("sampler", ["uniform", "power"])
+@pytest.mark.parametrize("sampler", SAMPLERS)
 def test_rect_emitter_matches_lambert(sampler):
     rect = [(-1, 3, -1), (1, 3, -1), (1, 3, 1.5), (-1, 3, 1.5)]  # normal (x,z cross) -> -y (faces floor)
     L = np.array([4.0, 2.0, 1.0])
@@ -124,7 +126,7 @@ def test_point_light_inverse_square():
     assert np.all(s.max(0) == s.min(0))
 
 
-@pytest.mark.parametrize("sampler", ["uniform", "power"])
+@pytest.mark.parametrize("sampler", SAMPLERS)
 def test_constant_sky_irradiance(sampler):
     Lsky = np.array([0.3, 0.5, 1.0])
     scene = floor_scene(env=Environment(zenith=tuple(Lsky)))

@@ -5,22 +5,52 @@ partner ``light_pmf(kind, scene, x, n, index) -> pmf`` with the same conditionin
 shading point and normal, ``(N, 3)``) are ignored by the context-free samplers ``uniform`` and
 ``power`` and used by shading-point-conditional ones.  ``u: (N,)`` uniforms in [0, 1).
 
-| kind      | P(l)                         | cost        |
-|-----------|------------------------------|-------------|
-| uniform   | 1 / n_lights                 | O(1)        |
-| power     | Phi_l / sum Phi (CDF search) | O(log N)    |
+| kind       | P(l)                                          | cost           |
+|------------|-----------------------------------------------|----------------|
+| uniform    | 1 / n_lights                                  | O(1)           |
+| power      | Phi_l / sum Phi (CDF search)                  | O(log N)       |
+| pdf_mipmap | Phi_l / sum Phi (RTXDI 4-ary pdf-mipmap descent) | O(log4 N)   |
+| light_bvh  | shading-point conditional (Moreau 2019)       | O(depth)       |
 
-Power falls back to uniform if every light has zero power.  A zero-power light has pmf 0 under
-``power``; it emits nothing, so the estimator stays unbiased.
+``pdf_mipmap`` and ``light_bvh`` need host-built structures: ``prepare_scene(scene, kind)`` attaches
+them (built once per scene content and cached).  Power falls back to uniform if every light has zero
+power.  A zero-power light has pmf 0 under ``power``/``pdf_mipmap``; it emits nothing, so estimators
+stay unbiased.  ``light_bvh`` gives pmf 0 to lights that cannot reach (x, n) (importance bound 0).
 """
 from __future__ import annotations
 
 
 import jax.numpy as jnp
+import numpy as np
 
 from ..sampling import sample_discrete_cdf
+from . import light_bvh, pdf_mipmap
 
-SAMPLERS = ("uniform", "power")
+SAMPLERS = ("uniform", "power", "light_bvh", "pdf_mipmap")
+_CACHE: dict = {}
+
+
+def prepare_scene(scene, kind: str):
+    """Return ``scene`` with the structure sampler ``kind`` needs attached (cached per scene content)."""
+    check_sampler(kind)
+    if kind == "light_bvh" and scene.light_bvh is None:
+        key = ("light_bvh", scene.content_hash, scene.features)
+        if key not in _CACHE:
+            _CACHE[key] = light_bvh.build_for_scene(scene)
+        return scene.replace(light_bvh=_CACHE[key])
+    if kind == "pdf_mipmap" and scene.light_mipmap is None:
+        key = ("pdf_mipmap", scene.content_hash, scene.features)
+        if key not in _CACHE:
+            _CACHE[key] = pdf_mipmap.build_pdf_mipmap(np.asarray(scene.light_power))
+        return scene.replace(light_mipmap=_CACHE[key])
+    return scene
+
+
+def _structure(scene, kind):
+    s = scene.light_bvh if kind == "light_bvh" else scene.light_mipmap
+    if s is None:
+        raise ValueError(f"sampler={kind!r} needs prepare_scene(scene, {kind!r}) before tracing")
+    return s
 
 
 def check_sampler(kind: str) -> None:
@@ -46,6 +76,10 @@ def sample_light(kind: str, scene, x, n, u):
     if kind == "uniform":
         idx = jnp.minimum((u * nl).astype(jnp.int32), nl - 1)
         return idx, jnp.full(u.shape, 1.0 / nl, jnp.float32)
+    if kind == "light_bvh":
+        return light_bvh.sample(_structure(scene, kind), x, n, u)
+    if kind == "pdf_mipmap":
+        return pdf_mipmap.sample(_structure(scene, kind), u)
     w = _power_weights(scene)
     cdf = jnp.cumsum(w)
     cdf = cdf / cdf[-1]
@@ -62,8 +96,12 @@ def light_pmf(kind: str, scene, x, n, index):
     valid = (index >= 0) & (index < nl)
     if kind == "uniform":
         return jnp.where(valid, 1.0 / nl, 0.0)
+    if kind == "light_bvh":
+        return light_bvh.pmf(_structure(scene, kind), x, n, index)
+    if kind == "pdf_mipmap":
+        return pdf_mipmap.pmf(_structure(scene, kind), index)
     w = _power_weights(scene)
     return jnp.where(valid, w[jnp.clip(index, 0, nl - 1)], 0.0)
 
 
-__all__ = ["SAMPLERS", "check_sampler", "sample_light", "light_pmf"]
+__all__ = ["SAMPLERS", "check_sampler", "light_pmf", "prepare_scene", "sample_light"]

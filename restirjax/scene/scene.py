@@ -116,6 +116,9 @@ class Scene:
     name: str = static("scene")
     label: str = static("scene")  # the name shown in tables ("(proxy)" for stand-ins)
     content_hash: str = static("")
+    # Light-sampling structures, attached on demand by ``restirjax.lights.prepare_scene`` (None: absent).
+    light_bvh: object = None
+    light_mipmap: object = None
 
     @property
     def eps(self) -> jax.Array:
