@@ -4,7 +4,8 @@ Renders with the vanilla integrator, writes the EXR and a PNG preview next to it
 reference and prints every metric against it together with the cost (ms/frame, rays).
 
 Keys (``key=value``): scene, spp, out, width, height (default 64; ``res=N`` sets both), sampler
-(uniform|power), seed, warmup, reference_spp (default 4096), assets (default $RESTIRJAX_ASSETS),
+(uniform|power|light_bvh|pdf_mipmap), seed, warmup, reference_spp (default 4096), reference_sampler
+(default power: one reference serves every sampler), assets (default $RESTIRJAX_ASSETS),
 results (default ./results), flip (1|0).
 """
 from __future__ import annotations
@@ -15,7 +16,7 @@ import time
 from pathlib import Path
 
 DEFAULTS = {"scene": "cornell_1al", "spp": "64", "out": "render.exr", "width": None, "height": None,
-            "res": "64", "sampler": "power", "seed": "0", "warmup": "0", "reference_spp": "4096",
+            "res": "64", "sampler": "power", "seed": "0", "warmup": "0", "reference_spp": "4096", "reference_sampler": "power",
             "assets": None, "results": "results", "flip": "1"}
 
 
@@ -71,7 +72,7 @@ def render_main(argv) -> int:
           f"accel={accel.kind}, {width}x{height}, sampler={cfg.sampler}")
     t0 = time.perf_counter()
     with tqdm(total=ref_spp, desc="reference", unit="spp", leave=False, file=sys.stderr) as bar:
-        ref, _, ref_path = ensure_reference(scene, width, height, spp=ref_spp, sampler=cfg.sampler,
+        ref, _, ref_path = ensure_reference(scene, width, height, spp=ref_spp, sampler=kv["reference_sampler"],
                                             results_dir=kv["results"], progress=bar, accel=accel)
     print(f"reference: {ref_path} ({time.perf_counter() - t0:.1f} s)")
     with tqdm(total=spp, desc="render", unit="spp", leave=False, file=sys.stderr) as bar:

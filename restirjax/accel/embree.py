@@ -50,6 +50,9 @@ def build(tri_verts, key: str = "") -> Accel:
         if key not in _by_key:
             scene = _rs.EmbreeScene(robust=True)  # RTC_SCENE_FLAG_ROBUST: watertight
             mesh = _mc.TriangleMesh(scene, tv)
+            # embreex commits (builds Embree's BVH) on the first run: do it now, on one thread, so that
+            # the threaded queries never race to commit
+            scene.run(np.zeros((1, 3), np.float32), np.ones((1, 3), np.float32))
             eid = len(_registry)
             _registry[eid] = (scene, mesh, tv.shape[0])
             _by_key[key] = eid

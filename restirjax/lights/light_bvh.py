@@ -47,6 +47,7 @@ class LightBVH:
     bits_hi: jax.Array  # (n_local,) uint32 decisions at depths 32..61
     depth_of: jax.Array  # (n_local,) int32 depth of the light's leaf
     leaf_count: jax.Array  # (n_local,) int32 lights in the light's leaf
+    packed: jax.Array  # (K, 14) centre, extent, flux, axis, cos_o, sin_o, |extent|^2, max extent
     n_local: int = static(0)
     n_infinite: int = static(0)
     max_depth: int = static(0)
@@ -179,7 +180,12 @@ def build_light_bvh(lo, hi, flux, axes, cosines, n_infinite: int = 0) -> LightBV
     f32 = lambda k: jnp.asarray(np.array([nd[k] for nd in nodes], np.float32))  # noqa: E731
     i32 = lambda k: jnp.asarray(np.array([nd[k] for nd in nodes], np.int32))  # noqa: E731
     one = lambda a, dt: jnp.asarray(np.asarray(a if n else [0], dt))  # noqa: E731
-    return LightBVH(
+    g = lambda k: np.array([nd[k] for nd in nodes], np.float64).reshape(len(nodes), -1)  # noqa: E731
+    co = g("cos_o")
+    ext = g("extent")
+    packed = np.concatenate([g("center"), ext, g("flux"), g("axis"), co, np.sqrt(np.maximum(0, 1 - co**2)),
+                             (ext**2).sum(1, keepdims=True), ext.max(1, keepdims=True)], 1)
+    return LightBVH(packed=jnp.asarray(packed.astype(np.float32)),
         center=f32("center"), extent=f32("extent"), flux=f32("flux"), axis=f32("axis"), cos_o=f32("cos_o"),
         right=i32("right"), first=i32("first"), count=i32("count"), perm=one(perm, np.int32),
         bits_lo=one((bits & np.uint64(0xFFFFFFFF)).astype(np.uint32), np.uint32),
@@ -217,33 +223,41 @@ def build_for_scene(scene) -> LightBVH:
 # Traversal and pmf (JAX)
 
 
+def _node_rows(b: LightBVH, node):
+    """Gather the packed float record of ``node`` (N,) -> (N, 14) in one gather."""
+    return b.packed[jnp.clip(node, 0, b.packed.shape[0] - 1)]
+
+
 def importance(b: LightBVH, node, x, n):
-    """Falcor's node importance at shading points x (N,3) with normals n (N,3) (one-sided receivers)."""
-    c = b.center[node]
-    e = b.extent[node]
-    dvec = c - x
-    d2 = dot(dvec, dvec)
-    r2 = dot(e, e)
+    """Falcor's node importance at shading points x (N,3) with normals n (N,3) (one-sided receivers).
+
+    Written without inverse trigonometry: every angle bound is an identity on (cos, sin) pairs.
+    """
+    r = _node_rows(b, node)
+    cx, cy, cz = r[:, 0] - x[:, 0], r[:, 1] - x[:, 1], r[:, 2] - x[:, 2]
+    flux, ax, ay, az, cos_o, sin_o, r2, emax = (r[:, k] for k in range(6, 14))
+    d2 = cx * cx + cy * cy + cz * cz
     inside = d2 <= r2
     d2s = jnp.where(d2 > 0, d2, 1.0)
-    d = jnp.sqrt(d2s)
-    sin_b = jnp.sqrt(jnp.clip(r2 / d2s, 0.0, 1.0))
-    cos_b = jnp.sqrt(jnp.clip(1.0 - r2 / d2s, 0.0, 1.0))
-    cos_l = jnp.clip(dot(n, dvec) / d, -1.0, 1.0)
+    inv_d = jax.lax.rsqrt(d2s)
+    sin_b2 = jnp.clip(r2 / d2s, 0.0, 1.0)
+    sin_b = jnp.sqrt(sin_b2)
+    cos_b = jnp.sqrt(1.0 - sin_b2)
+    # NdotL bound: cos(max(0, theta_l - theta_b)), theta_l = angle(n, c - x).
+    cos_l = jnp.clip((n[:, 0] * cx + n[:, 1] * cy + n[:, 2] * cz) * inv_d, -1.0, 1.0)
     sin_l = jnp.sqrt(jnp.maximum(0.0, 1.0 - cos_l * cos_l))
     ndotl = jnp.where(cos_l >= cos_b, 1.0, jnp.clip(cos_l * cos_b + sin_l * sin_b, 0.0, 1.0))
     ndotl = jnp.where(inside, 1.0, ndotl)
-    # Orientation: angle between the cone axis and the direction from the node to x.
-    cos_t = jnp.clip(-dot(b.axis[node], dvec) / d, -1.0, 1.0)
-    theta = jnp.arccos(cos_t)
-    theta_o = jnp.arccos(jnp.clip(b.cos_o[node], -1.0, 1.0))
-    theta_b = jnp.where(inside, jnp.pi, jnp.arcsin(sin_b))
-    tp = jnp.maximum(0.0, theta - theta_o - theta_b)
-    orient = jnp.where(tp < 0.5 * jnp.pi, jnp.cos(tp), 0.0)
-    orient = jnp.where((b.cos_o[node] > -1.0) & ~inside, orient, 1.0)
-    dc = jnp.maximum(d, jnp.max(e, axis=-1))
-    dc2 = jnp.where(dc > 0, dc * dc, 1.0)
-    return b.flux[node] * ndotl * orient / dc2
+    # Orientation bound: cos(max(0, theta - theta_o - theta_b)) clipped at 0 (theta_e = pi/2).
+    cos_t = jnp.clip(-(ax * cx + ay * cy + az * cz) * inv_d, -1.0, 1.0)
+    sin_t = jnp.sqrt(jnp.maximum(0.0, 1.0 - cos_t * cos_t))
+    cos_x = cos_o * cos_b - sin_o * sin_b  # theta_x = theta_o + theta_b
+    sin_x = sin_o * cos_b + cos_o * sin_b
+    full = (cos_o <= -1.0) | inside | (sin_x < 0) | ((sin_x <= 0) & (cos_x < 0))
+    orient = jnp.where(cos_t >= cos_x, 1.0, jnp.maximum(0.0, cos_t * cos_x + sin_t * sin_x))
+    orient = jnp.where(full, 1.0, orient)
+    dc2 = jnp.maximum(d2, emax * emax)
+    return flux * ndotl * orient / jnp.where(dc2 > 0, dc2, 1.0)
 
 
 def _child_weights(b: LightBVH, left, right, x, n):
