@@ -51,7 +51,7 @@ def _at(point, count):
     return jnp.tile(jnp.asarray([x], jnp.float32), (count, 1)), jnp.tile(jnp.asarray([n], jnp.float32), (count, 1))
 
 
-_sample = jax.jit(sample_light, static_argnums=0)
+_sample = jax.jit(sample_light, static_argnums=(0, 5))
 _pmf = jax.jit(light_pmf, static_argnums=0)
 
 
@@ -160,3 +160,18 @@ def test_unknown_sampler_is_a_clear_error():
     scene = many_lights_scene()
     with pytest.raises(ValueError, match="sampler='bvh' is not one of"):
         sample_light("bvh", scene, jnp.zeros((1, 3)), jnp.zeros((1, 3)), jnp.zeros(1))
+
+
+@pytest.mark.parametrize("kind", SAMPLERS)
+def test_local_only_domain(kind):
+    """RTXDI's local-light candidates: the distribution over emissive triangles and points only."""
+    scene = prepare_scene(many_lights_scene(sky=True), kind)
+    f = scene.features
+    x, n = _at(POINTS[1], f.n_lights)
+    p_all = np.asarray(light_pmf(kind, scene, x, n, jnp.arange(f.n_lights), local_only=True), np.float64)
+    assert np.all(p_all[f.n_local:] == 0)
+    assert abs(p_all.sum() - 1) < 1e-5
+    xs, ns = _at(POINTS[1], 4096)
+    idx, p = _sample(kind, scene, xs, ns, jax.random.uniform(jax.random.key(2), (4096,)), True)
+    assert np.all(np.asarray(idx) < f.n_local)
+    np.testing.assert_allclose(np.asarray(p), p_all[np.asarray(idx)], rtol=1e-5)

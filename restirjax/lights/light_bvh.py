@@ -272,14 +272,19 @@ def _child_weights(b: LightBVH, left, right, x, n):
     return jnp.where(dead, 1.0, il), jnp.where(dead, 1.0, ir)
 
 
-def _p_tree(b: LightBVH):
+def _p_tree(b: LightBVH, local_only: bool = False):
+    if local_only:
+        return 1.0
     return 1.0 / (b.n_infinite + 1) if b.n_local > 0 else 0.0
 
 
-def sample(b: LightBVH, x, n, u):
-    """Returns (light index int32, pmf). Infinite lights occupy indices n_local.. n_local + n_inf - 1."""
+def sample(b: LightBVH, x, n, u, local_only: bool = False):
+    """Returns (light index int32, pmf). Infinite lights occupy indices n_local.. n_local + n_inf - 1.
+
+    ``local_only``: sample the tree alone (probability 1), never an infinite light.
+    """
     shape = u.shape
-    p_tree = _p_tree(b)
+    p_tree = _p_tree(b, local_only)
     if b.n_local == 0:
         k = jnp.minimum((u * b.n_infinite).astype(jnp.int32), b.n_infinite - 1)
         return k, jnp.full(shape, 1.0 / b.n_infinite)
@@ -308,7 +313,7 @@ def sample(b: LightBVH, x, n, u):
     j = jnp.minimum((uu * cnt).astype(jnp.int32), cnt - 1)
     light = b.perm[jnp.clip(b.first[node] + j, 0, b.n_local - 1)]
     p_local = p * p_tree / cnt
-    if b.n_infinite == 0:
+    if b.n_infinite == 0 or local_only:
         return light, p_local
     k = b.n_local + jnp.minimum(((u - p_tree) / (1.0 - p_tree) * b.n_infinite).astype(jnp.int32),
                                 b.n_infinite - 1)
@@ -316,13 +321,13 @@ def sample(b: LightBVH, x, n, u):
             jnp.where(in_tree, p_local, (1.0 - p_tree) / b.n_infinite))
 
 
-def pmf(b: LightBVH, x, n, index):
+def pmf(b: LightBVH, x, n, index, local_only: bool = False):
     """Probability that ``sample`` picks light ``index`` at (x, n): replays its bit trail."""
     shape = jnp.shape(index)
-    p_tree = _p_tree(b)
-    n_total = b.n_local + b.n_infinite
+    p_tree = _p_tree(b, local_only)
+    n_total = b.n_local if local_only else b.n_local + b.n_infinite
     valid = (index >= 0) & (index < n_total)
-    p_inf = jnp.where(index >= b.n_local, (1.0 - p_tree) / max(b.n_infinite, 1), 0.0)
+    p_inf = jnp.where(index >= b.n_local, (1.0 - p_tree) / max(b.n_infinite, 1), 0.0) if not local_only else 0.0
     if b.n_local == 0:
         return jnp.where(valid, p_inf, 0.0)
     li = jnp.clip(index, 0, b.n_local - 1)

@@ -41,7 +41,9 @@ def prepare_scene(scene, kind: str):
     if kind == "pdf_mipmap" and scene.light_mipmap is None:
         key = ("pdf_mipmap", scene.content_hash, scene.features)
         if key not in _CACHE:
-            _CACHE[key] = pdf_mipmap.build_pdf_mipmap(np.asarray(scene.light_power))
+            pw = np.asarray(scene.light_power)
+            _CACHE[key] = (pdf_mipmap.build_pdf_mipmap(pw),
+                           pdf_mipmap.build_pdf_mipmap(pw[: scene.features.n_local]))
         return scene.replace(light_mipmap=_CACHE[key])
     return scene
 
@@ -58,18 +60,26 @@ def check_sampler(kind: str) -> None:
         raise ValueError(f"sampler={kind!r} is not one of {SAMPLERS}")
 
 
-def _power_weights(scene):
-    p = jnp.maximum(scene.light_power, 0.0)
+def _power_weights(scene, nl):
+    p = jnp.maximum(scene.light_power[:nl], 0.0)
     total = jnp.sum(p)
-    n = scene.features.n_lights
-    w = jnp.where(total > 0, p / jnp.where(total > 0, total, 1.0), 1.0 / n)
+    w = jnp.where(total > 0, p / jnp.where(total > 0, total, 1.0), 1.0 / nl)
     return w
 
 
-def sample_light(kind: str, scene, x, n, u):
-    """Draw a light index for each of N shading points. Returns ``(index int32 (N,), pmf (N,))``."""
+def n_domain(scene, local_only: bool) -> int:
+    """Size of the sampled index range: all lights, or the local ones ([0, n_local))."""
+    return scene.features.n_local if local_only else scene.features.n_lights
+
+
+def sample_light(kind: str, scene, x, n, u, local_only: bool = False):
+    """Draw a light index for each of N shading points. Returns ``(index int32 (N,), pmf (N,))``.
+
+    ``local_only`` restricts the distribution to the local lights (emissive triangles and points),
+    as RTXDI's local-light candidates; infinite lights then have pmf 0.
+    """
     check_sampler(kind)
-    nl = scene.features.n_lights
+    nl = n_domain(scene, local_only)
     if nl == 0:
         z = jnp.zeros(u.shape, jnp.int32)
         return z, jnp.zeros(u.shape, jnp.float32)
@@ -77,31 +87,31 @@ def sample_light(kind: str, scene, x, n, u):
         idx = jnp.minimum((u * nl).astype(jnp.int32), nl - 1)
         return idx, jnp.full(u.shape, 1.0 / nl, jnp.float32)
     if kind == "light_bvh":
-        return light_bvh.sample(_structure(scene, kind), x, n, u)
+        return light_bvh.sample(_structure(scene, kind), x, n, u, local_only=local_only)
     if kind == "pdf_mipmap":
-        return pdf_mipmap.sample(_structure(scene, kind), u)
-    w = _power_weights(scene)
+        return pdf_mipmap.sample(_structure(scene, kind)[int(local_only)], u)
+    w = _power_weights(scene, nl)
     cdf = jnp.cumsum(w)
     cdf = cdf / cdf[-1]
     idx = sample_discrete_cdf(cdf, u)
     return idx, w[idx]
 
 
-def light_pmf(kind: str, scene, x, n, index):
+def light_pmf(kind: str, scene, x, n, index, local_only: bool = False):
     """Probability that ``sample_light`` returns ``index`` at the shading point (x, n)."""
     check_sampler(kind)
-    nl = scene.features.n_lights
+    nl = n_domain(scene, local_only)
     if nl == 0:
         return jnp.zeros(jnp.shape(index), jnp.float32)
     valid = (index >= 0) & (index < nl)
     if kind == "uniform":
         return jnp.where(valid, 1.0 / nl, 0.0)
     if kind == "light_bvh":
-        return light_bvh.pmf(_structure(scene, kind), x, n, index)
+        return light_bvh.pmf(_structure(scene, kind), x, n, index, local_only=local_only)
     if kind == "pdf_mipmap":
-        return pdf_mipmap.pmf(_structure(scene, kind), index)
-    w = _power_weights(scene)
+        return pdf_mipmap.pmf(_structure(scene, kind)[int(local_only)], index)
+    w = _power_weights(scene, nl)
     return jnp.where(valid, w[jnp.clip(index, 0, nl - 1)], 0.0)
 
 
-__all__ = ["SAMPLERS", "check_sampler", "light_pmf", "prepare_scene", "sample_light"]
+__all__ = ["SAMPLERS", "check_sampler", "light_pmf", "n_domain", "prepare_scene", "sample_light"]
