@@ -17,7 +17,7 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
-BUILD_VERSION = 2
+BUILD_VERSION = 3
 N_BINS = 16
 MEDIAN_DEPTH = 48  # below this depth, split by object median (bounds the tree depth)
 
@@ -84,7 +84,8 @@ def build_bvh(tri_verts: np.ndarray, leaf_size: int = 4, n_bins_max: int = N_BIN
         best_bin = np.zeros(k, np.int64)
         bins_axis = []
         if depth < MEDIAN_DEPTH:
-            n_bins = int(min(n_bins_max, max(4, counts.max())))
+            # fewer bins once the typical node is small (most of the work is in the deep levels)
+            n_bins = int(min(n_bins_max, max(4, np.percentile(counts, 75))))
             for a in range(3):
                 scale = np.where(ext[:, a] > 0, n_bins / np.where(ext[:, a] > 0, ext[:, a], 1.0), 0.0)
                 b = np.clip(((c[:, a] - cmin[seg, a]) * scale[seg]).astype(np.int64), 0, n_bins - 1)

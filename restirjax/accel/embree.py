@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import hashlib
+import os
 import threading
 
 import jax
@@ -25,7 +26,8 @@ try:
 except Exception:  # noqa: BLE001 - optional dependency
     HAVE_EMBREE = False
 
-N_THREADS = 2
+# threads per query batch ($RESTIRJAX_EMBREE_THREADS; default: up to 2, the cores this process may use)
+N_THREADS = int(os.environ.get("RESTIRJAX_EMBREE_THREADS", min(2, len(os.sched_getaffinity(0)))))
 _MIN_SPLIT = 4096  # below this many rays, one thread
 
 _registry: dict[int, tuple] = {}
@@ -99,22 +101,21 @@ def _closest_host(eid, o, d, t_min, t_max):
 
     def run(a, b, c):
         r = scene.run(a, b, dists=c, output=1)
-        return r["primID"], r["tfar"], r["u"], r["v"], r["geomID"]
+        return r["primID"], r["tfar"], r["u"], r["v"]
 
     parts = _split_run(run, oo.shape[0], oo, dd, dist)
     if len(parts) == 1:
-        tri, t, b1, b2, geom = parts[0]
+        tri, t, b1, b2 = parts[0]
     else:
-        tri, t, b1, b2, geom = (np.concatenate(x) for x in zip(*parts))
-    miss = geom < 0
+        tri, t, b1, b2 = (np.concatenate(x) for x in zip(*parts))
+    # on a miss embreex leaves primID = -1, u = v = 0 and tfar = the input tfar
+    miss = tri < 0
     if dead is not None:
         miss |= dead
-    if t0 is not None:
-        t = t + t0
-    t[miss] = np.inf
-    tri[miss] = -1
-    b1[miss] = 0.0
-    b2[miss] = 0.0
+        tri[dead] = -1
+        b1[dead] = 0.0
+        b2[dead] = 0.0
+    t = np.where(miss, np.float32(np.inf), t if t0 is None else t + t0)
     return (t.reshape(shape), tri.astype(np.int32, copy=False).reshape(shape),
             b1.reshape(shape), b2.reshape(shape))
 
