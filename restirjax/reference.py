@@ -60,7 +60,7 @@ def ensure_reference(scene, width: int, height: int, *, spp: int = DEFAULT_SPP, 
     cfg = RenderConfig(variant="vanilla", sampler=sampler, width=width, height=height)
     scene = prepare_scene(scene, sampler)
     accel = accel if accel is not None else build_accel(scene)
-    params = make_params(REFERENCE_SEED)
+    params = make_params(REFERENCE_SEED, cfg)
     state = init_state(cfg, scene)
     s1 = np.zeros((height, width, 3), np.float64)
     s2 = np.zeros_like(s1)

@@ -16,12 +16,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from .accel import Accel, build_accel
-from .integrators.gbuffer import primary
+from .integrators import rtxdi
+from .integrators.gbuffer import camera_at, primary
 from .integrators.vanilla import shade_vanilla
 from .lights.samplers import SAMPLERS, prepare_scene
+from .restir.config import PRESETS, RestirConfigError, RestirParams, RestirStatic, check_params, make_restir_params
 from .types import pytree_dataclass
 
-VARIANTS = ("vanilla",)
+VARIANTS = ("vanilla",) + tuple(PRESETS)
 MAX_RESOLUTION = 8192
 
 
@@ -31,16 +33,24 @@ class ConfigError(ValueError):
 
 @dataclasses.dataclass(frozen=True)
 class RenderConfig:
-    """Static render configuration: changing any field recompiles ``frame``."""
+    """Static render configuration: changing any field recompiles ``frame``.
+
+    ``variant``: ``vanilla`` or a ReSTIR preset (``rtxdi_falcor``, ``rtxdi_library``); ``restir`` (static
+    ReSTIR structure) defaults to the preset's and may be replaced to change capacities or modes.
+    ``sampler`` is the vanilla integrator's light sampler (ReSTIR presets name their own).
+    """
 
     variant: str = "vanilla"
     sampler: str = "power"
     width: int = 64
     height: int = 64
+    restir: RestirStatic | None = None
 
     def __post_init__(self):
         if self.variant not in VARIANTS:
             raise ConfigError(f"variant={self.variant!r} is not one of {VARIANTS}")
+        if self.variant in PRESETS and self.restir is None:
+            object.__setattr__(self, "restir", PRESETS[self.variant][0])
         if self.sampler not in SAMPLERS:
             raise ConfigError(f"sampler={self.sampler!r} is not one of {SAMPLERS}")
         for k in ("width", "height"):
@@ -52,18 +62,43 @@ class RenderConfig:
     def n_pixels(self) -> int:
         return self.width * self.height
 
+    @property
+    def samplers_needed(self) -> tuple[str, ...]:
+        """Light samplers whose host structures this config uses (``prepare_scene`` builds them)."""
+        if self.restir is None:
+            return (self.sampler,)
+        return ("pdf_mipmap",) if self.restir.presampled_tiles else (self.restir.local_sampler,)
+
 
 @pytree_dataclass
 class Params:
     """Traced knobs (a sweep over them never recompiles)."""
 
     seed: jax.Array  # () uint32
+    camera_orbit: jax.Array  # () amplitude of the animated camera path (0 = static camera)
+    restir: RestirParams | None = None
 
 
-def make_params(seed: int = 0) -> Params:
+def make_params(seed: int = 0, cfg: RenderConfig | None = None, camera_orbit: float = 0.0, **restir) -> Params:
+    """Traced parameters; for a ReSTIR variant, its preset's knobs with ``restir`` overrides applied."""
     if not (0 <= int(seed) < 2**32):
         raise ConfigError(f"seed={seed} must be in [0, 2**32)")
-    return Params(seed=jnp.asarray(seed, dtype=jnp.uint32))
+    rp = None
+    if cfg is not None and cfg.restir is not None:
+        knobs = dict(PRESETS[cfg.variant][1]) if cfg.variant in PRESETS else {}
+        unknown = set(restir) - set(RestirParams.__dataclass_fields__)
+        if unknown:
+            raise ConfigError(f"unknown restir knob(s) {sorted(unknown)}; known: {sorted(RestirParams.__dataclass_fields__)}")
+        knobs.update(restir)
+        try:
+            check_params(cfg.restir, knobs)
+        except RestirConfigError as e:
+            raise ConfigError(str(e)) from None
+        rp = make_restir_params(**knobs)
+    elif restir:
+        raise ConfigError(f"restir knobs {sorted(restir)} given for variant without ReSTIR")
+    return Params(seed=jnp.asarray(seed, dtype=jnp.uint32), camera_orbit=jnp.asarray(camera_orbit, dtype=jnp.float32),
+                  restir=rp)
 
 
 @pytree_dataclass
@@ -78,13 +113,27 @@ class FrameStats:
 
 
 def init_state(cfg: RenderConfig, scene) -> dict:
-    """Persistent per-frame state (vanilla has none)."""
+    """Persistent per-frame state (vanilla: none; ReSTIR: last reservoirs and surfaces)."""
+    if cfg.restir is not None:
+        return rtxdi.init_state(cfg.restir, scene, cfg.height, cfg.width)
     return {}
 
 
+def prepare(scene, cfg: RenderConfig):
+    """Attach the light-sampling structures ``cfg`` needs (built once per scene, cached)."""
+    for k in cfg.samplers_needed:
+        scene = prepare_scene(scene, k)
+    return scene
+
+
 def _frame(cfg: RenderConfig, scene, accel, state, params, frame_index):
-    g = primary(scene, accel, cfg.height, cfg.width, params.seed, frame_index)
-    L, c = shade_vanilla(scene, accel, g, cfg.sampler, params.seed, frame_index)
+    if cfg.restir is not None:
+        state, L, c = rtxdi.frame_rtxdi(cfg.restir, scene, accel, state, params, params.restir, frame_index,
+                                        cfg.height, cfg.width)
+    else:
+        cam = camera_at(scene, frame_index, params.camera_orbit)
+        g = primary(scene, accel, cfg.height, cfg.width, params.seed, frame_index, cam)
+        L, c = shade_vanilla(scene, accel, g, cfg.sampler, params.seed, frame_index)
     bad = ~jnp.isfinite(L)
     stats = FrameStats(
         shaded=c["shaded"].astype(jnp.int32), shadow_rays=c["shadow_rays"].astype(jnp.int32),
@@ -156,9 +205,9 @@ def render(scene, cfg: RenderConfig, spp: int, *, seed: int = 0, warmup: int = 0
         raise ConfigError(f"spp={spp!r} must be an integer > 0")
     if not isinstance(warmup, int) or warmup < 0:
         raise ConfigError(f"warmup={warmup!r} must be an integer >= 0")
-    scene = prepare_scene(scene, cfg.sampler)
+    scene = prepare(scene, cfg)
     accel = accel if accel is not None else build_accel(scene)
-    params = params if params is not None else make_params(seed)
+    params = params if params is not None else make_params(seed, cfg)
     state = init_state(cfg, scene)
     t0 = time.perf_counter()
     _, L, _ = frame(cfg, scene, accel, state, params, jnp.uint32(0))  # throwaway: compile

@@ -12,6 +12,11 @@ import jax.numpy as jnp
 CAMERA = 0  # 2 per pixel: sub-pixel jitter (box filter)
 NEE = 1  # 3 per pixel: light selection, uv on the light
 BSDF = 2  # 3 per pixel: direction, lobe choice
+RESTIR_TILES = 3  # tile_count * tile_size presampled lights
+RESTIR_INITIAL = 4  # per candidate stream: fold_in(candidate index) -> (N, 3..4)
+RESTIR_TEMPORAL = 5  # 9 tries x 2 offsets + 1 selection
+RESTIR_SPATIAL = 6  # per iteration: start index + per neighbour 1 selection
+RESTIR_CANONICAL = 7  # merges that select with a fresh number
 
 
 def stage_key(seed, frame, stage: int):

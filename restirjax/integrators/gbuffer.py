@@ -25,9 +25,35 @@ class GBuffer:
     Le: jax.Array  # (N, 3) radiance the camera sees directly (emitters, sky, sun)
 
 
-def camera_rays(scene, height: int, width: int, jitter):
-    """Pinhole rays through pixel (i, j) + jitter; jitter (N, 2) in [0, 1). Returns (o, d unit)."""
+ORBIT_PERIOD = 32.0  # frames per period of the animated camera path
+
+
+def camera_at(scene, frame, orbit):
+    """The camera at ``frame`` on the animated path: a lateral sway of amplitude ``orbit`` x scene size
+    (``orbit = 0``: the static camera)."""
     cam = scene.camera
+    phase = 2.0 * jnp.pi * jnp.asarray(frame, jnp.float32) / ORBIT_PERIOD
+    shift = orbit * 0.02 * scene.scale * (jnp.sin(phase) * cam.right + 0.25 * jnp.sin(2.0 * phase) * cam.up)
+    return cam.replace(origin=cam.origin + shift)
+
+
+def project(cam, x, height: int, width: int):
+    """Continuous pixel coordinates (col, row) of world points x under ``cam`` and their distance."""
+    d = x - cam.origin
+    z = dot(d, cam.forward)
+    zs = jnp.where(z > 1e-12, z, 1.0)
+    aspect = width / height
+    sx = dot(d, cam.right) / zs / (cam.tan_half_fov * aspect)
+    sy = dot(d, cam.up) / zs / cam.tan_half_fov
+    col = (sx + 1.0) * 0.5 * width
+    row = (1.0 - sy) * 0.5 * height
+    ok = z > 1e-12
+    return jnp.where(ok, col, -1.0), jnp.where(ok, row, -1.0), jnp.sqrt(dot(d, d))
+
+
+def camera_rays(scene, height: int, width: int, jitter, cam=None):
+    """Pinhole rays through pixel (i, j) + jitter; jitter (N, 2) in [0, 1). Returns (o, d unit)."""
+    cam = scene.camera if cam is None else cam
     n = height * width
     idx = jnp.arange(n, dtype=jnp.int32)
     row = (idx // width).astype(jnp.float32)
@@ -40,10 +66,10 @@ def camera_rays(scene, height: int, width: int, jitter):
     return o, d
 
 
-def primary(scene, accel, height: int, width: int, seed, frame) -> GBuffer:
+def primary(scene, accel, height: int, width: int, seed, frame, cam=None) -> GBuffer:
     """Trace one jittered camera ray per pixel (box pixel filter) and build the G-buffer."""
     n_px = height * width
-    o, d = camera_rays(scene, height, width, rng.uniforms(seed, frame, rng.CAMERA, (n_px, 2)))
+    o, d = camera_rays(scene, height, width, rng.uniforms(seed, frame, rng.CAMERA, (n_px, 2)), cam)
     h = closest_hit(accel, o, d, jnp.zeros(n_px), jnp.full(n_px, jnp.inf))
     hit = h.tri >= 0
     tri = jnp.clip(h.tri, 0, scene.features.n_tris - 1)

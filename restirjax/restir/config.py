@@ -1,0 +1,144 @@
+"""ReSTIR DI configuration: the static structure (``RestirStatic``) and the traced knobs (``RestirParams``).
+
+Static (hashable; changing it recompiles): candidate-count capacities, local sampler, presampled tiles
+on/off and their shape, which passes run, bias-correction modes, spatial sample/iteration capacities.
+Traced (a sweep never recompiles): the actual candidate counts (<= capacity), history cap, thresholds,
+spatial radius / samples / iterations / disocclusion boost, boiling-filter strength.
+
+Presets (restir_reference.md §2.0, §7; DESIGN.md §5):
+
+| knob                     | rtxdi_falcor (the notebook's "RTXDI default") | rtxdi_library (RTXDI's own) |
+|--------------------------|-----------------------------------------------|-----------------------------|
+| local / inf / env / BRDF | 24 / 8 / 8 / 1                                | 8 / 1 / 1 / 1               |
+| local light sampling     | presampled power tiles (pdf mipmap), 128x1024 | uniform                     |
+| candidate visibility     | on                                            | on                          |
+| temporal bias correction | basic                                         | raytraced                   |
+| spatial bias correction  | basic                                         | basic                       |
+| maxHistoryLength (mCap)  | 20                                            | 20                          |
+| spatial radius / samples | 30 px / 1                                     | 32 px / 1                   |
+| spatial iterations       | 5                                             | 1                           |
+| disocclusion boost       | none (= samples)                              | 8                           |
+| permutation sampling     | off                                           | on                          |
+| boiling filter strength  | 0 (off)                                       | 0.2                         |
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from ..types import pytree_dataclass
+
+BIAS_TEMPORAL = ("off", "basic", "raytraced")
+BIAS_SPATIAL = ("off", "basic", "pairwise", "raytraced")
+MAX_SPATIAL_SAMPLES = 32  # RTXDI's cap (a 32-bit mask of accepted neighbours)
+
+
+class RestirConfigError(ValueError):
+    pass
+
+
+@dataclasses.dataclass(frozen=True)
+class RestirStatic:
+    max_local: int = 24
+    max_infinite: int = 8
+    max_env: int = 8
+    max_brdf: int = 1
+    local_sampler: str = "pdf_mipmap"
+    presampled_tiles: bool = True
+    tile_count: int = 128
+    tile_size: int = 1024
+    candidate_visibility: bool = True
+    temporal: bool = True
+    spatial: bool = True
+    bias_temporal: str = "basic"
+    bias_spatial: str = "basic"
+    max_spatial_samples: int = 8
+    max_spatial_iterations: int = 5
+    permutation_sampling: bool = False
+    boiling_group: int = 8  # pixels per side of a boiling-filter tile
+
+    def __post_init__(self):
+        for k in ("max_local", "max_infinite", "max_env", "max_brdf"):
+            v = getattr(self, k)
+            if not isinstance(v, int) or not 0 <= v <= 1024:
+                raise RestirConfigError(f"restir.{k}={v!r} must be an integer in [0, 1024]")
+        if self.bias_temporal not in BIAS_TEMPORAL:
+            raise RestirConfigError(f"restir.bias_temporal={self.bias_temporal!r} is not one of {BIAS_TEMPORAL}")
+        if self.bias_spatial not in BIAS_SPATIAL:
+            raise RestirConfigError(f"restir.bias_spatial={self.bias_spatial!r} is not one of {BIAS_SPATIAL}")
+        if not 1 <= self.max_spatial_samples <= MAX_SPATIAL_SAMPLES:
+            raise RestirConfigError(f"restir.max_spatial_samples={self.max_spatial_samples} outside [1, {MAX_SPATIAL_SAMPLES}]")
+        if not 1 <= self.max_spatial_iterations <= 16:
+            raise RestirConfigError(f"restir.max_spatial_iterations={self.max_spatial_iterations} outside [1, 16]")
+        for k in ("tile_count", "tile_size"):
+            v = getattr(self, k)
+            if v < 1 or v & (v - 1):
+                raise RestirConfigError(f"restir.{k}={v} must be a power of two >= 1")
+
+
+@pytree_dataclass
+class RestirParams:
+    n_local: jax.Array  # () int32 local-light candidates (<= max_local)
+    n_infinite: jax.Array  # () int32
+    n_env: jax.Array  # () int32
+    n_brdf: jax.Array  # () int32
+    m_cap: jax.Array  # () float maxHistoryLength (temporal M clamp = m_cap * M_current)
+    normal_threshold: jax.Array  # () cos: neighbours with dot(n, n') below are rejected (0.5)
+    depth_threshold: jax.Array  # () relative depth difference allowed (0.1)
+    spatial_radius: jax.Array  # () pixels (30 Falcor, 32 RTXDI)
+    spatial_samples: jax.Array  # () int32 neighbours per spatial pass (<= max_spatial_samples)
+    spatial_iterations: jax.Array  # () int32 spatial passes (<= max_spatial_iterations)
+    disocclusion_boost: jax.Array  # () int32 neighbours when the centre's M < m_cap
+    boiling_strength: jax.Array  # () in [0, 1]; 0 = off
+
+
+def make_restir_params(n_local=24, n_infinite=8, n_env=8, n_brdf=1, m_cap=20.0, normal_threshold=0.5,
+                       depth_threshold=0.1, spatial_radius=30.0, spatial_samples=1, spatial_iterations=5,
+                       disocclusion_boost=1, boiling_strength=0.0) -> RestirParams:
+    i = lambda v: jnp.asarray(v, dtype=jnp.int32)  # noqa: E731
+    f = lambda v: jnp.asarray(v, dtype=jnp.float32)  # noqa: E731
+    return RestirParams(n_local=i(n_local), n_infinite=i(n_infinite), n_env=i(n_env), n_brdf=i(n_brdf),
+                        m_cap=f(m_cap), normal_threshold=f(normal_threshold), depth_threshold=f(depth_threshold),
+                        spatial_radius=f(spatial_radius), spatial_samples=i(spatial_samples),
+                        spatial_iterations=i(spatial_iterations), disocclusion_boost=i(disocclusion_boost),
+                        boiling_strength=f(boiling_strength))
+
+
+def check_params(st: RestirStatic, p: dict) -> None:
+    """Validate traced knob values (host side) against the static capacities; clear messages."""
+    caps = {"n_local": st.max_local, "n_infinite": st.max_infinite, "n_env": st.max_env, "n_brdf": st.max_brdf,
+            "spatial_samples": st.max_spatial_samples, "spatial_iterations": st.max_spatial_iterations,
+            "disocclusion_boost": MAX_SPATIAL_SAMPLES}
+    for k, cap in caps.items():
+        if k in p and not (0 <= int(p[k]) <= cap):
+            raise RestirConfigError(f"restir.{k}={p[k]} outside [0, {cap}] (its static capacity)")
+    if "m_cap" in p and not (p["m_cap"] >= 1):
+        raise RestirConfigError(f"restir.m_cap={p['m_cap']} must be >= 1")
+    if "boiling_strength" in p and not (0 <= p["boiling_strength"] <= 1):
+        raise RestirConfigError(f"restir.boiling_strength={p['boiling_strength']} outside [0, 1]")
+    if "spatial_radius" in p and not (p["spatial_radius"] >= 0):
+        raise RestirConfigError(f"restir.spatial_radius={p['spatial_radius']} must be >= 0")
+    if "normal_threshold" in p and not (-1 <= p["normal_threshold"] <= 1):
+        raise RestirConfigError(f"restir.normal_threshold={p['normal_threshold']} outside [-1, 1]")
+    if "depth_threshold" in p and not (p["depth_threshold"] >= 0):
+        raise RestirConfigError(f"restir.depth_threshold={p['depth_threshold']} must be >= 0")
+
+
+PRESETS = {
+    "rtxdi_falcor": (
+        RestirStatic(max_local=24, max_infinite=8, max_env=8, max_brdf=1, local_sampler="pdf_mipmap",
+                     presampled_tiles=True, bias_temporal="basic", bias_spatial="basic", max_spatial_samples=8,
+                     max_spatial_iterations=5, permutation_sampling=False),
+        dict(n_local=24, n_infinite=8, n_env=8, n_brdf=1, m_cap=20.0, spatial_radius=30.0, spatial_samples=1,
+             spatial_iterations=5, disocclusion_boost=1, boiling_strength=0.0),
+    ),
+    "rtxdi_library": (
+        RestirStatic(max_local=8, max_infinite=1, max_env=1, max_brdf=1, local_sampler="uniform",
+                     presampled_tiles=False, bias_temporal="raytraced", bias_spatial="basic",
+                     max_spatial_samples=8, max_spatial_iterations=1, permutation_sampling=True),
+        dict(n_local=8, n_infinite=1, n_env=1, n_brdf=1, m_cap=20.0, spatial_radius=32.0, spatial_samples=1,
+             spatial_iterations=1, disocclusion_boost=8, boiling_strength=0.2),
+    ),
+}
