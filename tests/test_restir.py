@@ -1,0 +1,211 @@
+"""ReSTIR DI: reservoir primitives, unbiasedness of the bias-correction modes, numerical extremes.
+
+Unbiasedness is tested against ``vanilla`` (itself tested against analytic irradiance in
+test_vanilla.py) with a *paired* design: for each of S seeds both estimators render the same camera
+rays (same CAMERA stream), so pixel-jitter noise cancels in the per-seed difference of image means;
+a two-sided Student-t test on the S differences, false-alarm rate 0.01 per test, fixed seeds.
+The boiling filter is off in these tests: it trades bias for less boiling by design.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy import stats
+
+from restirjax.render import RenderConfig, make_params, render
+from restirjax.restir import reservoir as rs
+from restirjax.restir.config import PRESETS
+from restirjax.scene import load_scene
+from restirjax.scene.scene import CameraSpec, Material, make_scene
+
+ALPHA = 0.01
+RES = 24
+SEEDS = 10
+WARMUP, FRAMES = 6, 6
+BASE = dataclasses.replace(PRESETS["rtxdi_library"][0], presampled_tiles=False, local_sampler="power",
+                           max_local=8, max_spatial_samples=4)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Reservoir primitives
+
+
+def test_stream_selects_proportionally_to_weights():
+    """1e6 vmapped trials of streaming 5 candidates: selection frequencies match w / sum w (chi2)."""
+    w = jnp.array([0.5, 2.0, 0.0, 1.0, 6.5])
+    n = 1_000_000
+    u = jax.random.uniform(jax.random.key(0), (5, n))
+    r = rs.empty(n)
+    for i in range(5):
+        r = rs.stream(r, jnp.full((n,), i, jnp.int32), jnp.zeros((n, 2)), jnp.full((n,), w[i]), jnp.ones(n), u[i])
+    counts = np.bincount(np.asarray(r.light), minlength=5)
+    exp = np.asarray(w / w.sum()) * n
+    assert counts[2] == 0  # zero weight is never selected (strict '<')
+    keep = exp > 0
+    p = stats.chi2.sf(((counts[keep] - exp[keep]) ** 2 / exp[keep]).sum(), keep.sum() - 1)
+    assert p > ALPHA
+    np.testing.assert_allclose(np.asarray(r.w_sum), float(w.sum()), rtol=1e-6)
+    assert np.all(np.asarray(r.M) == 5)
+
+
+def test_combine_is_order_independent_in_distribution():
+    n = 400_000
+    key = jax.random.key(1)
+    mk = lambda light, W, M: rs.empty(n).replace(light=jnp.full((n,), light, jnp.int32), W=jnp.full((n,), W),  # noqa: E731
+                                                 M=jnp.full((n,), M), p_hat=jnp.ones(n))
+    a, b, c = mk(0, 1.0, 3.0), mk(1, 2.0, 1.0), mk(2, 0.5, 4.0)
+    u = jax.random.uniform(key, (6, n))
+
+    def chain(order, uu):
+        r = rs.empty(n)
+        for k, q in enumerate(order):
+            r = rs.combine(r, q, jnp.ones(n), uu[k])
+        return np.bincount(np.asarray(r.light), minlength=3)
+
+    c1, c2 = chain([a, b, c], u[:3]), chain([c, a, b], u[3:])
+    exp = np.array([3.0, 2.0, 2.0]) / 7.0 * n  # weights p_hat * W * M
+    for cnt in (c1, c2):
+        assert stats.chi2.sf(((cnt - exp) ** 2 / exp).sum(), 2) > ALPHA
+    table = np.stack([c1, c2])
+    assert stats.chi2_contingency(table)[1] > ALPHA
+
+
+def test_finalize_zero_denominator_and_sanitize():
+    r = rs.empty(4).replace(light=jnp.array([0, 1, 2, 3]), w_sum=jnp.array([1.0, 1.0, 0.0, 5.0]),
+                            p_hat=jnp.array([0.0, 2.0, 1.0, 1.0]), M=jnp.ones(4))
+    f = rs.finalize(r, 1.0, jnp.array([1.0, 0.0, 1.0, 2.0]))
+    np.testing.assert_array_equal(np.asarray(f.W), [0.0, 0.0, 0.0, 2.5])
+    np.testing.assert_array_equal(np.asarray(f.light), [-1, -1, -1, 3])
+    bad = f.replace(W=jnp.array([jnp.nan, jnp.inf, -1.0, 2.0]))
+    s = rs.sanitize(bad)
+    np.testing.assert_array_equal(np.asarray(s.light), [-1, -1, -1, 3])
+    assert np.all(np.isfinite(np.asarray(s.W)))
+
+
+# ---------------------------------------------------------------------------------------------------
+# Unbiasedness (paired against vanilla)
+
+
+def _vanilla_means(scene, orbit):
+    cfg = RenderConfig(variant="vanilla", sampler="power", width=RES, height=RES)
+    return np.array([render(scene, cfg, FRAMES, seed=s + 1, warmup=WARMUP, timing=False,
+                            params=make_params(s + 1, cfg, camera_orbit=orbit)).image.mean(dtype=np.float64)
+                     for s in range(SEEDS)])
+
+
+def _restir_means(scene, st, orbit, **knobs):
+    cfg = RenderConfig(variant="rtxdi_library", width=RES, height=RES, restir=st)
+    knobs = {"boiling_strength": 0.0, "n_local": 8, **knobs}
+    out = []
+    for s in range(SEEDS):
+        r = render(scene, cfg, FRAMES, seed=s + 1, warmup=WARMUP, timing=False,
+                   params=make_params(s + 1, cfg, camera_orbit=orbit, **knobs))
+        assert r.stats["nonfinite"] == 0
+        out.append(r.image.mean(dtype=np.float64))
+    return np.array(out)
+
+
+def paired_t(d):
+    t = d.mean() / (d.std(ddof=1) / np.sqrt(len(d)))
+    return abs(t), stats.t.ppf(1 - ALPHA / 2, len(d) - 1)
+
+
+CASES = [  # (scene, temporal mode, spatial mode, candidate visibility)
+    ("cornell_1al", "raytraced", "raytraced", True),
+    ("cornell_3al", "basic", "basic", False),
+    ("cornell_32pl", "basic", "pairwise", False),
+]
+
+
+@pytest.mark.parametrize("orbit", [0.0, 1.0], ids=["static", "moving"])
+@pytest.mark.parametrize("scene_name,bt,bs,cv", CASES)
+def test_unbiased_against_vanilla(scene_name, bt, bs, cv, orbit):
+    scene = load_scene(scene_name)
+    st = dataclasses.replace(BASE, bias_temporal=bt, bias_spatial=bs, candidate_visibility=cv)
+    d = _restir_means(scene, st, orbit) - _vanilla_means(scene, orbit)
+    t, t_crit = paired_t(d)
+    assert t < t_crit, (d.mean(), d.std(ddof=1), t, t_crit)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("orbit", [0.0, 1.0], ids=["static", "moving"])
+@pytest.mark.parametrize("scene_name", ["cornell_1al", "cornell_3al", "cornell_32pl"])
+@pytest.mark.parametrize("mode", ["basic", "pairwise", "raytraced"])
+def test_unbiased_full_matrix(mode, scene_name, orbit):
+    st = dataclasses.replace(BASE, bias_temporal="basic" if mode == "pairwise" else mode, bias_spatial=mode,
+                             candidate_visibility=mode == "raytraced")
+    scene = load_scene(scene_name)
+    d = _restir_means(scene, st, orbit) - _vanilla_means(scene, orbit)
+    t, t_crit = paired_t(d)
+    assert t < t_crit, (d.mean(), t, t_crit)
+
+
+def test_presampled_tiles_unbiased():
+    """rtxdi_falcor's presampled power tiles (pdf mipmap) with ray-traced correction."""
+    scene = load_scene("cornell_3al")
+    st = dataclasses.replace(PRESETS["rtxdi_falcor"][0], bias_temporal="raytraced", bias_spatial="raytraced",
+                             tile_count=16, tile_size=64, max_spatial_samples=2, max_spatial_iterations=2)
+    d = _restir_means(scene, st, 0.0, n_local=8, spatial_iterations=2) - _vanilla_means(scene, 0.0)
+    t, t_crit = paired_t(d)
+    assert t < t_crit, (d.mean(), t, t_crit)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Extremes: one static config, many traced knob values (no recompiles)
+
+
+@pytest.mark.parametrize("knobs", [
+    dict(m_cap=1.0), dict(m_cap=1e6), dict(n_local=1), dict(n_local=8), dict(spatial_radius=0.0),
+    dict(spatial_radius=1e4), dict(spatial_samples=4, disocclusion_boost=4), dict(boiling_strength=1.0),
+], ids=lambda k: ",".join(f"{a}={b}" for a, b in k.items()))
+def test_extreme_knobs_finite(knobs):
+    scene = load_scene("cornell_3al")
+    st = dataclasses.replace(BASE, bias_temporal="raytraced", bias_spatial="raytraced")
+    cfg = RenderConfig(variant="rtxdi_library", width=16, height=16, restir=st)
+    r = render(scene, cfg, 3, seed=3, warmup=3, timing=False, params=make_params(3, cfg, **knobs))
+    assert r.stats["nonfinite"] == 0 and np.all(np.isfinite(r.image)) and r.image.max() > 0
+
+
+def _box(lo, hi):
+    x0, y0, z0 = lo
+    x1, y1, z1 = hi
+    v = [[x0, y0, z0], [x1, y0, z0], [x1, y1, z0], [x0, y1, z0], [x0, y0, z1], [x1, y0, z1], [x1, y1, z1], [x0, y1, z1]]
+    f = [[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4], [3, 7, 6], [3, 6, 2], [0, 4, 7], [0, 7, 3],
+         [1, 2, 6], [1, 6, 5]]
+    return v, f
+
+
+def test_every_candidate_occluded_and_extreme_powers():
+    """Lights sealed inside a closed box (all candidates occluded) plus one 1e6 light among 1e-6 ones."""
+    verts, faces, fmat = [[-10, 0, -10], [-10, 0, 10], [10, 0, 10], [10, 0, -10]], [[0, 1, 2], [0, 2, 3]], [0, 0]
+    bv, bf = _box((-1, 0.1, -1), (1, 2, 1))
+    faces += [[a + len(verts) for a in t] for t in bf]
+    verts += bv
+    fmat += [0] * len(bf)
+    pls = [((0.0, 1.0, 0.0), (1e6, 1e6, 1e6))] + [((0.1 * i, 1.0, 0.1), (1e-6, 1e-6, 1e-6)) for i in range(5)]
+    scene = make_scene(np.array(verts, float), np.array(faces), np.array(fmat), [Material()],
+                       CameraSpec(origin=(0, 5, -8), target=(0, 0, 0)), point_lights=pls)
+    st = dataclasses.replace(BASE, bias_temporal="raytraced", bias_spatial="raytraced")
+    cfg = RenderConfig(variant="rtxdi_library", width=16, height=16, restir=st)
+    r = render(scene, cfg, 3, seed=1, warmup=3, timing=False, params=make_params(1, cfg))
+    assert r.stats["nonfinite"] == 0
+    assert np.all(r.image == 0)  # every light is sealed in: nothing reaches the camera
+    assert r.stats["shadow_rays"] > 0
+
+
+def test_off_mode_bias_is_measured():
+    """Bias correction 'off' (1/M) under reuse with a moving camera is biased; the paired test sees it.
+
+    This also shows the unbiasedness tests above have the power to fail.
+    """
+    scene = load_scene("cornell_3al")
+    st = dataclasses.replace(BASE, bias_temporal="off", bias_spatial="off", candidate_visibility=True)
+    v = _vanilla_means(scene, 1.0)
+    d = _restir_means(scene, st, 1.0, spatial_samples=4, disocclusion_boost=4) - v
+    t, t_crit = paired_t(d)
+    print(f"off-mode relative bias on cornell_3al (moving camera): {d.mean() / v.mean():+.4f} (t = {t:.1f})")
+    assert t > t_crit
