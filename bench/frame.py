@@ -24,6 +24,7 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=16)
     ap.add_argument("--warmup", type=int, default=4)
     ap.add_argument("--sampler", default="power")
+    ap.add_argument("--variant", default="vanilla", help="vanilla, rtxdi_falcor, rtxdi_library")
     ap.add_argument("--backend", default="auto")
     ap.add_argument("--assets", default=None)
     ap.add_argument("--out", default=None)
@@ -37,19 +38,20 @@ def main(argv=None) -> int:
     res = a.res or ("256x256" if dev.platform == "cpu" else "1920x1080")
     w, h = (int(v) for v in res.lower().split("x"))
     lines = [f"device: {dev.device_kind} ({dev.platform}), jax {jax.__version__}", "",
-             "| scene | backend | res | build s | compile s | ms/frame | Mrays/s | rays/px | shadow rays/px |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "| scene | variant | sampler | backend | res | build s | compile s | ms/frame | Mrays/s | rays/px | shadow rays/px |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     print("\n".join(lines), flush=True)
     for name in a.scenes.split(","):
         scene = load_scene(name, assets_dir=a.assets)
         t0 = time.perf_counter()
         accel = build_accel(scene, backend=a.backend)
         build_s = time.perf_counter() - t0
-        cfg = RenderConfig(sampler=a.sampler, width=w, height=h)
+        cfg = RenderConfig(variant=a.variant, sampler=a.sampler, width=w, height=h)
         r = render(scene, cfg, a.frames, seed=0, warmup=a.warmup, accel=accel)
         rays_per_frame = r.stats["rays"] / a.frames
         mrays = rays_per_frame / (r.ms_per_frame * 1e-3) / 1e6
-        row = (f"| {scene.label} | {accel.kind} | {w}x{h} | {build_s:.2f} | {r.compile_s:.2f} | "
+        smp = a.sampler if a.variant == "vanilla" else cfg.samplers_needed[0]
+        row = (f"| {scene.label} | {a.variant} | {smp} | {accel.kind} | {w}x{h} | {build_s:.2f} | {r.compile_s:.2f} | "
                f"{r.ms_per_frame:.2f} | {mrays:.2f} | {r.stats['rays_per_px']:.2f} | "
                f"{r.stats['shadow_rays_per_px']:.2f} |")
         lines.append(row)

@@ -1,0 +1,11 @@
+# @package hydra.launcher
+# Local processes via submitit (extra `cluster`).  `hydra/launcher=submitit_local` works too; this
+# one only sets sensible CPU defaults.  Use: hydra/launcher=ladder_submitit_local
+defaults:
+  - submitit_local
+
+timeout_min: 60
+cpus_per_task: 1
+gpus_per_node: 0
+tasks_per_node: 1
+nodes: 1

@@ -1,0 +1,365 @@
+"""The step runner: plan the runs of one job, render what is missing, write the results.
+
+A *run* is one scene × variant × knob values × spp × seed.  Each finished run is stored as its own
+record ``<results_dir>/step_XX/runs/<config_hash>.json`` (plus ``<config_hash>.exr`` for the first
+seed), written atomically, so re-running the same command renders only what is missing and a killed
+sweep loses at most the run in flight.  The job's folder (Hydra's output dir) then gets
+``metrics.parquet``, ``tables.md``, ``images/``, ``config.yaml`` and ``summary.json``.
+"""
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import functools
+import hashlib
+import itertools
+import json
+import logging
+import os
+import platform
+import subprocess
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from . import __version__ as LADDER_VERSION
+from . import tables
+from .config import (LadderConfigError, RunSpec, StepUnavailable, as_list, check_knob, knob_values,
+                     resolution, step_tag, to_runtime, validate)
+from .steps import plan_variants
+
+log = logging.getLogger("ladder")
+ROOT = Path(__file__).resolve().parents[1]
+
+# ---------------------------------------------------------------------------------------------------
+# Small I/O helpers (every result is written atomically: temp file + os.replace)
+
+
+def atomic_write_text(path: Path, text: str) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+    return path
+
+
+def atomic_write_parquet(path: Path, df) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    df.to_parquet(tmp, index=False)
+    os.replace(tmp, path)
+    return path
+
+
+@contextlib.contextmanager
+def file_lock(path: Path):
+    """An exclusive advisory lock (parallel launcher jobs building the same reference wait)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - non-POSIX
+        yield
+        return
+    with open(path, "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Environment: device, versions, git
+
+
+@functools.lru_cache(maxsize=1)
+def environment() -> dict[str, Any]:
+    import jax
+    import jaxlib
+
+    try:
+        from importlib.metadata import version
+
+        rj = version("restirjax")
+    except Exception:
+        rj = "0.1.0+src"
+    dev = jax.devices()[0]
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    commit, dirty = "unknown", False
+    try:
+        commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True,
+                                timeout=10).stdout.strip() or "unknown"
+        st = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"],
+                            capture_output=True, text=True, timeout=10).stdout
+        dirty = bool(st.strip())
+    except Exception:
+        pass
+    return {
+        "device": f"{dev.platform}:{dev.device_kind}" + (f" ({cpu})" if dev.platform == "cpu" else ""),
+        "device_kind": str(dev.device_kind), "platform": dev.platform, "jax_version": jax.__version__,
+        "jaxlib_version": jaxlib.__version__, "numpy_version": np.__version__, "restirjax_version": rj,
+        "ladder_version": LADDER_VERSION, "git_commit": commit, "git_dirty": dirty, "host": platform.node(),
+    }
+
+
+def setup_jax_cache(cache_dir: Path | None) -> None:
+    """Persistent compilation cache: launcher subprocesses reuse each other's compiled frames."""
+    import jax
+
+    if cache_dir is None:
+        return
+    cur = getattr(jax.config, "jax_compilation_cache_dir", None)
+    if cur:  # already set (by an earlier job in this process or the user): never switch mid-process
+        return
+    Path(cache_dir).mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(cache_dir))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Planning
+
+
+def resolve_scenes(cfg) -> list[tuple[str, str, Any, list[str]]]:
+    """``[(asked, used, Scene, notes)]``: asset scenes without their asset fall back to ``*_proxy``
+    (when ``proxy_fallback``), loudly: the row is labelled "(proxy)" and tables.md says why."""
+    from restirjax.scene import SCENE_NAMES, SceneError, load_scene
+
+    out = []
+    for name in as_list(cfg.scene):
+        try:
+            out.append((name, name, load_scene(name, cfg.assets_dir), []))
+        except SceneError as e:
+            proxy = f"{name}_proxy"
+            if cfg.proxy_fallback and proxy in SCENE_NAMES:
+                log.warning("%s: asset unavailable (%s); running the stand-in %s", name, e, proxy)
+                out.append((name, proxy, load_scene(proxy), [f"`{name}`: asset unavailable ({e}); ran `{proxy}` (proxy)."]))
+            else:
+                raise LadderConfigError("scene", name, f"a scene whose assets are available: {e}") from None
+    return out
+
+
+def select_variants(cfg) -> list:
+    """The step's variants after the ``variant=`` filter (label or integrator) and ``sampler=`` override."""
+    names = as_list(cfg.variant)
+    vs = [v for v in cfg.step.variants if not names or v.label in names or v.integrator in names]
+    if cfg.sampler is not None:
+        vs = [OmegaConf.merge(v, {"sampler": cfg.sampler}) for v in vs]
+    return vs
+
+
+def sweep_combos(cfg) -> list[dict[str, Any]]:
+    """The step's in-job sweep (Cartesian product of ``step.sweep`` axes); [{}] when none."""
+    axes = {k: [check_knob(k, x) for x in as_list(v)] for k, v in cfg.step.sweep.items()}
+    if not axes:
+        return [{}]
+    keys = list(axes)
+    return [dict(zip(keys, vals)) for vals in itertools.product(*(axes[k] for k in keys))]
+
+
+def plan_runs(cfg, scenes, variants) -> list[RunSpec]:
+    w, h = resolution(cfg)
+    base = {k: check_knob(k, v) for k, v in knob_values(cfg).items()}
+    runs = []
+    for (asked, used, _sc, _n), v, combo, spp, i in itertools.product(
+            scenes, variants, sweep_combos(cfg), as_list(cfg.spp), range(cfg.seeds)):
+        knobs = dict(base)
+        knobs.update({k: check_knob(k, x) for k, x in v.params.items()})
+        knobs.update(combo)
+        runs.append(RunSpec(scene=asked, scene_used=used, variant=v.label, integrator=v.integrator,
+                            sampler=v.sampler or "power", features=tuple(v.features), width=w, height=h,
+                            spp=int(spp), seed=int(cfg.seed0) + i, warmup=int(cfg.warmup), accel=cfg.accel,
+                            knobs=tuple(sorted(knobs.items()))))
+    return runs
+
+
+def config_hash(run: RunSpec, scene, cfg, device: str = "") -> str:
+    """Identity of one run's result: everything that changes the numbers (device included: timings
+    and the backend's floating point differ), and the renderer's code version."""
+    from restirjax.reference import code_version
+
+    blob = {"run": [run.scene, run.scene_used, run.variant, run.integrator, run.sampler, list(run.features),
+                    run.width, run.height, run.spp, run.seed, run.warmup, run.accel],
+            "knobs": [[k, v] for k, v in run.knobs], "scene_hash": scene.content_hash,
+            "reference": [cfg.reference.spp, cfg.reference.sampler], "flip": bool(cfg.flip),
+            "code": code_version(), "device": device}
+    return hashlib.sha256(json.dumps(blob, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+# ---------------------------------------------------------------------------------------------------
+# The job
+
+
+def _progress(total, desc, enabled, position=0, leave=True):
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=desc, disable=not enabled, position=position, leave=leave, dynamic_ncols=True)
+
+
+def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
+    """Validate, plan, render what is missing, write every output; returns the job's summary."""
+    import pandas as pd
+
+    from restirjax.accel import build_accel
+    from restirjax.io import read_exr, write_exr, write_png
+    from restirjax.metrics import compute_metrics
+    from restirjax.reference import ensure_reference
+    from restirjax.render import render
+
+    t_job = time.perf_counter()
+    validate(cfg)  # before anything renders
+    st = cfg.step
+    allow_partial = st.allow_partial if cfg.allow_partial is None else cfg.allow_partial
+    allow_nonfinite = st.allow_nonfinite if cfg.allow_nonfinite is None else cfg.allow_nonfinite
+    plan = plan_variants(st, select_variants(cfg), bool(allow_partial))
+    if plan.refusal:
+        raise StepUnavailable(plan.refusal)
+    scenes = resolve_scenes(cfg)
+    runs = plan_runs(cfg, scenes, plan.run)
+
+    out_dir = Path(out_dir)
+    results_dir = Path(cfg.results_dir).resolve()
+    step_dir = results_dir / f"step_{step_tag(st.id)}"
+    rec_dir = step_dir / "runs"
+    rec_dir.mkdir(parents=True, exist_ok=True)
+    if cfg.jax_cache:
+        setup_jax_cache(Path(cfg.jax_cache_dir) if cfg.jax_cache_dir else results_dir / ".jax_cache")
+    atomic_write_text(out_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
+    env = environment()
+    for lab, why in plan.skipped:
+        log.warning("step %s: skipping variant %s: %s", step_tag(st.id), lab, why)
+
+    scene_of = {used: sc for _a, used, sc, _n in scenes}
+    accels, refs = {}, {}
+    rows, rendered, skipped, failed = [], 0, 0, 0
+    bar = _progress(len(runs), f"step {step_tag(st.id)}", cfg.progress)
+    for run in runs:
+        sc = scene_of[run.scene_used]
+        h = config_hash(run, sc, cfg, env["device"])
+        rec_path = rec_dir / f"{h}.json"
+        if rec_path.exists() and not cfg.force:
+            try:
+                rows.append(json.loads(rec_path.read_text()))
+                skipped += 1
+                bar.update(1)
+                continue
+            except (OSError, ValueError):
+                log.warning("unreadable record %s: re-rendering", rec_path)
+        t0 = time.perf_counter()
+        if run.scene_used not in accels:
+            accels[run.scene_used] = build_accel(sc, backend=run.accel)
+        accel = accels[run.scene_used]
+        rkey = (run.scene_used, run.width, run.height)
+        if rkey not in refs:
+            with file_lock(results_dir / "references" / f".{run.scene_used}.lock"):
+                rbar = _progress(cfg.reference.spp, f"reference {run.scene_used}", cfg.progress, 1, False)
+                refs[rkey] = ensure_reference(sc, run.width, run.height, spp=int(cfg.reference.spp),
+                                              sampler=cfg.reference.sampler, results_dir=results_dir,
+                                              progress=rbar, accel=accel)
+                rbar.close()
+        ref_mean = refs[rkey][0]
+        rc, params = to_runtime(run)
+        fbar = _progress(run.spp, f"{run.scene_used} {run.variant} x{run.spp} s{run.seed}", cfg.progress, 1, False)
+        res = render(sc, rc, run.spp, seed=run.seed, warmup=run.warmup, accel=accel, params=params, progress=fbar)
+        fbar.close()
+        exposure = float(np.asarray(sc.exposure))
+        m = compute_metrics(res.image, ref_mean, exposure, flip=bool(cfg.flip))
+        rays_per_frame = res.stats["rays"] / run.spp
+        nonfinite = int(res.stats["nonfinite"])
+        status = "ok"
+        if nonfinite and not allow_nonfinite:
+            status = f"failed: {nonfinite} non-finite pixel values"
+            failed += 1
+        row = {
+            "step": int(st.id), "step_title": st.title, "baseline": st.baseline,
+            "scene": run.scene, "scene_used": run.scene_used, "scene_label": sc.label or run.scene_used,
+            "variant": run.variant, "integrator": run.integrator, "sampler": run.sampler,
+            "features": ",".join(run.features), "spp": run.spp, "seed": run.seed, "width": run.width,
+            "height": run.height, "warmup": run.warmup, "accel": run.accel,
+            "reference_spp": int(cfg.reference.spp), "reference_sampler": cfg.reference.sampler,
+            **run.knob_dict(), **m,
+            "ms_per_frame": res.ms_per_frame, "ms_mean": float(np.mean(res.frame_ms)),
+            "mrays_per_s": rays_per_frame / res.ms_per_frame / 1e3 if res.ms_per_frame > 0 else float("nan"),
+            "compile_s": res.compile_s,
+            **{k: float(res.stats[k]) for k in ("shaded", "shadow_rays", "vis_queries", "rays",
+                                                 "rays_traced_pct", "shadow_rays_per_px", "rays_per_px")},
+            "nonfinite": nonfinite, "status": status, "config_hash": h, **env,
+            "render_s": time.perf_counter() - t0,
+            "timestamp": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        }
+        if run.seed == int(cfg.seed0):
+            write_exr(rec_dir / f"{h}.exr", res.image)
+        atomic_write_text(rec_path, json.dumps(row, default=_json_default))
+        rows.append(row)
+        rendered += 1
+        bar.update(1)
+        msg = (f"{run.scene_used} {run.variant} x{run.spp} seed {run.seed}: err% {m['err_pct']:.2f} "
+               f"art5 {m['art5']:.2f} rmse {m['rmse']:.4g} relmse {m['relmse']:.4g} psnr {m['psnr']:.2f} "
+               f"flip {m['flip']:.4f} | {res.ms_per_frame:.2f} ms/frame {row['mrays_per_s']:.2f} Mrays/s "
+               f"rays% {row['rays_traced_pct']:.1f} | {row['render_s']:.1f} s [{h}]")
+        (log.error if status != "ok" else log.info)(msg + ("" if status == "ok" else f" — {status}"))
+    bar.close()
+
+    df = pd.DataFrame(rows)
+    atomic_write_parquet(out_dir / "metrics.parquet", df)
+    notes = [n for *_x, ns in scenes for n in ns]
+    meta = {"id": int(st.id), "title": st.title, "question": st.question, "baseline": st.baseline,
+            "kinds": list(st.tables.kinds), "delta_metrics": list(st.tables.delta_metrics),
+            "ratio_metrics": list(st.tables.ratio_metrics), "equal_time_metric": st.tables.equal_time_metric,
+            "skipped": plan.skipped, "notes": notes + [f"{len(df)} runs, {rendered} rendered here, {skipped} reused "
+                                                      f"from earlier records; {runs[0].width}×{runs[0].height}, "
+                                                      f"warm-up {cfg.warmup}, reference {cfg.reference.spp} spp; "
+                                                      f"device {env['device']}; commit {env['git_commit'][:10]}."]}
+    atomic_write_text(out_dir / "tables.md", tables.render_tables_md(df, meta))
+    # images: first seed of every scene × variant × spp (× knob values), and each reference
+    img_dir = out_dir / "images"
+    for r in rows:
+        src = rec_dir / f"{r['config_hash']}.exr"
+        if r["seed"] != int(cfg.seed0) or not src.exists():
+            continue
+        stem = f"{r['scene_used']}__{r['variant']}__x{r['spp']}"
+        varying = tables.knob_columns(df)
+        if varying:
+            stem += "__" + "_".join(f"{k.split('.')[-1]}{r[k]}" for k in varying)
+        img = read_exr(src)
+        exp = float(np.asarray(scene_of[r["scene_used"]].exposure))
+        write_exr(img_dir / f"{stem}.exr", img)
+        write_png(img_dir / f"{stem}.png", img, exposure=exp)
+    for (used, _w, _h), (mean, _var, _p) in refs.items():
+        exp = float(np.asarray(scene_of[used].exposure))
+        write_exr(img_dir / f"{used}__reference.exr", mean)
+        write_png(img_dir / f"{used}__reference.png", mean, exposure=exp)
+    ok = df[df["status"] == "ok"] if len(df) else df
+    hs = tables.headline_spp(ok["spp"].unique()) if len(ok) else None
+    headline = float(ok[ok["spp"] == hs]["err_pct"].mean()) if len(ok) else float("nan")
+    summary = {"step": int(st.id), "headline_err_pct": headline, "headline_spp": hs, "total": len(runs),
+               "rendered": rendered, "skipped": skipped, "failed": failed,
+               "variants_skipped": [list(x) for x in plan.skipped], "out_dir": str(out_dir),
+               "wall_s": round(time.perf_counter() - t_job, 3)}
+    atomic_write_text(out_dir / "summary.json", json.dumps(summary, indent=1))
+    log.info("step %s done: %d runs (%d rendered, %d reused, %d failed) in %.1f s -> %s", step_tag(st.id),
+             len(runs), rendered, skipped, failed, summary["wall_s"], out_dir)
+    return summary
+
+
+def _json_default(o):
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, (np.bool_,)):
+        return bool(o)
+    return str(o)

@@ -1,0 +1,425 @@
+"""Tables in the lab notebook's format: pure functions of a metrics DataFrame -> Markdown strings.
+
+Input rows are runs (one per scene × variant × spp × seed × knob values) with at least the columns
+``scene_label``, ``variant``, ``spp``, ``seed`` and the metric columns.  Cells show the mean over
+seeds.  A Δ cell compares a variant with the baseline at the same scene, spp and knob values and
+carries a verdict from the seed spread (DESIGN.md §8):
+
+    Δ = mean(variant) − mean(baseline),  SE = sqrt(s²_v / n_v + s²_b / n_b)   (sample variances)
+    win if Δ < −2·SE, trail if Δ > +2·SE, else parity   (signs flipped for higher-is-better psnr)
+
+and each Δ table ends with the seed's summary line, e.g.
+``Net at x4: 6 wins / 0 parities / 1 trail. Cumulative −4.81pp ahead of RTXDI on aggregate.``
+Negative numbers use the Unicode minus (U+2212), as in the notebook.
+"""
+from __future__ import annotations
+
+import math
+from typing import Iterable, Sequence
+
+import numpy as np
+import pandas as pd
+
+MINUS = "\u2212"
+
+LABELS = {
+    "err_pct": "err%", "art5": "art5", "rmse": "rmse", "relmse": "relmse", "psnr": "psnr", "flip": "flip",
+    "ms_per_frame": "ms", "rays_traced_pct": "rays%", "shadow_rays_per_px": "shadow rays/px",
+    "rays_per_px": "rays/px", "mrays_per_s": "Mrays/s",
+}
+DECIMALS = {
+    "err_pct": 2, "art5": 2, "rmse": 4, "relmse": 4, "psnr": 2, "flip": 4, "ms_per_frame": 2,
+    "rays_traced_pct": 2, "shadow_rays_per_px": 3, "rays_per_px": 3, "mrays_per_s": 2,
+}
+PERCENT_METRICS = ("err_pct", "art5", "rays_traced_pct")  # Δ in percentage points
+HIGHER_IS_BETTER = ("psnr", "mrays_per_s")
+METRICS_TABLE_COLUMNS = ("err_pct", "art5", "rmse", "relmse", "psnr", "flip", "ms_per_frame",
+                         "rays_traced_pct", "rays_per_px")
+NON_KNOB_DOTTED = ()  # every dotted column is a knob (``viscache.vt``, ``pool.k_pool``, ...)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Number formatting
+
+
+def _signless(x: float, dec: int) -> str:
+    return f"{abs(x):.{dec}f}"
+
+
+def fmt(x, metric: str) -> str:
+    """A mean value: fixed decimals per metric, Unicode minus."""
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "—"
+    if isinstance(x, float) and math.isinf(x):
+        return "∞" if x > 0 else f"{MINUS}∞"
+    dec = DECIMALS.get(metric, 3)
+    s = _signless(float(x), dec)
+    return (MINUS + s) if float(x) < 0 and float(s) != 0 else s
+
+
+def fmt_delta(d: float, metric: str) -> str:
+    """A signed difference: ``+0.95``, ``−0.03``; ``0.00`` when it rounds to zero."""
+    if d is None or math.isnan(d):
+        return "—"
+    dec = DECIMALS.get(metric, 3)
+    s = _signless(d, dec)
+    if float(s) == 0:
+        return s
+    return ("+" if d > 0 else MINUS) + s
+
+
+def fmt_pct_change(p: float) -> str:
+    if p is None or math.isnan(p):
+        return "—"
+    s = f"{abs(p):.1f}"
+    if float(s) == 0:
+        return s + "%"
+    return ("+" if p > 0 else MINUS) + s + "%"
+
+
+def fmt_ratio(r: float) -> str:
+    if r is None or math.isnan(r) or math.isinf(r):
+        return "—"
+    return f"{r:.2f}×"
+
+
+def md_table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> str:
+    """A Markdown pipe table like the notebook's (``|---|`` separators)."""
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Verdicts
+
+
+def verdict_of(delta: float, se: float, higher_is_better: bool = False) -> str:
+    """``win`` / ``parity`` / ``trail`` for a difference of means and its standard error.
+
+    ``se`` is NaN when either side has a single seed: the verdict is then ``n/a``.
+    """
+    if delta is None or math.isnan(delta):
+        return "n/a"
+    if se is None or math.isnan(se):
+        return "n/a"
+    d = -delta if higher_is_better else delta
+    if d < -2.0 * se:
+        return "win"
+    if d > 2.0 * se:
+        return "trail"
+    return "parity"
+
+
+def compare(a: Sequence[float], b: Sequence[float], higher_is_better: bool = False):
+    """``(Δ, SE, verdict)`` of the mean of ``a`` (a variant's seeds) against ``b`` (the baseline's)."""
+    a = np.asarray([x for x in a if np.isfinite(x)], float)
+    b = np.asarray([x for x in b if np.isfinite(x)], float)
+    if len(a) == 0 or len(b) == 0:
+        return math.nan, math.nan, "n/a"
+    delta = float(a.mean() - b.mean())
+    if len(a) < 2 or len(b) < 2:
+        se = math.nan
+    else:
+        se = float(math.sqrt(a.var(ddof=1) / len(a) + b.var(ddof=1) / len(b)))
+    return delta, se, verdict_of(delta, se, higher_is_better)
+
+
+def _plural(n: int, one: str, many: str) -> str:
+    return f"{n} {one if n == 1 else many}"
+
+
+def summary_line(spp: int, verdicts: Sequence[str], cumulative: float, baseline: str, metric: str) -> str:
+    """The seed's line: ``Net at x4: 6 wins / 0 parities / 1 trail. Cumulative −4.81pp ahead of RTXDI on aggregate.``
+
+    ``cumulative`` is the sum of Δ over the table's rows (variant − baseline); "ahead" when the
+    variant is better in aggregate (lower, or higher for psnr), "behind" when worse.
+    """
+    w, p, t = (sum(v == k for v in verdicts) for k in ("win", "parity", "trail"))
+    unit = "pp" if metric in PERCENT_METRICS else ""
+    dec = DECIMALS.get(metric, 3)
+    mag = _signless(cumulative, dec)
+    if float(mag) == 0:
+        cum = f"{mag}{unit} level with {baseline}"
+    else:
+        sign = "+" if cumulative > 0 else MINUS
+        better = (cumulative > 0) if metric in HIGHER_IS_BETTER else (cumulative < 0)
+        cum = f"{sign}{mag}{unit} {'ahead of' if better else 'behind'} {baseline}"
+    na = sum(v == "n/a" for v in verdicts)
+    tail = f" ({na} without a verdict: one seed)" if na else ""
+    return (f"Net at x{spp}: {_plural(w, 'win', 'wins')} / {_plural(p, 'parity', 'parities')} / "
+            f"{_plural(t, 'trail', 'trails')}. Cumulative {cum} on aggregate.{tail}")
+
+
+# ---------------------------------------------------------------------------------------------------
+# Grouping helpers
+
+
+def knob_columns(df: pd.DataFrame) -> list[str]:
+    """Knob columns (dotted names) whose value varies across the frame: they split table rows."""
+    cols = [c for c in df.columns if "." in c and c not in NON_KNOB_DOTTED]
+    return [c for c in cols if df[c].astype(str).nunique() > 1]
+
+
+def _ordered(values) -> list:
+    seen, out = set(), []
+    for v in values:
+        if v not in seen:
+            seen.add(v)
+            out.append(v)
+    return out
+
+
+def _knob_value(v) -> str:
+    if isinstance(v, float):
+        return f"{v:g}"
+    return str(v)
+
+
+def _cells(df: pd.DataFrame, knobs: list[str]):
+    """Row keys in order of appearance: (scene_label, knob values...) with a display label."""
+    keys = ["scene_label"] + knobs
+    out = []
+    for key in _ordered(tuple(r) for r in df[keys].itertuples(index=False, name=None)):
+        label = key[0]
+        if knobs:
+            label += " · " + ", ".join(f"{k.split('.')[-1]}={_knob_value(v)}" for k, v in zip(knobs, key[1:]))
+        out.append((key, label))
+    return keys, out
+
+
+def _select(df: pd.DataFrame, keys: list[str], key: tuple) -> pd.DataFrame:
+    m = np.ones(len(df), bool)
+    for k, v in zip(keys, key):
+        m &= (df[k] == v).to_numpy()
+    return df[m]
+
+
+def _mean(sub: pd.DataFrame, metric: str) -> float:
+    if metric not in sub or len(sub) == 0:
+        return math.nan
+    v = sub[metric].astype(float)
+    v = v[np.isfinite(v)]
+    return float(v.mean()) if len(v) else math.nan
+
+
+# ---------------------------------------------------------------------------------------------------
+# Tables
+
+
+def metrics_table(df: pd.DataFrame, metrics: Sequence[str] = METRICS_TABLE_COLUMNS) -> str:
+    """Per scene × variant × spp: the mean over seeds of every metric (step 00's table)."""
+    knobs = knob_columns(df)
+    keys, cells = _cells(df, knobs)
+    variants = _ordered(df["variant"])
+    spps = sorted(df["spp"].unique())
+    rows = []
+    for key, label in cells:
+        sub = _select(df, keys, key)
+        for v in variants:
+            for s in spps:
+                r = sub[(sub["variant"] == v) & (sub["spp"] == s)]
+                if len(r) == 0:
+                    continue
+                rows.append([label, v, f"x{int(s)}", *(fmt(_mean(r, m), m) for m in metrics)])
+    return md_table(["Scene", "Variant", "spp", *(LABELS.get(m, m) for m in metrics)], rows)
+
+
+def delta_table(df: pd.DataFrame, metric: str, spp: int, baseline: str) -> str:
+    """``| Scene | baseline | v1 | … | Δ vs baseline |`` with ``−0.03 win`` cells and summary line(s).
+
+    One Δ column per non-baseline variant; with a single challenger the header is ``Δ vs <baseline>``
+    and the summary line is the notebook's exactly; with several, each line is prefixed by the
+    variant's name.
+    """
+    d = df[df["spp"] == spp]
+    knobs = knob_columns(df)
+    keys, cells = _cells(d, knobs)
+    variants = _ordered(d["variant"])
+    if baseline in variants:
+        variants = [baseline] + [v for v in variants if v != baseline]
+    challengers = [v for v in variants if v != baseline]
+    hib = metric in HIGHER_IS_BETTER
+    header = ["Scene", *variants]
+    header += [f"Δ vs {baseline}" if len(challengers) == 1 else f"Δ {c} vs {baseline}" for c in challengers]
+    rows, verdicts, cum = [], {c: [] for c in challengers}, {c: 0.0 for c in challengers}
+    for key, label in cells:
+        sub = _select(d, keys, key)
+        row = [label] + [fmt(_mean(sub[sub["variant"] == v], metric), metric) for v in variants]
+        base = sub[sub["variant"] == baseline][metric].astype(float).tolist()
+        for c in challengers:
+            delta, _se, ver = compare(sub[sub["variant"] == c][metric].astype(float).tolist(), base, hib)
+            row.append(f"{fmt_delta(delta, metric)} {ver}" if not math.isnan(delta) else "—")
+            if not math.isnan(delta):
+                verdicts[c].append(ver)
+                cum[c] += delta
+        rows.append(row)
+    out = [md_table(header, rows)]
+    for c in challengers:
+        line = summary_line(int(spp), verdicts[c], cum[c], baseline, metric)
+        out.append(line if len(challengers) == 1 else f"{c}: {line}")
+    return "\n".join(out)
+
+
+def ratio_table(df: pd.DataFrame, metric: str, spp: int, baseline: str) -> str:
+    """``| Scene_x4 | baseline | v | v / baseline |`` with ``0.93×`` cells (``(parity)`` by seed spread)."""
+    d = df[df["spp"] == spp]
+    knobs = knob_columns(df)
+    keys, cells = _cells(d, knobs)
+    variants = _ordered(d["variant"])
+    if baseline in variants:
+        variants = [baseline] + [v for v in variants if v != baseline]
+    challengers = [v for v in variants if v != baseline]
+    header = [f"Scene_x{int(spp)}", *variants, *(f"{c} / {baseline}" for c in challengers)]
+    rows = []
+    for key, label in cells:
+        sub = _select(d, keys, key)
+        means = {v: _mean(sub[sub["variant"] == v], metric) for v in variants}
+        row = [label] + [fmt(means[v], metric) for v in variants]
+        base = sub[sub["variant"] == baseline][metric].astype(float).tolist()
+        for c in challengers:
+            b = means[baseline]
+            r = means[c] / b if b and not math.isnan(b) else math.nan
+            _, _, ver = compare(sub[sub["variant"] == c][metric].astype(float).tolist(), base)
+            row.append(fmt_ratio(r) + (" (parity)" if ver == "parity" else ""))
+        rows.append(row)
+    return md_table(header, rows)
+
+
+def timing_table(df: pd.DataFrame, spp: int, baseline: str | None = None) -> str:
+    """``| Scene | Variant | ms | rmse | Mrays/s | Δ ms | Δ rmse |`` at one spp (Δ% vs the baseline)."""
+    d = df[df["spp"] == spp]
+    knobs = knob_columns(df)
+    keys, cells = _cells(d, knobs)
+    variants = _ordered(d["variant"])
+    with_delta = baseline is not None and baseline in variants
+    header = ["Scene", "Variant", "ms", "rmse", "Mrays/s"] + (["Δ ms", "Δ rmse"] if with_delta else [])
+    rows = []
+    for key, label in cells:
+        sub = _select(d, keys, key)
+        b = sub[sub["variant"] == baseline] if with_delta else None
+        for v in variants:
+            r = sub[sub["variant"] == v]
+            if len(r) == 0:
+                continue
+            ms, rm = _mean(r, "ms_per_frame"), _mean(r, "rmse")
+            row = [label, v, fmt(ms, "ms_per_frame"), fmt(rm, "rmse"), fmt(_mean(r, "mrays_per_s"), "mrays_per_s")]
+            if with_delta:
+                if v == baseline:
+                    row += ["—", "—"]
+                else:
+                    bms, brm = _mean(b, "ms_per_frame"), _mean(b, "rmse")
+                    row += [fmt_pct_change(100.0 * (ms / bms - 1.0) if bms else math.nan),
+                            fmt_pct_change(100.0 * (rm / brm - 1.0) if brm else math.nan)]
+            rows.append(row)
+    return md_table(header, rows)
+
+
+def interp_loglog(x: Sequence[float], y: Sequence[float], x0: float) -> float:
+    """log-log linear interpolation of y(x) at x0; NaN outside [min x, max x] (no extrapolation)."""
+    pts = sorted((float(a), float(b)) for a, b in zip(x, y) if a > 0 and b > 0 and np.isfinite(a) and np.isfinite(b))
+    if not pts or x0 <= 0:
+        return math.nan
+    xs = np.log([p[0] for p in pts])
+    ys = np.log([p[1] for p in pts])
+    lx = math.log(x0)
+    tol = 1e-9
+    if lx < xs[0] - tol or lx > xs[-1] + tol:
+        return math.nan
+    if len(xs) == 1:
+        return float(math.exp(ys[0]))
+    return float(math.exp(np.interp(lx, xs, ys)))
+
+
+def equal_time_table(df: pd.DataFrame, metric: str = "err_pct", baseline: str | None = None) -> str:
+    """Each variant's ``metric`` at equal ms budgets, per scene.
+
+    Total cost of an xN image = N · ms_per_frame (mean over seeds).  The budgets are the baseline's
+    measured totals (the first variant's when the baseline is the reference); every variant's
+    metric is interpolated log-log along its own measured spp list, '—' outside it.
+    """
+    knobs = knob_columns(df)
+    keys, cells = _cells(df, knobs)
+    variants = _ordered(df["variant"])
+    ref = baseline if baseline in variants else variants[0]
+    header = ["Scene", "budget ms", *(f"{v} {LABELS.get(metric, metric)}" for v in variants)]
+    rows = []
+    for key, label in cells:
+        sub = _select(df, keys, key)
+        curves = {}
+        for v in variants:
+            r = sub[sub["variant"] == v]
+            g = r.groupby("spp")
+            cost = [s * _mean(gr, "ms_per_frame") for s, gr in g]
+            err = [_mean(gr, metric) for s, gr in g]
+            curves[v] = (cost, err)
+        for budget in sorted(curves[ref][0]):
+            if not np.isfinite(budget):
+                continue
+            rows.append([label, fmt(budget, "ms_per_frame"),
+                         *(fmt(interp_loglog(*curves[v], budget), metric) for v in variants)])
+    return md_table(header, rows)
+
+
+# ---------------------------------------------------------------------------------------------------
+# The whole tables.md
+
+
+def headline_spp(spps: Sequence[int]) -> int:
+    """x4 when measured (the notebook's headline), else the largest spp."""
+    spps = sorted(int(s) for s in spps)
+    return 4 if 4 in spps else spps[-1]
+
+
+def render_tables_md(df: pd.DataFrame, meta: dict) -> str:
+    """The step's tables.md: header, notes (skipped variants, proxies, failures), then each table.
+
+    ``meta``: ``id``, ``title``, ``question``, ``baseline``, ``kinds``, ``delta_metrics``,
+    ``ratio_metrics``, ``equal_time_metric``, optional ``skipped`` [(label, reason)], ``notes`` [str].
+    """
+    out = [f"# Step {int(meta['id']):02d} — {meta['title']}", ""]
+    if meta.get("question"):
+        out += [f"Question: {meta['question']}", ""]
+    for lab, why in meta.get("skipped", []):
+        out.append(f"- Skipped `{lab}`: {why}.")
+    for n in meta.get("notes", []):
+        out.append(f"- {n}")
+    if meta.get("skipped") or meta.get("notes"):
+        out.append("")
+    ok = df[df["status"] == "ok"] if "status" in df else df
+    failed = df[df["status"] != "ok"] if "status" in df else df.iloc[0:0]
+    for r in failed.itertuples():
+        out.append(f"- FAILED run: {r.scene_label} / {r.variant} x{r.spp} seed {r.seed}: {r.status}")
+    if len(failed):
+        out.append("")
+    if len(ok) == 0:
+        out.append("No finished runs.")
+        return "\n".join(out) + "\n"
+    seeds = ok.groupby(["scene_label", "variant", "spp"])["seed"].nunique()
+    nseed = int(seeds.min()) if len(seeds) else 0
+    baseline = meta.get("baseline", "reference")
+    spps = sorted(int(s) for s in ok["spp"].unique())
+    hs = headline_spp(spps)
+    kinds = list(meta.get("kinds", ["metrics"]))
+    has_base = baseline in set(ok["variant"])
+    for kind in kinds:
+        if kind == "metrics":
+            out += [f"## Metrics (mean over {nseed} seed{'s' if nseed != 1 else ''})", "", metrics_table(ok), ""]
+        elif kind == "delta" and has_base:
+            for m in meta.get("delta_metrics", ["err_pct"]):
+                for s in spps:
+                    out += [f"## {LABELS.get(m, m)} at x{s} (Δ vs {baseline}{', pp' if m in PERCENT_METRICS else ''})",
+                            "", delta_table(ok, m, s, baseline), ""]
+        elif kind == "ratio" and has_base:
+            for m in meta.get("ratio_metrics", ["rays_traced_pct"]):
+                out += [f"## {LABELS.get(m, m)} at x{hs} (lower is better)" if m not in HIGHER_IS_BETTER
+                        else f"## {LABELS.get(m, m)} at x{hs}", "", ratio_table(ok, m, hs, baseline), ""]
+        elif kind == "timing":
+            top = spps[-1]
+            out += [f"## Timing at x{top} (median ms/frame after warm-up)", "",
+                    timing_table(ok, top, baseline if has_base else None), ""]
+        elif kind == "equal_time":
+            m = meta.get("equal_time_metric", "err_pct")
+            out += [f"## Equal time: {LABELS.get(m, m)} at equal ms budget (log-log interpolation over spp)", "",
+                    equal_time_table(ok, m, baseline if has_base else None), ""]
+    return "\n".join(out).rstrip() + "\n"

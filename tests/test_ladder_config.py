@@ -1,0 +1,208 @@
+"""Ladder configs: composition through Hydra's compose API, the step=17 form, validation, availability."""
+import dataclasses
+
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from omegaconf import OmegaConf
+
+from ladder import config as lc
+from ladder import steps
+from ladder.config import LadderConfigError, normalize_overrides, validate
+
+
+@pytest.fixture
+def make_cfg():
+    lc.register_configs()
+
+    def _compose(*overrides):
+        GlobalHydra.instance().clear()
+        with initialize_config_dir(config_dir=str(steps.CONFIG_DIR), version_base="1.3"):
+            return compose("ladder", overrides=normalize_overrides(list(overrides)))
+
+    yield _compose
+    GlobalHydra.instance().clear()
+
+
+def test_every_step_file_composes_and_validates(make_cfg):
+    for p in steps.step_files():
+        cfg = make_cfg(f"step={p.stem[5:]}")
+        assert cfg.step.id == int(p.stem[5:])
+        validate(cfg)  # defined steps are valid configs (availability is a separate question)
+
+
+@pytest.mark.parametrize("tok,sid", [("0", 0), ("00", 0), ("1", 1), ("01", 1), ("step_01", 1), ("17", 17)])
+def test_step_int_forms(make_cfg, tok, sid):
+    assert make_cfg(f"step={tok}").step.id == sid
+
+
+def test_normalize_overrides_sweeps():
+    assert normalize_overrides(["step=00,1", "scene=a"]) == ["step=step_00,step_01", "scene=a"]
+    assert normalize_overrides(["step=[0,17]"]) == ["step=[step_00,step_17]"]
+    assert normalize_overrides(["+step=3"]) == ["+step=step_03"]
+    assert normalize_overrides(["steps=1"]) == ["steps=1"]
+
+
+def test_command_line_wins_over_step_file(make_cfg):
+    cfg = make_cfg("step=1", "spp=8", "seeds=2", "scene=[cornell_1al,cornell_3al]", "res=48", "viscache.vt=0.3")
+    assert cfg.step.id == 1 and cfg.spp == 8 and cfg.seeds == 2 and cfg.res == 48
+    assert list(cfg.scene) == ["cornell_1al", "cornell_3al"] and cfg.viscache.vt == 0.3
+    d = make_cfg("step=1")
+    assert list(d.spp) == [4, 16] and len(d.scene) == 7 and d.step.baseline == "power"
+    assert lc.resolution(make_cfg("step=0", "width=40")) == (40, 64)
+
+
+def test_carries_are_ladder_md_defaults(make_cfg):
+    c = make_cfg("step=0")
+    assert (c.pool.slots_per_cell, c.pool.k_pre, c.pool.k_pool, c.pool.m_cap, c.pool.bayer_n) == (128, 32, 16, 5, 4)
+    assert (c.restir.m_cap, c.restir.bias_correction, c.restir.spatial.radius) == (20, "basic", 30.0)
+    assert c.pool.prepass is False and c.main.sampler == "light_bvh" and c.pool.prepass_sampler == "pdf_mipmap"
+
+
+BAD = [
+    ("scene=nowhere", "scene='nowhere'", "cornell_1al"),
+    ("spp=0", "spp=0", "[1, 1048576]"),
+    ("spp=[4,-2]", "spp=-2", "[1, 1048576]"),
+    ("seeds=0", "seeds=0", "[1, 1000]"),
+    ("res=0", "res=0", "[1, 8192]"),
+    ("height=9000", "height=9000", "[1, 8192]"),
+    ("viscache.vt=1.5", "viscache.vt=1.5", "[0, 1]"),
+    ("viscache.vt=-0.01", "viscache.vt=-0.01", "[0, 1]"),
+    ("viscache.ct=-1", "viscache.ct=-1.0", "[0, 1e+09]"),
+    ("pool.k_pool=200", "pool.k_pool=200", "[1, pool.slots_per_cell=128]"),
+    ("pool.slots_per_cell=0", "pool.slots_per_cell=0", "[1, 4096]"),
+    ("pool.m_cap=0", "pool.m_cap=0", "[1, 1000000]"),
+    ("restir.m_cap=0", "restir.m_cap=0", "[1, 1000000]"),
+    ("restir.bias_correction=sometimes", "restir.bias_correction='sometimes'", "'pairwise'"),
+    ("reference.spp=0", "reference.spp=0", "[1, "),
+    ("sampler=magic", "sampler='magic'", "light_bvh"),
+    ("variant=rtxdi_falcor", "variant='rtxdi_falcor'", "vanilla"),
+    ("warmup=-1", "warmup=-1", "[0, "),
+]
+
+
+@pytest.mark.parametrize("override,key_value,allowed", BAD)
+def test_validation_names_key_value_and_range(make_cfg, override, key_value, allowed):
+    cfg = make_cfg("step=0", override)
+    with pytest.raises(LadderConfigError) as ei:
+        validate(cfg)
+    msg = str(ei.value)
+    assert msg.startswith(key_value + " is not allowed: "), msg
+    assert allowed in msg
+
+
+def test_variant_param_cross_check(make_cfg):
+    cfg = make_cfg("step=0")
+    OmegaConf.update(cfg, "step.variants.0.params", {"pool.k_pool": 64, "pool.slots_per_cell": 32}, merge=False)
+    with pytest.raises(LadderConfigError, match=r"step.variants\[0\].params.pool.k_pool=64"):
+        validate(cfg)
+
+
+def _fake_step(baseline, labels_samplers):
+    vs = [OmegaConf.create({"label": l, "integrator": i, "sampler": s, "features": []}) for l, i, s in labels_samplers]
+    return OmegaConf.create({"id": 1, "title": "Emissive samplers", "baseline": baseline}), vs
+
+
+def test_partial_step_runs_subset_or_refuses(monkeypatch):
+    monkeypatch.setattr(steps, "implemented_samplers", lambda: ("uniform", "power"))
+    st, vs = _fake_step("power", [("uniform", "vanilla", "uniform"), ("power", "vanilla", "power"),
+                                  ("light_bvh", "vanilla", "light_bvh"), ("pdf_mipmap", "vanilla", "pdf_mipmap")])
+    p = steps.plan_variants(st, vs, allow_partial=True)
+    assert [v.label for v in p.run] == ["uniform", "power"] and not p.refusal
+    assert p.skipped == [("light_bvh", "sampler 'light_bvh' not implemented"),
+                         ("pdf_mipmap", "sampler 'pdf_mipmap' not implemented")]
+    q = steps.plan_variants(st, vs, allow_partial=False)
+    assert "cannot run in full: not implemented" in q.refusal and "allow_partial=true" in q.refusal
+
+
+def test_step17_resolves_and_cannot_run(make_cfg):
+    cfg = make_cfg("step=17", "scene=sponza")
+    assert cfg.step.id == 17 and cfg.scene == "sponza"
+    p = steps.plan_variants(cfg.step, list(cfg.step.variants), True)
+    assert p.refusal.startswith("step 17 (Multibounce taxonomy) cannot run: not implemented")
+    rows = {r["id"]: r for r in steps.list_steps()}
+    assert rows[0]["runnable"] and not rows[17]["runnable"] and "integrator 'pt' not implemented" in rows[17]["status"]
+
+
+def test_to_runtime_is_plain():
+    from restirjax.render import Params, RenderConfig
+
+    knobs = tuple(sorted({"viscache.vt": 0.25, "pool.k_pool": 16}.items()))
+    run = lc.RunSpec(scene="cornell_1al", scene_used="cornell_1al", variant="vanilla", integrator="vanilla",
+                     sampler="power", features=(), width=16, height=8, spp=4, seed=7, warmup=0, accel="auto",
+                     knobs=knobs)
+    rc, params = lc.to_runtime(run)
+    assert isinstance(rc, RenderConfig) and isinstance(params, Params)
+    assert (rc.variant, rc.sampler, rc.width, rc.height) == ("vanilla", "power", 16, 8)
+    assert int(params.seed) == 7
+    # a traced knob reaches Params once Params has the field (viscache.vt -> viscache_vt)
+    names = {f.name for f in dataclasses.fields(Params)}
+    if "viscache_vt" in names:
+        assert float(params.viscache_vt) == 0.25
+
+
+@pytest.mark.parametrize("launcher,target", [
+    ("joblib", "JoblibLauncher"), ("submitit_local", "LocalLauncher"),
+    ("ladder_submitit_local", "LocalLauncher"), ("ladder_slurm", "SlurmLauncher")])
+def test_launcher_configs_compose(launcher, target):
+    pytest.importorskip("hydra_plugins.hydra_joblib_launcher" if "joblib" in launcher
+                        else "hydra_plugins.hydra_submitit_launcher")
+    lc.register_configs()
+    GlobalHydra.instance().clear()
+    try:
+        with initialize_config_dir(config_dir=str(steps.CONFIG_DIR), version_base="1.3"):
+            cfg = compose("ladder", overrides=["step=step_00", f"hydra/launcher={launcher}"], return_hydra_config=True)
+        assert cfg.hydra.launcher._target_.endswith(target)
+        assert cfg.hydra.callbacks.aggregate._target_ == "ladder.callbacks.AggregateCallback"
+        if launcher == "ladder_slurm":
+            assert cfg.hydra.launcher.gpus_per_node == 1
+    finally:
+        GlobalHydra.instance().clear()
+
+
+def test_missing_asset_runs_the_labelled_proxy(make_cfg, monkeypatch):
+    from ladder import runner
+
+    monkeypatch.delenv("RESTIRJAX_ASSETS", raising=False)
+    cfg = make_cfg("step=0", "scene=[cornell_1al,bistro_interior]")
+    got = runner.resolve_scenes(cfg)
+    assert [(a, u) for a, u, _s, _n in got] == [("cornell_1al", "cornell_1al"), ("bistro_interior", "bistro_interior_proxy")]
+    assert "(proxy)" in got[1][2].label and "ran `bistro_interior_proxy` (proxy)" in got[1][3][0]
+    strict = make_cfg("step=0", "scene=bistro_interior", "proxy_fallback=false")
+    with pytest.raises(LadderConfigError, match=r"scene='bistro_interior' is not allowed"):
+        runner.resolve_scenes(strict)
+
+
+def test_nonfinite_frame_fails_the_run_unless_allowed(make_cfg, monkeypatch, tmp_path):
+    """A NaN/Inf counted by the renderer marks the run failed (recorded, listed in tables.md)."""
+    import numpy as np
+
+    import restirjax.reference
+    import restirjax.render
+    from ladder import runner
+
+    def fake_render(scene, cfg, spp, **kw):
+        img = np.full((cfg.height, cfg.width, 3), 0.5, np.float32)
+        stats = {"shaded": 64.0, "shadow_rays": 32.0, "vis_queries": 64.0, "rays": 160.0, "nonfinite": 3.0,
+                 "rays_traced_pct": 50.0, "shadow_rays_per_px": 0.5, "rays_per_px": 2.5}
+        return restirjax.render.RenderResult(image=img, spp=spp, stats=stats, ms_per_frame=1.0, frame_ms=[1.0],
+                                             compile_s=0.0)
+
+    def fake_reference(scene, w, h, **kw):
+        z = np.full((h, w, 3), 0.5, np.float32)
+        return z, z, tmp_path / "ref.exr"
+
+    monkeypatch.setattr(restirjax.render, "render", fake_render)
+    monkeypatch.setattr(restirjax.reference, "ensure_reference", fake_reference)
+    for allow, status, failed in (("false", "failed: 3 non-finite pixel values", 1), ("true", "ok", 0)):
+        cfg = make_cfg("step=0", "scene=cornell_1al", "res=8", "spp=1", "seeds=1", "warmup=0", "flip=false",
+                       "progress=false", "jax_cache=false", f"results_dir={tmp_path / allow}", "name=nan",
+                       f"allow_nonfinite={allow}")
+        s = runner.run_step(cfg, tmp_path / allow / "out")
+        assert s["failed"] == failed
+        import pandas as pd
+
+        df = pd.read_parquet(tmp_path / allow / "out" / "metrics.parquet")
+        assert df["status"].tolist() == [status] and df["nonfinite"].tolist() == [3]
+        md = (tmp_path / allow / "out" / "tables.md").read_text()
+        assert ("FAILED run: Cornell box, 1 area light / vanilla x1 seed 0" in md) == (allow == "false")
