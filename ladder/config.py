@@ -259,6 +259,12 @@ def knob_values(cfg) -> dict[str, Any]:
     return {key: OmegaConf.select(cfg, key) for key in KNOBS}
 
 
+def knob_defaults() -> dict[str, Any]:
+    """The schema's default (the canonical carry) of every declared knob."""
+    base = OmegaConf.structured(LadderConfig)
+    return {key: OmegaConf.select(base, key) for key in KNOBS}
+
+
 def check_knob_set(knobs: dict[str, Any], where: str = "") -> None:
     """Cross-knob rules (e.g. the pool cannot be smaller than the number of draws from it)."""
     kp, n = knobs.get("pool.k_pool"), knobs.get("pool.slots_per_cell")
@@ -446,9 +452,38 @@ class RunSpec:
     warmup: int
     accel: str
     knobs: tuple  # ((dotted key, value), ...) sorted
+    # Knobs set on purpose for this run (variant params, the step's sweep, or a value that differs from
+    # the carry default): the only ones that override an RTXDI preset's own values.
+    explicit: tuple = ()
 
     def knob_dict(self) -> dict[str, Any]:
         return dict(self.knobs)
+
+
+def _restir_runtime(run: RunSpec):
+    """RenderConfig + Params of an RTXDI preset run: the preset's values, explicit knobs on top."""
+    from restirjax.render import RenderConfig, make_params
+    from restirjax.restir.config import PRESETS
+
+    st, _ = PRESETS[run.integrator]
+    k = run.knob_dict()
+    ex = set(run.explicit)
+    knobs: dict[str, Any] = {}
+    if "restir.bias_correction" in ex:
+        mode = k["restir.bias_correction"]
+        st = dataclasses.replace(st, bias_spatial=mode, bias_temporal="basic" if mode == "pairwise" else mode)
+    for key, name in (("restir.m_cap", "m_cap"), ("restir.boiling_filter", "boiling_strength"),
+                      ("restir.spatial.radius", "spatial_radius"), ("restir.spatial.samples", "spatial_samples"),
+                      ("restir.spatial.iterations", "spatial_iterations")):
+        if key in ex:
+            knobs[name] = k[key]
+    if knobs.get("spatial_samples", 0) > st.max_spatial_samples:
+        st = dataclasses.replace(st, max_spatial_samples=int(knobs["spatial_samples"]))
+    if knobs.get("spatial_iterations", 0) > st.max_spatial_iterations:
+        st = dataclasses.replace(st, max_spatial_iterations=int(knobs["spatial_iterations"]))
+    rc = RenderConfig(variant=run.integrator, sampler=run.sampler, width=int(run.width), height=int(run.height),
+                      restir=st)
+    return rc, make_params(int(run.seed), rc, **knobs)
 
 
 def to_runtime(run: RunSpec):
@@ -460,7 +495,10 @@ def to_runtime(run: RunSpec):
     import jax.numpy as jnp
 
     from restirjax.render import Params, RenderConfig, make_params
+    from restirjax.restir.config import PRESETS
 
+    if run.integrator in PRESETS:
+        return _restir_runtime(run)
     rc = RenderConfig(variant=run.integrator, sampler=run.sampler, width=int(run.width), height=int(run.height))
     params = make_params(int(run.seed))
     fields = {f.name: f for f in dataclasses.fields(Params)}

@@ -27,7 +27,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from . import __version__ as LADDER_VERSION
 from . import tables
-from .config import (LadderConfigError, RunSpec, StepUnavailable, as_list, check_knob, knob_values,
+from .config import (LadderConfigError, RunSpec, StepUnavailable, as_list, check_knob, knob_defaults, knob_values,
                      resolution, step_tag, to_runtime, validate)
 from .steps import plan_variants
 
@@ -173,6 +173,8 @@ def sweep_combos(cfg) -> list[dict[str, Any]]:
 def plan_runs(cfg, scenes, variants) -> list[RunSpec]:
     w, h = resolution(cfg)
     base = {k: check_knob(k, v) for k, v in knob_values(cfg).items()}
+    defaults = knob_defaults()
+    changed = {k for k, v in base.items() if v != defaults.get(k)}
     runs = []
     for (asked, used, _sc, _n), v, combo, spp, i in itertools.product(
             scenes, variants, sweep_combos(cfg), as_list(cfg.spp), range(cfg.seeds)):
@@ -182,7 +184,8 @@ def plan_runs(cfg, scenes, variants) -> list[RunSpec]:
         runs.append(RunSpec(scene=asked, scene_used=used, variant=v.label, integrator=v.integrator,
                             sampler=v.sampler or "power", features=tuple(v.features), width=w, height=h,
                             spp=int(spp), seed=int(cfg.seed0) + i, warmup=int(cfg.warmup), accel=cfg.accel,
-                            knobs=tuple(sorted(knobs.items()))))
+                            knobs=tuple(sorted(knobs.items())),
+                            explicit=tuple(sorted(changed | set(v.params) | set(combo)))))
     return runs
 
 

@@ -215,7 +215,7 @@ def render(scene, cfg: RenderConfig, spp: int, *, seed: int = 0, warmup: int = 0
     compile_s = time.perf_counter() - t0  # first call: compile + one frame
     for i in range(warmup):
         state, L, s = frame(cfg, scene, accel, state, params, jnp.uint32(i))
-    jax.block_until_ready(state)  # the first timed frame must not pay for the warm-up frames
+    jax.block_until_ready((state, L))  # the first timed frame must not pay for the warm-up frames
     acc = jnp.zeros((cfg.height, cfg.width, 3), jnp.float32)
     total = FrameStats(*(jnp.int32(0),) * 5)
     times = []
