@@ -469,10 +469,19 @@ def _restir_runtime(run: RunSpec):
     k = run.knob_dict()
     ex = set(run.explicit)
     knobs: dict[str, Any] = {}
+    if st.pool:
+        # The cell-pool variants' defaults are the ladder's carries: every pool/restir knob applies.
+        ex = ex | {"restir.bias_correction", "restir.spatial.radius", "restir.spatial.samples",
+                   "restir.spatial.iterations"}
+        st = dataclasses.replace(st, slots_per_cell=int(k["pool.slots_per_cell"]), bayer_n=int(k["pool.bayer_n"]),
+                                 local_sampler=k["main.sampler"],
+                                 max_k_pool=max(st.max_k_pool, int(k["pool.k_pool"])))
+        knobs["k_pool"] = int(k["pool.k_pool"])
+        knobs["m_cap"] = float(k["pool.m_cap"])
     if "restir.bias_correction" in ex:
         mode = k["restir.bias_correction"]
         st = dataclasses.replace(st, bias_spatial=mode, bias_temporal="basic" if mode == "pairwise" else mode)
-    for key, name in (("restir.m_cap", "m_cap"), ("restir.boiling_filter", "boiling_strength"),
+    for key, name in ((("pool.m_cap" if st.pool else "restir.m_cap"), "m_cap"), ("restir.boiling_filter", "boiling_strength"),
                       ("restir.spatial.radius", "spatial_radius"), ("restir.spatial.samples", "spatial_samples"),
                       ("restir.spatial.iterations", "spatial_iterations")):
         if key in ex:

@@ -67,7 +67,8 @@ class RenderConfig:
         """Light samplers whose host structures this config uses (``prepare_scene`` builds them)."""
         if self.restir is None:
             return (self.sampler,)
-        return ("pdf_mipmap",) if self.restir.presampled_tiles else (self.restir.local_sampler,)
+        need = ("pdf_mipmap",) if self.restir.presampled_tiles else (self.restir.local_sampler,)
+        return need
 
 
 @pytree_dataclass

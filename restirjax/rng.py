@@ -17,6 +17,7 @@ RESTIR_INITIAL = 4  # per candidate stream: fold_in(candidate index) -> (N, 3..4
 RESTIR_TEMPORAL = 5  # 9 tries x 2 offsets + 1 selection
 RESTIR_SPATIAL = 6  # per iteration: start index + per neighbour 1 selection
 RESTIR_CANONICAL = 7  # merges that select with a fresh number
+RESTIR_POOL = 8  # pool reads: slot choice + selection, 2 x k_max per pixel
 
 
 def stage_key(seed, frame, stage: int):

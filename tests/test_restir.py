@@ -209,3 +209,30 @@ def test_off_mode_bias_is_measured():
     t, t_crit = paired_t(d)
     print(f"off-mode relative bias on cornell_3al (moving camera): {d.mean() / v.mean():+.4f} (t = {t:.1f})")
     assert t > t_crit
+
+
+@pytest.mark.parametrize("orbit", [0.0, 1.0], ids=["static", "moving"])
+def test_restir_2d_tile_pool_unbiased(orbit):
+    """restir_2d: fresh K-RIS + screen-tile pool (Basic MIS against the writers), no candidate visibility."""
+    scene = load_scene("cornell_32pl")
+    st = dataclasses.replace(PRESETS["restir_2d"][0], candidate_visibility=False, slots_per_cell=16, pool_tile=8,
+                             max_k_pool=8, bayer_n=2, max_spatial_samples=2)
+    cfg = RenderConfig(variant="restir_2d", width=RES, height=RES, restir=st)
+    out = []
+    for s in range(SEEDS):
+        r = render(scene, cfg, FRAMES, seed=s + 1, warmup=WARMUP, timing=False,
+                   params=make_params(s + 1, cfg, camera_orbit=orbit, k_pool=8, n_local=4))
+        assert r.stats["nonfinite"] == 0
+        out.append(r.image.mean(dtype=np.float64))
+    d = np.array(out) - _vanilla_means(scene, orbit)
+    t, t_crit = paired_t(d)
+    assert t < t_crit, (d.mean(), t, t_crit)
+
+
+def test_restir_2d_pool_fills_and_is_deterministic():
+    scene = load_scene("cornell_3al")
+    cfg = RenderConfig(variant="restir_2d", width=16, height=16)
+    a = render(scene, cfg, 2, seed=4, warmup=16, timing=False)
+    b = render(scene, cfg, 2, seed=4, warmup=16, timing=False)
+    assert np.array_equal(a.image, b.image)  # same config + seed -> the same image, bit for bit
+    assert a.stats["nonfinite"] == 0

@@ -58,6 +58,12 @@ class RestirStatic:
     max_spatial_iterations: int = 5
     permutation_sampling: bool = False
     boiling_group: int = 8  # pixels per side of a boiling-filter tile
+    # Cell pool (restir_2d: screen-tile cells).  pool = False: no pool (the RTXDI presets).
+    pool: bool = False
+    slots_per_cell: int = 128  # WS_CELL_POOL_N
+    pool_tile: int = 16  # screen-tile cell size in pixels (restir_2d)
+    max_k_pool: int = 32  # capacity of pool.k_pool
+    bayer_n: int = 4  # N x N Bayer subframes coordinate the pool fill
 
     def __post_init__(self):
         for k in ("max_local", "max_infinite", "max_env", "max_brdf"):
@@ -72,7 +78,9 @@ class RestirStatic:
             raise RestirConfigError(f"restir.max_spatial_samples={self.max_spatial_samples} outside [1, {MAX_SPATIAL_SAMPLES}]")
         if not 1 <= self.max_spatial_iterations <= 16:
             raise RestirConfigError(f"restir.max_spatial_iterations={self.max_spatial_iterations} outside [1, 16]")
-        for k in ("tile_count", "tile_size"):
+        if self.pool and not (1 <= self.slots_per_cell <= 4096 and 1 <= self.max_k_pool <= 4096 and self.pool_tile >= 1):
+            raise RestirConfigError("pool: slots_per_cell in [1, 4096], max_k_pool in [1, 4096], pool_tile >= 1")
+        for k in ("tile_count", "tile_size", "bayer_n"):
             v = getattr(self, k)
             if v < 1 or v & (v - 1):
                 raise RestirConfigError(f"restir.{k}={v} must be a power of two >= 1")
@@ -92,18 +100,19 @@ class RestirParams:
     spatial_iterations: jax.Array  # () int32 spatial passes (<= max_spatial_iterations)
     disocclusion_boost: jax.Array  # () int32 neighbours when the centre's M < m_cap
     boiling_strength: jax.Array  # () in [0, 1]; 0 = off
+    k_pool: jax.Array  # () int32 pool draws per pixel (<= max_k_pool, <= slots_per_cell)
 
 
 def make_restir_params(n_local=24, n_infinite=8, n_env=8, n_brdf=1, m_cap=20.0, normal_threshold=0.5,
                        depth_threshold=0.1, spatial_radius=30.0, spatial_samples=1, spatial_iterations=5,
-                       disocclusion_boost=1, boiling_strength=0.0) -> RestirParams:
+                       disocclusion_boost=1, boiling_strength=0.0, k_pool=16) -> RestirParams:
     i = lambda v: jnp.asarray(v, dtype=jnp.int32)  # noqa: E731
     f = lambda v: jnp.asarray(v, dtype=jnp.float32)  # noqa: E731
     return RestirParams(n_local=i(n_local), n_infinite=i(n_infinite), n_env=i(n_env), n_brdf=i(n_brdf),
                         m_cap=f(m_cap), normal_threshold=f(normal_threshold), depth_threshold=f(depth_threshold),
                         spatial_radius=f(spatial_radius), spatial_samples=i(spatial_samples),
                         spatial_iterations=i(spatial_iterations), disocclusion_boost=i(disocclusion_boost),
-                        boiling_strength=f(boiling_strength))
+                        boiling_strength=f(boiling_strength), k_pool=i(k_pool))
 
 
 def check_params(st: RestirStatic, p: dict) -> None:
@@ -111,6 +120,8 @@ def check_params(st: RestirStatic, p: dict) -> None:
     caps = {"n_local": st.max_local, "n_infinite": st.max_infinite, "n_env": st.max_env, "n_brdf": st.max_brdf,
             "spatial_samples": st.max_spatial_samples, "spatial_iterations": st.max_spatial_iterations,
             "disocclusion_boost": MAX_SPATIAL_SAMPLES}
+    if st.pool:
+        caps["k_pool"] = min(st.max_k_pool, st.slots_per_cell)
     for k, cap in caps.items():
         if k in p and not (0 <= int(p[k]) <= cap):
             raise RestirConfigError(f"restir.{k}={p[k]} outside [0, {cap}] (its static capacity)")
@@ -127,6 +138,16 @@ def check_params(st: RestirStatic, p: dict) -> None:
 
 
 PRESETS = {
+    # The notebook's "RTXDI's exact data structure": pixel reservoir + screen-space tile pool, its knobs
+    # named as the cell-pool variant's (pool.k_pool 16, pool.m_cap 5, slots 128, Bayer 4x4), fresh
+    # shading-conditional candidates from the light BVH, spatial reuse 1 x 1 at radius 30, Basic.
+    "restir_2d": (
+        RestirStatic(max_local=8, max_infinite=4, max_env=4, max_brdf=0, local_sampler="light_bvh",
+                     presampled_tiles=False, bias_temporal="basic", bias_spatial="basic", max_spatial_samples=4,
+                     max_spatial_iterations=1, pool=True, slots_per_cell=128, pool_tile=16, max_k_pool=32, bayer_n=4),
+        dict(n_local=8, n_infinite=4, n_env=4, n_brdf=0, m_cap=5.0, spatial_radius=30.0, spatial_samples=1,
+             spatial_iterations=1, disocclusion_boost=1, boiling_strength=0.0, k_pool=16),
+    ),
     "rtxdi_falcor": (
         RestirStatic(max_local=24, max_infinite=8, max_env=8, max_brdf=1, local_sampler="pdf_mipmap",
                      presampled_tiles=True, bias_temporal="basic", bias_spatial="basic", max_spatial_samples=8,

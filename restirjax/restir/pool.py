@@ -1,0 +1,104 @@
+"""Cell pools: per-cell slots of reservoirs written by the main pass and read by later pixels.
+
+``restir_2d`` addresses the pool by screen tile (RTXDI's exact data structure: a pixel reservoir plus
+a screen-space tile pool).  A cell owns ``slots_per_cell`` slots; each holds a finalized reservoir
+``(light, uv, W, M)`` in the (light, uv) measure plus its writer's surface (position, normal, material,
+view direction), so a reader can re-evaluate everything that depends on a vertex at its own vertex
+(the notebook's reader-eval convention) and weight the writer's domain in the MIS.
+
+Fill (the notebook's ``cellPoolInsert``): the pixels whose N x N Bayer index equals the subframe
+(``frame mod N^2``) write their fresh K-RIS winner into slot ``(subframe * writers + rank) mod S`` of
+their cell, so a subframe never writes one slot twice (deterministic, race-free) and N^2 subframes
+cycle through the pool.  Slot choice never depends on the sample's value (no selection bias).
+
+Read: ``k_pool`` uniformly chosen slots are resampled into the pixel reservoir with the reader's
+target, MIS-normalised like RTXDI's Basic mode against the writers' surfaces.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from . import reservoir as rs
+from .bridge import Surface, evaluate
+from ..types import pytree_dataclass
+
+
+@pytree_dataclass
+class Pool:
+    res: rs.Reservoir  # (C * S,) slot reservoirs (finalized; light -1 = empty)
+    surf: Surface  # (C * S,) the writers' surfaces
+
+
+def empty_pool(n_cells: int, slots: int) -> Pool:
+    n = n_cells * slots
+    z3 = jnp.zeros((n, 3), jnp.float32)
+    return Pool(res=rs.empty(n), surf=Surface(hit=jnp.zeros((n,), bool), x=z3, n=z3, wo=z3,
+                                              mat=jnp.zeros((n,), jnp.int32), depth=jnp.full((n,), jnp.inf, jnp.float32)))
+
+
+def bayer_matrix(n: int):
+    """The n x n Bayer ordered-dither matrix (n a power of two), values 0 .. n^2 - 1."""
+    m = jnp.zeros((1, 1), jnp.int32)
+    while m.shape[0] < n:
+        m = jnp.block([[4 * m, 4 * m + 2], [4 * m + 3, 4 * m + 1]])
+    return m
+
+
+def screen_cells(width: int, height: int, tile: int):
+    """Cell id (screen tile) and rank of every pixel among its tile's writers of one Bayer phase."""
+    idx = jnp.arange(width * height, dtype=jnp.int32)
+    px, py = idx % width, idx // width
+    tiles_x = -(-width // tile)
+    cell = (py // tile) * tiles_x + px // tile
+    return cell, tiles_x * (-(-height // tile))
+
+
+def insert(pool: Pool, slots: int, cell, write, rank, writers: int, frame, r: rs.Reservoir, s: Surface, bayer_n: int):
+    """Write reservoirs ``r`` of the lanes where ``write`` into their cell's slot for this subframe."""
+    sub = (frame % (bayer_n * bayer_n)).astype(jnp.int32)
+    slot = (sub * writers + rank) % slots
+    dst = jnp.where(write & s.hit, cell * slots + slot, pool.res.light.shape[0])  # out of range: dropped
+    put = lambda a, b: a.at[dst].set(b, mode="drop")  # noqa: E731
+    return Pool(res=jax.tree.map(put, pool.res, r), surf=jax.tree.map(put, pool.surf, s))
+
+
+def read(scene, pool: Pool, slots: int, cell, k_max: int, k, state: rs.Reservoir, s: Surface, key):
+    """Resample ``k`` (<= k_max) uniformly drawn slots of each lane's cell into ``state``.
+
+    Returns (state, lists for normalisation): slot indices (k_max, N) and their validity.
+    """
+    n = s.hit.shape[0]
+    u = jax.random.uniform(key, (2, k_max, n))
+    slot = jnp.minimum((u[0] * slots).astype(jnp.int32), slots - 1)
+    q = cell[None] * slots + slot
+    ok = (jnp.arange(k_max)[:, None] < k) & s.hit[None]
+
+    def step(carry, xs):
+        st, src = carry
+        qq, okk, uu, i = xs
+        pr = rs.sanitize(jax.tree.map(lambda a: a[qq], pool.res))
+        pr = pr.replace(light=jnp.where(okk, pr.light, -1), M=jnp.where(okk, pr.M, 0.0))
+        ph = evaluate(scene, s, pr.light, pr.uv)[1]
+        st, took = rs.combine(st, pr, ph, uu, return_take=True)
+        return (st, jnp.where(took, i, src)), None
+
+    (state, src), _ = jax.lax.scan(step, (state, jnp.full((n,), -1, jnp.int32)),
+                                   (q, ok, u[1], jnp.arange(k_max, dtype=jnp.int32)))
+    return state, q, ok, src
+
+
+def mis_terms(scene, pool: Pool, q, ok, src, state: rs.Reservoir):
+    """Basic-mode MIS sums over the pool inputs: (pi of the selected sample, sum_j M_j p_hat_j(y))."""
+    def step(carry, xs):
+        pi, pi_sum = carry
+        qq, okk, i = xs
+        ws = jax.tree.map(lambda a: a[qq], pool.surf)
+        ph = evaluate(scene, ws, jnp.where(okk, state.light, -1), state.uv)[1]
+        m = jnp.where(okk, pool.res.M[qq], 0.0)
+        return (jnp.where(src == i, ph, pi), pi_sum + ph * m), None
+
+    n = state.light.shape[0]
+    (pi, pi_sum), _ = jax.lax.scan(step, (jnp.zeros((n,)), jnp.zeros((n,))),
+                                   (q, ok, jnp.arange(q.shape[0], dtype=jnp.int32)))
+    return pi, pi_sum
