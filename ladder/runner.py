@@ -280,6 +280,9 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
         fbar.close()
         exposure = float(np.asarray(sc.exposure))
         m = compute_metrics(res.image, ref_mean, exposure, flip=bool(cfg.flip))
+        # Signed mean error of the image in % of the reference mean (bias sign; noise averages out).
+        rm = float(np.mean(ref_mean, dtype=np.float64))
+        m["bias_pct"] = 100.0 * (float(np.mean(res.image, dtype=np.float64)) - rm) / rm if rm > 0 else float("nan")
         rays_per_frame = res.stats["rays"] / run.spp
         nonfinite = int(res.stats["nonfinite"])
         status = "ok"

@@ -24,11 +24,11 @@ MINUS = "\u2212"
 
 LABELS = {
     "err_pct": "err%", "art5": "art5", "rmse": "rmse", "relmse": "relmse", "psnr": "psnr", "flip": "flip",
-    "ms_per_frame": "ms", "rays_traced_pct": "rays%", "shadow_rays_per_px": "shadow rays/px",
+    "bias_pct": "bias%", "ms_per_frame": "ms", "rays_traced_pct": "rays%", "shadow_rays_per_px": "shadow rays/px",
     "rays_per_px": "rays/px", "mrays_per_s": "Mrays/s",
 }
 DECIMALS = {
-    "err_pct": 2, "art5": 2, "rmse": 4, "relmse": 4, "psnr": 2, "flip": 4, "ms_per_frame": 2,
+    "err_pct": 2, "art5": 2, "rmse": 4, "relmse": 4, "psnr": 2, "flip": 4, "bias_pct": 2, "ms_per_frame": 2,
     "rays_traced_pct": 2, "shadow_rays_per_px": 3, "rays_per_px": 3, "mrays_per_s": 2,
 }
 PERCENT_METRICS = ("err_pct", "art5", "rays_traced_pct")  # Δ in percentage points
@@ -156,9 +156,13 @@ def summary_line(spp: int, verdicts: Sequence[str], cumulative: float, baseline:
 
 
 def knob_columns(df: pd.DataFrame) -> list[str]:
-    """Knob columns (dotted names) whose value varies across the frame: they split table rows."""
+    """Knob columns (dotted names) that split table rows: those that vary *within* a variant (a sweep
+    axis).  A knob that is constant per variant but differs between variants (a variant's own
+    ``params``) defines the variant, not a row."""
     cols = [c for c in df.columns if "." in c and c not in NON_KNOB_DOTTED]
-    return [c for c in cols if df[c].astype(str).nunique() > 1]
+    if "variant" not in df.columns:
+        return [c for c in cols if df[c].astype(str).nunique() > 1]
+    return [c for c in cols if df[c].astype(str).groupby(df["variant"]).nunique().max() > 1]
 
 
 def _ordered(values) -> list:

@@ -1,0 +1,141 @@
+"""ReSTIR frame and per-stage timing.
+
+    python -m bench.restir [--scenes cornell_1al,sponza] [--variants rtxdi_falcor,rtxdi_library,restir_2d]
+                           [--res 256x256] [--frames 8] [--warmup 8] [--out file.md]
+
+Whole frames come from ``render`` (the one jitted ``frame``, median device-synchronised ms after
+warm-up).  Stages are jitted one by one at the warmed-up state and timed the same way: G-buffer,
+initial RIS (+ pool merge for restir_2d, + candidate visibility), temporal (+ boiling filter),
+spatial, final shading.  Separate stage calls lose cross-stage fusion, so their sum can exceed the
+fused frame; the split says where the time goes.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def _t(fn, *a, repeats=5):
+    jax.block_until_ready(fn(*a))
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn(*a))
+        ts.append(1e3 * (time.perf_counter() - t))
+    return float(np.median(ts))
+
+
+def stage_times(scene, accel, cfg, state, params, frame_idx, repeats):
+    from restirjax.integrators import rtxdi
+    from restirjax.integrators.gbuffer import camera_at, primary, project
+    from restirjax.restir import reservoir as rs
+    from restirjax.restir.bridge import evaluate, surface_of, visible
+    from restirjax.restir.initial import initial_sampling
+    from restirjax.restir.reuse import boiling_filter, spatial, temporal
+
+    st, rp, H, W = cfg.restir, params.restir, cfg.height, cfg.width
+    seed = params.seed
+    f = jnp.uint32(frame_idx)
+
+    @jax.jit
+    def g_stage(scene, accel, params, f):
+        return primary(scene, accel, H, W, params.seed, f, camera_at(scene, f, params.camera_orbit))
+
+    g = g_stage(scene, accel, params, f)
+    s = surface_of(g)
+
+    @jax.jit
+    def init_stage(scene, accel, state, rp, s, f):
+        if st.pool:
+            st0 = dataclasses.replace(st, candidate_visibility=False)
+            fresh, _ = initial_sampling(scene, accel, st0, rp, s, H, W, seed, f)
+            r, _, _ = rtxdi.pool_pass(st, scene, accel, state, rp, fresh, s, f, H, W, seed)
+            F, ph, ls, live = evaluate(scene, s, r.light, r.uv)
+            return rs.discard(r, live & ~visible(scene, accel, s, ls, live))
+        return initial_sampling(scene, accel, st, rp, s, H, W, seed, f)[0]
+
+    r = init_stage(scene, accel, state, rp, s, f)
+
+    @jax.jit
+    def temporal_stage(scene, accel, state, rp, r, s, f):
+        prev_cam = camera_at(scene, f - 1, params.camera_orbit)
+        col, row, dist = project(prev_cam, s.x, H, W)
+        inside = (col >= 0) & (col < W) & (row >= 0) & (row < H) & s.hit
+        xy = jnp.where(inside[:, None], jnp.stack([jnp.floor(col), jnp.floor(row)], -1).astype(jnp.int32), -1)
+        out, _ = temporal(scene, accel, st, rp, r, s, state["res"], state["surf"], xy, dist, W, H, seed, f)
+        return boiling_filter(out, rp.boiling_strength, W, H, st.boiling_group)
+
+    @jax.jit
+    def spatial_stage(scene, accel, rp, r, s, f):
+        return spatial(scene, accel, st, rp, r, s, W, H, seed, f)[0]
+
+    @jax.jit
+    def shade_stage(scene, accel, r, s, Le):
+        F, ph, ls, live = evaluate(scene, s, r.light, r.uv)
+        live = live & (r.W > 0)
+        vis = visible(scene, accel, s, ls, live)
+        return Le + jnp.where((live & vis)[:, None], r.W[:, None] * F, 0.0)
+
+    out = {"gbuffer": _t(g_stage, scene, accel, params, f, repeats=repeats),
+           "initial": _t(init_stage, scene, accel, state, rp, s, f, repeats=repeats)}
+    if st.temporal:
+        out["temporal"] = _t(temporal_stage, scene, accel, state, rp, r, s, f, repeats=repeats)
+    if st.spatial:
+        out["spatial"] = _t(spatial_stage, scene, accel, rp, r, s, f, repeats=repeats)
+    out["shade"] = _t(shade_stage, scene, accel, r, s, g.Le, repeats=repeats)
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scenes", default="cornell_1al,sponza")
+    ap.add_argument("--variants", default="rtxdi_falcor,rtxdi_library,restir_2d")
+    ap.add_argument("--res", default=None)
+    ap.add_argument("--frames", type=int, default=8)
+    ap.add_argument("--warmup", type=int, default=8)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--out", default=None)
+    a = ap.parse_args(argv)
+    from restirjax.accel import build_accel
+    from restirjax.render import RenderConfig, frame, init_state, make_params, prepare, render
+    from restirjax.scene import load_scene
+
+    dev = jax.devices()[0]
+    res = a.res or ("256x256" if dev.platform == "cpu" else "1920x1080")
+    w, h = (int(v) for v in res.lower().split("x"))
+    lines = [f"device: {dev.device_kind} ({dev.platform}), jax {jax.__version__}, {w}x{h}", "",
+             "| scene | variant | frame ms | gbuffer | initial | temporal | spatial | shade | compile s | rays/px |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    print("\n".join(lines), flush=True)
+    for name in a.scenes.split(","):
+        base = load_scene(name)
+        for v in a.variants.split(","):
+            cfg = RenderConfig(variant=v, width=w, height=h)
+            scene = prepare(base, cfg)
+            accel = build_accel(scene)
+            params = make_params(0, cfg)
+            r = render(scene, cfg, a.frames, seed=0, warmup=a.warmup, accel=accel, params=params)
+            state = init_state(cfg, scene)
+            for i in range(a.warmup):
+                state, _, _ = frame(cfg, scene, accel, state, params, jnp.uint32(i))
+            st = stage_times(scene, accel, cfg, state, params, a.warmup, a.repeats)
+            cell = lambda k: f"{st[k]:.2f}" if k in st else "—"  # noqa: E731
+            row = (f"| {scene.label} | {v} | {r.ms_per_frame:.2f} | {cell('gbuffer')} | {cell('initial')} | "
+                   f"{cell('temporal')} | {cell('spatial')} | {cell('shade')} | {r.compile_s:.1f} | "
+                   f"{r.stats['rays_per_px']:.2f} |")
+            lines.append(row)
+            print(row, flush=True)
+    if a.out:
+        with open(a.out, "w") as f:
+            f.write("\n".join(lines) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
