@@ -42,6 +42,15 @@ def neighbor_offsets() -> np.ndarray:
 _OFFSETS = neighbor_offsets()
 
 
+def _hash_u32(x):
+    """A 32-bit integer hash (Jenkins' one-at-a-time finaliser style) of a uint32 array."""
+    x = x + (x << 10)
+    x = x ^ (x >> 6)
+    x = x + (x << 3)
+    x = x ^ (x >> 11)
+    return x + (x << 15)
+
+
 def similar(s: Surface, o: Surface, p):
     """RTXDI_IsValidNeighbor: normal and relative-depth tests (depth threshold <= 0 disables it)."""
     n_ok = dot(s.n, o.n) >= p.normal_threshold
@@ -81,8 +90,15 @@ def temporal(scene, accel, st, p, cur: rs.Reservoir, s: Surface, prev: rs.Reserv
     u = jax.random.uniform(key, (TEMPORAL_TRIES, n, 2))
     # All 9 tries at once (try 0: the reprojected pixel; then int((u - 0.5) * 4) offsets: mostly -1..1).
     off = ((u - 0.5) * 4).astype(jnp.int32).at[0].set(0)
-    cx = prev_xy[None, :, 0] + off[..., 0]
-    cy = prev_xy[None, :, 1] + off[..., 1]
+    base = prev_xy
+    if st.permutation_sampling:
+        # RTXDI_ApplyPermutationSampling: a per-frame permutation of pixels inside 4x4 blocks
+        # (p <- ((p + o) xor 3) - o per axis) that decorrelates the temporal history.
+        r = _hash_u32(jnp.asarray(frame, jnp.uint32))
+        o = jnp.stack([(r & 3).astype(jnp.int32), ((r >> 2) & 3).astype(jnp.int32)])
+        base = jnp.where(prev_xy >= 0, ((prev_xy + o[None]) ^ 3) - o[None], prev_xy)
+    cx = jnp.concatenate([base[None, :, 0], prev_xy[None, :, 0] + off[1:, :, 0]])
+    cy = jnp.concatenate([base[None, :, 1], prev_xy[None, :, 1] + off[1:, :, 1]])
     inside = (cx >= 0) & (cx < width) & (cy >= 0) & (cy < height) & (prev_xy[None, :, 0] >= 0) & s.hit[None]
     q = (jnp.clip(cy, 0, height - 1) * width + jnp.clip(cx, 0, width - 1)).reshape(-1)
     expect = jax.tree.map(lambda a: jnp.tile(a, (TEMPORAL_TRIES,) + (1,) * (a.ndim - 1)), s.replace(depth=prev_depth))
