@@ -227,7 +227,7 @@ TRACED_KNOBS = tuple(k for k, v in KNOBS.items() if v.traced)
 MAX_SPP = 1 << 20
 MAX_SEEDS = 1000
 MAX_WARMUP = 1 << 20
-TABLE_KINDS = ("metrics", "delta", "ratio", "timing", "equal_time")
+TABLE_KINDS = ("metrics", "delta", "ratio", "timing", "equal_time", "parity")
 TABLE_METRICS = ("err_pct", "art5", "rmse", "relmse", "psnr", "flip", "bias_pct", "ms_per_frame", "rays_traced_pct",
                  "shadow_rays_per_px", "rays_per_px", "mrays_per_s")
 

@@ -189,6 +189,21 @@ def plan_runs(cfg, scenes, variants) -> list[RunSpec]:
     return runs
 
 
+def parity_meta(runs, baseline: str):
+    """(static, knobs) of the baseline and of the first other ReSTIR variant, for the parity table."""
+    def cfg_of(run):
+        rc, params = to_runtime(run)
+        if rc.restir is None or params.restir is None:
+            return None
+        knobs = {k: (float(v) if np.asarray(v).dtype.kind == "f" else int(v)) for k, v in vars(params.restir).items()}
+        return rc.restir, knobs
+    base = next((r for r in runs if r.variant == baseline), None)
+    ours = next((r for r in runs if r.variant != baseline and r.integrator != "vanilla"), None)
+    if base is None or ours is None or cfg_of(base) is None or cfg_of(ours) is None:
+        return None
+    return {"ours": ours.variant, "baseline_cfg": cfg_of(base), "ours_cfg": cfg_of(ours)}
+
+
 def config_hash(run: RunSpec, scene, cfg, device: str = "") -> str:
     """Identity of one run's result: everything that changes the numbers (device included: timings
     and the backend's floating point differ), and the renderer's code version."""
@@ -329,6 +344,8 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
                                                       f"from earlier records; {runs[0].width}×{runs[0].height}, "
                                                       f"warm-up {cfg.warmup}, reference {cfg.reference.spp} spp; "
                                                       f"device {env['device']}; commit {env['git_commit'][:10]}."]}
+    if "parity" in meta["kinds"]:
+        meta["parity"] = parity_meta(runs, st.baseline)
     atomic_write_text(out_dir / "tables.md", tables.render_tables_md(df, meta))
     # images: first seed of every scene × variant × spp (× knob values), and each reference
     img_dir = out_dir / "images"

@@ -375,6 +375,63 @@ def headline_spp(spps: Sequence[int]) -> int:
     return 4 if 4 in spps else spps[-1]
 
 
+# ---------------------------------------------------------------------------------------------------
+# Parameter parity (the notebook's F17P24 tables)
+
+PARITY_ROWS = (  # (RTXDI option name, how to read it from (static, knobs))
+    ("localLightCandidateCount", lambda st, k: f"{k.get('n_local')} fresh + {k.get('k_pool')} pool" if st.pool
+     else k.get("n_local")),
+    ("infiniteLightCandidateCount", lambda st, k: k.get("n_infinite")),
+    ("envLightCandidateCount", lambda st, k: k.get("n_env")),
+    ("brdfCandidateCount", lambda st, k: k.get("n_brdf")),
+    ("testCandidateVisibility", lambda st, k: str(st.candidate_visibility).lower()),
+    ("biasCorrection", lambda st, k: st.bias_spatial.capitalize() if st.bias_spatial == st.bias_temporal
+     else f"temporal {st.bias_temporal.capitalize()}, spatial {st.bias_spatial.capitalize()}"),
+    ("samplingRadius", lambda st, k: f"{k.get('spatial_radius'):g}"),
+    ("spatialSampleCount", lambda st, k: k.get("spatial_samples")),
+    ("spatialIterations", lambda st, k: k.get("spatial_iterations")),
+    ("maxHistoryLength", lambda st, k: f"{k.get('m_cap'):g}"),
+    ("boilingFilterStrength", lambda st, k: f"{k.get('boiling_strength'):g}"),
+    ("presampledTileCount × Size", lambda st, k: f"{st.tile_count} × {st.tile_size}" if st.presampled_tiles
+     else (f"N/A (cell pool: {st.slots_per_cell} slots, k_pool {k.get('k_pool')})" if st.pool else "N/A")),
+)
+
+
+def parity_table(rtxdi: tuple, ours: tuple, rtxdi_name: str = "RTXDI default", ours_name: str = "ours") -> str:
+    """Knob / RTXDI default / ours, with ✓ where they agree.  ``rtxdi``, ``ours``: (static, knobs)."""
+    rows = []
+    for name, get in PARITY_ROWS:
+        a, b = get(*rtxdi), get(*ours)
+        rows.append([name, str(a), f"{b} ✓" if str(a) == str(b) else str(b)])
+    return md_table(["Knob", rtxdi_name, ours_name], rows)
+
+
+def quality_status_table(df: pd.DataFrame, ours: str, baseline: str, spp: int,
+                         metrics: Sequence[str] = ("err_pct", "art5", "rmse")) -> str:
+    """Per scene: ours against the baseline as 'beats (x%)' / 'matches (x%)' / 'trails (+x%)' from the
+    seed-spread verdict, x = relative change (baseline - ours) / baseline."""
+    knobs = knob_columns(df)
+    keys, cells = _cells(df[df["spp"] == spp], knobs)
+    rows = []
+    for key, label in cells:
+        sub = _select(df[df["spp"] == spp], keys, key)
+        row = [label]
+        for m in metrics:
+            a = sub[sub["variant"] == ours].sort_values("seed")[m].to_numpy(float)
+            b = sub[sub["variant"] == baseline].sort_values("seed")[m].to_numpy(float)
+            if len(a) == 0 or len(b) == 0:
+                row.append("—")
+                continue
+            _, _, v = compare(a, b, m in HIGHER_IS_BETTER)
+            rel = (b.mean() - a.mean()) / b.mean() * 100 if b.mean() else math.nan
+            if m in HIGHER_IS_BETTER:
+                rel = -rel
+            word = {"win": "beats", "trail": "trails", "parity": "matches"}.get(v, v)
+            row.append(f"{word} ({_signless(rel, 0) if rel >= 0 else MINUS + _signless(-rel, 0)}%)")
+        rows.append(row)
+    return md_table(["Scene", *(f"{LABELS.get(m, m)} vs {baseline}" for m in metrics)], rows)
+
+
 def render_tables_md(df: pd.DataFrame, meta: dict) -> str:
     """The step's tables.md: header, notes (skipped variants, proxies, failures), then each table.
 
@@ -422,6 +479,12 @@ def render_tables_md(df: pd.DataFrame, meta: dict) -> str:
             top = spps[-1]
             out += [f"## Timing at x{top} (median ms/frame after warm-up)", "",
                     timing_table(ok, top, baseline if has_base else None), ""]
+        elif kind == "parity" and has_base and meta.get("parity"):
+            p = meta["parity"]
+            out += [f"## Parameter parity: {baseline} against {p['ours']}", "",
+                    parity_table(p["baseline_cfg"], p["ours_cfg"], f"{baseline}", p["ours"]), "",
+                    f"## Quality status at x{hs} ({p['ours']} against {baseline})", "",
+                    quality_status_table(ok, p["ours"], baseline, hs), ""]
         elif kind == "equal_time":
             m = meta.get("equal_time_metric", "err_pct")
             out += [f"## Equal time: {LABELS.get(m, m)} at equal ms budget (log-log interpolation over spp)", "",

@@ -127,3 +127,16 @@ def test_tables_md_lists_skipped_variants_and_failures():
     assert "FAILED run: Cornell box, 1 area light / RTXDI x4 seed 0: failed: 3 non-finite pixel values" in md
     assert "## err% at x4 (Δ vs RTXDI, pp)" in md and "Net at x16:" in md
     assert "## Equal time" in md and "## Timing at x16" in md
+
+
+def test_parity_table_marks_agreement():
+    from restirjax.restir.config import PRESETS
+    a = PRESETS["rtxdi_falcor"]
+    b = PRESETS["restir_2d"]
+    t = tables.parity_table(a, b, "RTXDI default", "ours").splitlines()
+    assert t[0] == "| Knob | RTXDI default | ours |"
+    rows = {r.split(" | ")[0].strip("| "): r for r in t[2:]}
+    assert rows["localLightCandidateCount"] == "| localLightCandidateCount | 24 | 8 fresh + 16 pool |"
+    assert rows["samplingRadius"] == "| samplingRadius | 30 | 30 ✓ |"
+    assert rows["spatialIterations"] == "| spatialIterations | 5 | 1 |"
+    assert len(t) == 2 + len(tables.PARITY_ROWS)
