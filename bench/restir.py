@@ -55,7 +55,8 @@ def stage_times(scene, accel, cfg, state, params, frame_idx, repeats):
         if st.pool:
             st0 = dataclasses.replace(st, candidate_visibility=False)
             fresh, _ = initial_sampling(scene, accel, st0, rp, s, H, W, seed, f)
-            r, _, _ = rtxdi.pool_pass(st, scene, accel, state, rp, fresh, s, f, H, W, seed)
+            r, _, _ = rtxdi.pool_pass(st, scene, accel, state, rp, fresh, s, f, H, W, seed,
+                                      camera_at(scene, f, params.camera_orbit))
             F, ph, ls, live = evaluate(scene, s, r.light, r.uv)
             return rs.discard(r, live & ~visible(scene, accel, s, ls, live))
         return initial_sampling(scene, accel, st, rp, s, H, W, seed, f)[0]

@@ -103,6 +103,7 @@ class PoolCfg:
     read_convention: str = "reader_eval"  # conv_a | conv_b_writer_pdf | reader_eval
     bayer_n: int = 4  # N x N Bayer subframes
     prepass: bool = False
+    footprint_px: float = 16.0  # restir_3d cell size in pixels at the shading point (0 disables the pool)
 
 
 @dataclass
@@ -212,6 +213,7 @@ KNOBS: dict[str, Knob] = {
     "pool.prepass_sampler": Knob("choice", choices=("uniform", "power", "light_bvh", "pdf_mipmap"), traced=False),
     "pool.read_convention": Knob("choice", choices=READ_CONVENTIONS, traced=False),
     "pool.bayer_n": Knob("int", 1, 16, traced=False),
+    "pool.footprint_px": Knob("float", 0.0, 1e4),
     "pool.prepass": Knob("bool", traced=False),
     "restir.bias_correction": Knob("choice", choices=BIAS_MODES, traced=False),
     "restir.m_cap": Knob("int", 1, 10**6),
@@ -478,6 +480,8 @@ def _restir_runtime(run: RunSpec):
                                  max_k_pool=max(st.max_k_pool, int(k["pool.k_pool"])))
         knobs["k_pool"] = int(k["pool.k_pool"])
         knobs["m_cap"] = float(k["pool.m_cap"])
+        if st.cell_space == "world":
+            knobs["footprint_px"] = float(k["pool.footprint_px"])
     if "restir.bias_correction" in ex:
         mode = k["restir.bias_correction"]
         st = dataclasses.replace(st, bias_spatial=mode, bias_temporal="basic" if mode == "pairwise" else mode)

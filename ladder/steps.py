@@ -44,8 +44,33 @@ def implemented_features() -> tuple:
     return tuple(getattr(render, "FEATURES", ()))
 
 
-def variant_availability(v) -> tuple[bool, str]:
+# Knob values the implemented integrators do not honour yet: a variant or sweep that sets them cannot
+# run (it would silently produce the canonical variant's numbers under another name).
+UNSUPPORTED_KNOBS = {
+    "pool.prepass": (lambda v: bool(v), "the pool pre-pass (pool.prepass=true) is not implemented"),
+    "pool.prepass_sampler": (lambda v: True, "pool.prepass_sampler needs the pool pre-pass, not implemented"),
+    "pool.k_pre": (lambda v: True, "pool.k_pre needs the pool pre-pass, not implemented"),
+    "pool.read_convention": (lambda v: v != "reader_eval",
+                             "only pool.read_convention=reader_eval is implemented"),
+}
+
+
+def knob_availability(keys_values) -> tuple[bool, str]:
+    for key, val in keys_values:
+        rule = UNSUPPORTED_KNOBS.get(key)
+        if rule is not None and rule[0](val):
+            return False, f"{key}={val}: {rule[1]}"
+    return True, ""
+
+
+def variant_availability(v, sweep=None) -> tuple[bool, str]:
     """``(ok, reason)`` for one ``VariantCfg``-like object (reason is '' when ok)."""
+    pairs = list(dict(v.get("params", {}) or {}).items()) if hasattr(v, "get") else list(getattr(v, "params", {}).items())
+    for key, vals in dict(sweep or {}).items():
+        pairs += [(key, x) for x in (vals if isinstance(vals, (list, tuple)) or hasattr(vals, "__len__") and not isinstance(vals, str) else [vals])]
+    ok, why = knob_availability(pairs)
+    if not ok and v.integrator in ("restir_2d", "restir_3d"):
+        return False, why
     if v.integrator not in implemented_integrators():
         return False, f"integrator {v.integrator!r} not implemented"
     if v.sampler is not None and v.sampler not in implemented_samplers():
@@ -68,8 +93,9 @@ class StepPlan:
 def plan_variants(step, variants, allow_partial: bool) -> StepPlan:
     """Split ``variants`` (the step's, after the ``variant=`` filter) into runnable and skipped."""
     run, skipped = [], []
+    sweep = step.get("sweep", None) if hasattr(step, "get") else getattr(step, "sweep", None)
     for v in variants:
-        ok, why = variant_availability(v)
+        ok, why = variant_availability(v, sweep)
         (run.append(v) if ok else skipped.append((v.label, why)))
     refusal = ""
     head = f"step {int(step.id):02d} ({step.title}) cannot run"
@@ -103,7 +129,8 @@ def list_steps() -> list[dict]:
         st = raw.step
         variants = [OmegaConf.merge({"sampler": "power", "features": [], "integrator": "vanilla"}, v)
                     for v in st.get("variants", [])]
-        step = OmegaConf.create({"id": st.id, "title": st.get("title", ""), "baseline": st.get("baseline", "reference")})
+        step = OmegaConf.create({"id": st.id, "title": st.get("title", ""), "baseline": st.get("baseline", "reference"),
+                                 "sweep": st.get("sweep", {}) or {}})
         plan = plan_variants(step, variants, bool(st.get("allow_partial", True)))
         if plan.refusal:
             status = "unavailable: " + plan.refusal.split("cannot run", 1)[1].lstrip(": ").lstrip()

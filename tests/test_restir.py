@@ -236,3 +236,15 @@ def test_restir_2d_pool_fills_and_is_deterministic():
     b = render(scene, cfg, 2, seed=4, warmup=16, timing=False)
     assert np.array_equal(a.image, b.image)  # same config + seed -> the same image, bit for bit
     assert a.stats["nonfinite"] == 0
+
+
+def test_restir_3d_world_pool_finite_deterministic_and_footprint_zero_disables():
+    scene = load_scene("cornell_3al")
+    cfg = RenderConfig(variant="restir_3d", width=16, height=16)
+    a = render(scene, cfg, 2, seed=5, warmup=16, timing=False)
+    b = render(scene, cfg, 2, seed=5, warmup=16, timing=False)
+    assert np.array_equal(a.image, b.image) and a.stats["nonfinite"] == 0 and a.image.max() > 0
+    off = render(scene, cfg, 2, seed=5, warmup=16, timing=False, params=make_params(5, cfg, footprint_px=0.0))
+    assert off.stats["nonfinite"] == 0
+    # With the pool off no pool draws are candidates: fewer visibility queries per frame.
+    assert off.stats["vis_queries"] < a.stats["vis_queries"]

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import dataclasses
 
 from .. import rng
-from ..restir import pool
+from ..restir import hashgrid, pool
 from ..restir import reservoir as rs
 from ..restir.bridge import Surface, evaluate, surface_of, visible
 from ..restir.initial import initial_sampling
@@ -32,34 +32,64 @@ def init_state(st, scene, height: int, width: int) -> dict:
     prev_s = Surface(hit=jnp.zeros((n,), bool), x=z3, n=z3, wo=z3, mat=jnp.zeros((n,), jnp.int32),
                      depth=jnp.full((n,), jnp.inf, jnp.float32))
     state = {"res": rs.empty(n), "surf": prev_s, "has_prev": jnp.asarray(False)}
-    if st.pool:
+    if st.pool and st.cell_space == "screen":
         _, n_cells = pool.screen_cells(width, height, st.pool_tile)
         state["pool"] = pool.empty_pool(n_cells, st.slots_per_cell)
+    elif st.pool:
+        state["pool"] = pool.empty_pool(st.hash_capacity, st.slots_per_cell)
+        state["keys"] = jnp.zeros((st.hash_capacity,), jnp.uint32)
     return state
 
 
-def pool_pass(st, scene, accel, state, rp, fresh: rs.Reservoir, s: Surface, frame, height, width, seed):
-    """restir_2d: merge k_pool slots of the pixel's screen-tile pool into its fresh K-RIS reservoir
-    (Basic MIS against the writers' surfaces), then insert the fresh winners of this Bayer phase."""
-    cell, _ = pool.screen_cells(width, height, st.pool_tile)
+def pool_pass(st, scene, accel, state, rp, fresh: rs.Reservoir, s: Surface, frame, height, width, seed, cam=None):
+    """Merge k_pool slots of the pixel's cell into its fresh K-RIS reservoir (Basic MIS against the
+    writers' surfaces), then insert the fresh winners of this Bayer phase.
+
+    Cells: screen tiles of ``pool_tile`` px (restir_2d) or world-space hash-grid cells whose entry level
+    comes from the pixel footprint (restir_3d; ``footprint_px = 0`` turns the pool off).
+    Returns (reservoir, new pool state dict entries, counters).
+    """
     key = rng.stage_key(seed, frame, rng.RESTIR_POOL)
     n = s.hit.shape[0]
-    k = jnp.minimum(rp.k_pool, st.slots_per_cell)
-    state0 = rs.combine(rs.empty(n), fresh, fresh.p_hat, jnp.full((n,), 0.5))
-    merged, q, ok, src = pool.read(scene, state["pool"], st.slots_per_cell, cell, st.max_k_pool, k, state0, s, key)
-    pi_w, pi_sum_w = pool.mis_terms(scene, state["pool"], q, ok, src, merged)
-    pi = jnp.where(src >= 0, pi_w, merged.p_hat)
-    r = rs.finalize(merged, pi, merged.p_hat * fresh.M + pi_sum_w).replace(M=jnp.where(s.hit, 1.0, 0.0))
-    # Insert: the pixels of this Bayer phase write their fresh winner (slot by rank, never by value).
+    S = st.slots_per_cell
     idx = jnp.arange(n, dtype=jnp.int32)
     px, py = idx % width, idx // width
     b = pool.bayer_matrix(st.bayer_n)
-    write = b[py % st.bayer_n, px % st.bayer_n] == (frame % (st.bayer_n * st.bayer_n)).astype(jnp.int32)
-    per = st.pool_tile // st.bayer_n if st.pool_tile >= st.bayer_n else 1
-    rank = ((py % st.pool_tile) // st.bayer_n) * max(per, 1) + (px % st.pool_tile) // st.bayer_n
-    writers = max(per, 1) ** 2
-    new_pool = pool.insert(state["pool"], st.slots_per_cell, cell, write, rank, writers, frame, fresh, s, st.bayer_n)
-    return r, new_pool, {"reads": jnp.sum(ok)}
+    write = (b[py % st.bayer_n, px % st.bayer_n] == (frame % (st.bayer_n * st.bayer_n)).astype(jnp.int32)) & s.hit
+    P = state["pool"]
+    n_slots = P.res.light.shape[0]
+    counters = {}
+    if st.cell_space == "screen":
+        cell, _ = pool.screen_cells(width, height, st.pool_tile)
+        can_read = None
+        k = jnp.minimum(rp.k_pool, S)
+        per = max(st.pool_tile // st.bayer_n, 1)
+        rank = ((py % st.pool_tile) // st.bayer_n) * per + (px % st.pool_tile) // st.bayer_n
+        sub = (frame % (st.bayer_n * st.bayer_n)).astype(jnp.int32)
+        dst = jnp.where(write, cell * S + (sub * per * per + rank) % S, n_slots)
+        new = {}
+    else:
+        on = rp.footprint_px > 0
+        base = scene.scale * 2.0**-18
+        level = hashgrid.level_of(rp.footprint_px * hashgrid.pixel_size(cam, s.depth, height), base)
+        cell, check, can_read = hashgrid.lookup(state["keys"], s.x, level, base)
+        can_read = can_read & on
+        k = jnp.where(on, jnp.minimum(rp.k_pool, S), 0)
+        keys = hashgrid.claim(state["keys"], cell, check, write & on)
+        owned = keys[cell] == check
+        counters["collisions"] = jnp.sum(write & on & ~owned)
+        slot = (hashgrid._mix(idx.astype(jnp.uint32) * jnp.uint32(2654435761) ^ jnp.asarray(frame, jnp.uint32))
+                % jnp.uint32(S)).astype(jnp.int32)
+        dst = pool.unique_slots(n_slots, cell * S + slot, write & on & owned)
+        new = {"keys": keys}
+    state0 = rs.combine(rs.empty(n), fresh, fresh.p_hat, jnp.full((n,), 0.5))
+    merged, q, ok, src = pool.read(scene, P, S, cell, st.max_k_pool, k, state0, s, key, can_read)
+    pi_w, pi_sum_w = pool.mis_terms(scene, P, q, ok, src, merged)
+    pi = jnp.where(src >= 0, pi_w, merged.p_hat)
+    r = rs.finalize(merged, pi, merged.p_hat * fresh.M + pi_sum_w).replace(M=jnp.where(s.hit, 1.0, 0.0))
+    new["pool"] = pool.insert_at(P, dst, fresh, s)
+    counters["reads"] = jnp.sum(ok)
+    return r, new, counters
 
 
 def frame_rtxdi(st, scene, accel, state, params, rp, frame, height: int, width: int):
@@ -73,7 +103,8 @@ def frame_rtxdi(st, scene, accel, state, params, rp, frame, height: int, width: 
         # Fresh K-RIS first (no visibility), the pool merge, then candidate visibility on the result.
         st0 = dataclasses.replace(st, candidate_visibility=False)
         fresh, c = initial_sampling(scene, accel, st0, rp, s, height, width, seed, frame)
-        r, new_state["pool"], cp = pool_pass(st, scene, accel, state, rp, fresh, s, frame, height, width, seed)
+        r, new_pool, cp = pool_pass(st, scene, accel, state, rp, fresh, s, frame, height, width, seed, cam)
+        new_state.update(new_pool)
         c["candidates"] = c["candidates"] + cp["reads"]
         shadow = jnp.int32(0)
         if st.candidate_visibility:

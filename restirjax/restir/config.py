@@ -64,6 +64,8 @@ class RestirStatic:
     pool_tile: int = 16  # screen-tile cell size in pixels (restir_2d)
     max_k_pool: int = 32  # capacity of pool.k_pool
     bayer_n: int = 4  # N x N Bayer subframes coordinate the pool fill
+    cell_space: str = "screen"  # screen: tiles of pool_tile px (restir_2d); world: hash grid (restir_3d)
+    hash_capacity: int = 1 << 14  # world cells in the hash table (power of two)
 
     def __post_init__(self):
         for k in ("max_local", "max_infinite", "max_env", "max_brdf"):
@@ -80,7 +82,9 @@ class RestirStatic:
             raise RestirConfigError(f"restir.max_spatial_iterations={self.max_spatial_iterations} outside [1, 16]")
         if self.pool and not (1 <= self.slots_per_cell <= 4096 and 1 <= self.max_k_pool <= 4096 and self.pool_tile >= 1):
             raise RestirConfigError("pool: slots_per_cell in [1, 4096], max_k_pool in [1, 4096], pool_tile >= 1")
-        for k in ("tile_count", "tile_size", "bayer_n"):
+        if self.cell_space not in ("screen", "world"):
+            raise RestirConfigError(f"restir.cell_space={self.cell_space!r} is not one of ('screen', 'world')")
+        for k in ("tile_count", "tile_size", "bayer_n", "hash_capacity"):
             v = getattr(self, k)
             if v < 1 or v & (v - 1):
                 raise RestirConfigError(f"restir.{k}={v} must be a power of two >= 1")
@@ -101,18 +105,19 @@ class RestirParams:
     disocclusion_boost: jax.Array  # () int32 neighbours when the centre's M < m_cap
     boiling_strength: jax.Array  # () in [0, 1]; 0 = off
     k_pool: jax.Array  # () int32 pool draws per pixel (<= max_k_pool, <= slots_per_cell)
+    footprint_px: jax.Array  # () world cell size in pixels at the shading point (restir_3d; 0 = no pool)
 
 
 def make_restir_params(n_local=24, n_infinite=8, n_env=8, n_brdf=1, m_cap=20.0, normal_threshold=0.5,
                        depth_threshold=0.1, spatial_radius=30.0, spatial_samples=1, spatial_iterations=5,
-                       disocclusion_boost=1, boiling_strength=0.0, k_pool=16) -> RestirParams:
+                       disocclusion_boost=1, boiling_strength=0.0, k_pool=16, footprint_px=16.0) -> RestirParams:
     i = lambda v: jnp.asarray(v, dtype=jnp.int32)  # noqa: E731
     f = lambda v: jnp.asarray(v, dtype=jnp.float32)  # noqa: E731
     return RestirParams(n_local=i(n_local), n_infinite=i(n_infinite), n_env=i(n_env), n_brdf=i(n_brdf),
                         m_cap=f(m_cap), normal_threshold=f(normal_threshold), depth_threshold=f(depth_threshold),
                         spatial_radius=f(spatial_radius), spatial_samples=i(spatial_samples),
                         spatial_iterations=i(spatial_iterations), disocclusion_boost=i(disocclusion_boost),
-                        boiling_strength=f(boiling_strength), k_pool=i(k_pool))
+                        boiling_strength=f(boiling_strength), k_pool=i(k_pool), footprint_px=f(footprint_px))
 
 
 def check_params(st: RestirStatic, p: dict) -> None:
@@ -129,6 +134,8 @@ def check_params(st: RestirStatic, p: dict) -> None:
         raise RestirConfigError(f"restir.m_cap={p['m_cap']} must be >= 1")
     if "boiling_strength" in p and not (0 <= p["boiling_strength"] <= 1):
         raise RestirConfigError(f"restir.boiling_strength={p['boiling_strength']} outside [0, 1]")
+    if "footprint_px" in p and not (0 <= p["footprint_px"] <= 1e4):
+        raise RestirConfigError(f"pool.footprint_px={p['footprint_px']} outside [0, 1e4] (0 disables the pool)")
     if "spatial_radius" in p and not (p["spatial_radius"] >= 0):
         raise RestirConfigError(f"restir.spatial_radius={p['spatial_radius']} must be >= 0")
     if "normal_threshold" in p and not (-1 <= p["normal_threshold"] <= 1):
@@ -136,6 +143,9 @@ def check_params(st: RestirStatic, p: dict) -> None:
     if "depth_threshold" in p and not (p["depth_threshold"] >= 0):
         raise RestirConfigError(f"restir.depth_threshold={p['depth_threshold']} must be >= 0")
 
+
+_R2D = dict(n_local=8, n_infinite=4, n_env=4, n_brdf=0, m_cap=5.0, spatial_radius=30.0, spatial_samples=1,
+            spatial_iterations=1, disocclusion_boost=1, boiling_strength=0.0, k_pool=16)
 
 PRESETS = {
     # The notebook's "RTXDI's exact data structure": pixel reservoir + screen-space tile pool, its knobs
@@ -145,8 +155,16 @@ PRESETS = {
         RestirStatic(max_local=8, max_infinite=4, max_env=4, max_brdf=0, local_sampler="light_bvh",
                      presampled_tiles=False, bias_temporal="basic", bias_spatial="basic", max_spatial_samples=4,
                      max_spatial_iterations=1, pool=True, slots_per_cell=128, pool_tile=16, max_k_pool=32, bayer_n=4),
-        dict(n_local=8, n_infinite=4, n_env=4, n_brdf=0, m_cap=5.0, spatial_radius=30.0, spatial_samples=1,
-             spatial_iterations=1, disocclusion_boost=1, boiling_strength=0.0, k_pool=16),
+        dict(_R2D),
+    ),
+    # World-space cell pool addressed by the multilevel hash grid, entry level from the pixel footprint
+    # (pool.footprint_px = 16: a cell spans one 16 px screen tile at the shading point).
+    "restir_3d": (
+        RestirStatic(max_local=8, max_infinite=4, max_env=4, max_brdf=0, local_sampler="light_bvh",
+                     presampled_tiles=False, bias_temporal="basic", bias_spatial="basic", max_spatial_samples=4,
+                     max_spatial_iterations=1, pool=True, slots_per_cell=128, max_k_pool=32, bayer_n=4,
+                     cell_space="world", hash_capacity=1 << 14),
+        dict(_R2D, footprint_px=16.0),
     ),
     "rtxdi_falcor": (
         RestirStatic(max_local=24, max_infinite=8, max_env=8, max_brdf=1, local_sampler="pdf_mipmap",

@@ -59,11 +59,25 @@ def insert(pool: Pool, slots: int, cell, write, rank, writers: int, frame, r: rs
     sub = (frame % (bayer_n * bayer_n)).astype(jnp.int32)
     slot = (sub * writers + rank) % slots
     dst = jnp.where(write & s.hit, cell * slots + slot, pool.res.light.shape[0])  # out of range: dropped
+    return insert_at(pool, dst, r, s)
+
+
+def insert_at(pool: Pool, dst, r: rs.Reservoir, s: Surface) -> Pool:
+    """Scatter lanes into slots ``dst`` (out of range: dropped).  Callers make ``dst`` collision-free."""
     put = lambda a, b: a.at[dst].set(b, mode="drop")  # noqa: E731
     return Pool(res=jax.tree.map(put, pool.res, r), surf=jax.tree.map(put, pool.surf, s))
 
 
-def read(scene, pool: Pool, slots: int, cell, k_max: int, k, state: rs.Reservoir, s: Surface, key):
+def unique_slots(n_slots_total: int, dst, want):
+    """Keep one writer per destination slot (the largest lane index: deterministic); others dropped."""
+    lane = jnp.arange(dst.shape[0], dtype=jnp.int32)
+    d = jnp.where(want, dst, n_slots_total)
+    winner = jnp.full((n_slots_total,), -1, jnp.int32).at[d].max(lane, mode="drop")
+    ok = want & (winner[jnp.clip(d, 0, n_slots_total - 1)] == lane)
+    return jnp.where(ok, dst, n_slots_total)
+
+
+def read(scene, pool: Pool, slots: int, cell, k_max: int, k, state: rs.Reservoir, s: Surface, key, can_read=None):
     """Resample ``k`` (<= k_max) uniformly drawn slots of each lane's cell into ``state``.
 
     Returns (state, lists for normalisation): slot indices (k_max, N) and their validity.
@@ -73,6 +87,8 @@ def read(scene, pool: Pool, slots: int, cell, k_max: int, k, state: rs.Reservoir
     slot = jnp.minimum((u[0] * slots).astype(jnp.int32), slots - 1)
     q = cell[None] * slots + slot
     ok = (jnp.arange(k_max)[:, None] < k) & s.hit[None]
+    if can_read is not None:
+        ok = ok & can_read[None]
 
     def step(carry, xs):
         st, src = carry

@@ -1,0 +1,67 @@
+"""Multilevel spatial hash grid over world space (the restir_3d cell pool's addressing).
+
+Entry level from the pixel footprint (Boisse 2021 / Capsaicin's hash-grid cache, restir_reference.md
+§4.2): a cell spans ``footprint_px`` pixels at the shading point, ``s = footprint_px * pixel_size(x)``,
+quantised to a power of two of the finest size ``base``: ``level = clip(round(log2(s / base)), 0,
+levels - 1)`` (monotone in the footprint), cell ``c = floor(x / (base 2^level))``.  The key
+(c, level) hashes into a fixed-capacity table (static capacity, a power of two); the bucket stores a
+32-bit checksum of the key (0 = empty).  A bucket is claimed by the largest checksum among this
+frame's writers that find it empty; a writer or reader whose checksum differs from the bucket's is a
+*collision*: counted, its insert dropped, its read a miss — never silently merged with another cell.
+"""
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+N_LEVELS = 24
+
+
+def _mix(h):
+    """32-bit integer finaliser (murmur3 fmix32)."""
+    h = h ^ (h >> 16)
+    h = h * jnp.uint32(0x85EBCA6B)
+    h = h ^ (h >> 13)
+    h = h * jnp.uint32(0xC2B2AE35)
+    return h ^ (h >> 16)
+
+
+def pixel_size(cam, depth, height: int):
+    """World-space size of one pixel at distance ``depth`` from a pinhole camera."""
+    return 2.0 * depth * cam.tan_half_fov / height
+
+
+def level_of(footprint_world, base):
+    """Grid level whose cell size best matches ``footprint_world`` (monotone, clipped)."""
+    ratio = jnp.maximum(footprint_world / base, 1e-30)
+    return jnp.clip(jnp.round(jnp.log2(ratio)), 0, N_LEVELS - 1).astype(jnp.int32)
+
+
+def cell_coords(x, level, base):
+    size = base * jnp.exp2(level.astype(jnp.float32))
+    return jnp.floor(x / size[:, None]).astype(jnp.int32)
+
+
+def hash_key(c, level):
+    """(bucket hash, checksum != 0) of integer cell coordinates (N, 3) at ``level`` (N,)."""
+    u = c.astype(jnp.uint32)
+    h1 = _mix(u[:, 0] * jnp.uint32(73856093) ^ _mix(u[:, 1] * jnp.uint32(19349663) ^ _mix(
+        u[:, 2] * jnp.uint32(83492791) ^ level.astype(jnp.uint32))))
+    h2 = _mix(h1 ^ jnp.uint32(0x9E3779B9)) | jnp.uint32(1)
+    return h1, h2
+
+
+def lookup(keys, x, level, base):
+    """Bucket index and checksum of each point; ``hit`` where the bucket holds this key."""
+    h1, h2 = hash_key(cell_coords(x, level, base), level)
+    cap = keys.shape[0]
+    bucket = (h1 & jnp.uint32(cap - 1)).astype(jnp.int32)
+    return bucket, h2, keys[bucket] == h2
+
+
+def claim(keys, bucket, check, want):
+    """Claim empty buckets for the writers in ``want``: the largest checksum wins (deterministic)."""
+    cap = keys.shape[0]
+    empty = keys[bucket] == 0
+    dst = jnp.where(want & empty, bucket, cap)
+    cand = jnp.zeros((cap,), jnp.uint32).at[dst].max(check, mode="drop")
+    return jnp.where(keys == 0, cand, keys)
