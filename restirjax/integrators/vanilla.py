@@ -18,7 +18,7 @@ import jax.numpy as jnp
 from .. import rng
 from ..accel import closest_hit, occluded
 from ..bsdf import bsdf_eval, bsdf_pdf, bsdf_sample
-from ..lights.lights import emitted, env_radiance, sample_li, triangle_light_pdf
+from ..lights.lights import emitted, env_pdf, env_radiance, sample_li, triangle_light_pdf
 from ..lights.samplers import light_pmf, sample_light
 from ..sampling import dot, luminance, power_heuristic, safe_div
 from .gbuffer import GBuffer
@@ -93,7 +93,7 @@ def shade_vanilla(scene, accel, g: GBuffer, sampler: str, seed, frame):
             contrib = contrib + jnp.where(((hit_tri >= 0) & (li >= 0))[:, None], Le * w[:, None], 0.0)
         if f.has_env:
             miss = ok & (h.tri < 0)
-            p_l = light_pmf(sampler, scene, g.x, g.n, jnp.full(n_px, f.env_index)) / (4.0 * jnp.pi)
+            p_l = light_pmf(sampler, scene, g.x, g.n, jnp.full(n_px, f.env_index)) * env_pdf(scene, wi)
             w = power_heuristic(p_b, p_l)
             contrib = contrib + jnp.where(miss[:, None], env_radiance(scene, wi) * w[:, None], 0.0)
         L_bsdf = jnp.where(ok[:, None], contrib * weight, zero3)

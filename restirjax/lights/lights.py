@@ -9,7 +9,8 @@ always evaluated at the receiver that uses it.
 | emissive triangle | uniform by area (sqrt warp)        | r^2 / (cos_l * A)                | no    |
 | point             | fixed position, L = I / r^2        | 1                                | yes   |
 | sun               | uniform in its cone                | 1 / (2 pi (1 - cos_max))         | no    |
-| environment       | uniform sphere                     | 1 / (4 pi)                       | no    |
+| environment       | uniform sphere (constant/gradient) | 1 / (4 pi)                       | no    |
+| environment map   | texel ~ lum sin(theta), jittered   | P(texel) H W / (2 pi^2 sin t)    | no    |
 
 Only the light types a scene has are traced (static ``SceneFeatures``).
 """
@@ -35,11 +36,65 @@ class LiSample:
     valid: jax.Array  # (N,) bool: pdf > 0 and the light faces x
 
 
+def _env_texel(scene, w):
+    """Equirect texel (row, col) and in-texel fractions of unit direction w (+y up, row 0 at the top)."""
+    h, wd = scene.env_map.shape[:2]
+    theta = jnp.arccos(jnp.clip(w[..., 1], -1.0, 1.0))
+    phi = jnp.mod(jnp.arctan2(w[..., 2], w[..., 0]), 2.0 * jnp.pi)
+    fv = theta / jnp.pi * h
+    fu = phi / (2.0 * jnp.pi) * wd
+    row = jnp.clip(jnp.floor(fv).astype(jnp.int32), 0, h - 1)
+    col = jnp.clip(jnp.floor(fu).astype(jnp.int32), 0, wd - 1)
+    return row, col, jnp.clip(fv - row, 0.0, 1.0), jnp.clip(fu - col, 0.0, 1.0), theta
+
+
+def env_sample(scene, uv):
+    """Direction from the primary sample uv and its solid-angle pdf (uniform sphere, or the map's IS)."""
+    if scene.features.env_kind != "map":
+        return sample_uniform_sphere(uv), jnp.full(uv.shape[:-1], INV_4PI)
+    h, wd = scene.env_map.shape[:2]
+    k = jnp.clip(jnp.searchsorted(scene.env_cdf, uv[:, 0], side="right"), 0, h * wd - 1).astype(jnp.int32)
+    lo = jnp.where(k > 0, scene.env_cdf[jnp.maximum(k - 1, 0)], 0.0)
+    p = scene.env_pmf[k]
+    fv = jnp.clip(safe_div(uv[:, 0] - lo, p), 0.0, 1.0 - 2.0**-24)
+    theta = jnp.pi * ((k // wd).astype(jnp.float32) + fv) / h
+    phi = 2.0 * jnp.pi * ((k % wd).astype(jnp.float32) + uv[:, 1]) / wd
+    st = jnp.sin(theta)
+    w = jnp.stack([st * jnp.cos(phi), jnp.cos(theta), st * jnp.sin(phi)], -1)
+    return w, safe_div(p * h * wd, 2.0 * jnp.pi**2 * st)
+
+
+def env_pdf(scene, w):
+    """Solid-angle pdf of ``env_sample`` producing direction w."""
+    if scene.features.env_kind != "map":
+        return jnp.full(w.shape[:-1], INV_4PI)
+    h, wd = scene.env_map.shape[:2]
+    row, col, _, _, theta = _env_texel(scene, w)
+    return safe_div(scene.env_pmf[row * wd + col] * h * wd, 2.0 * jnp.pi**2 * jnp.sin(theta))
+
+
+def env_uv_of_direction(scene, w):
+    """Inverse of ``env_sample``: the primary sample that produces direction w."""
+    if scene.features.env_kind != "map":
+        u0 = jnp.clip(0.5 * (1.0 - w[:, 2]), 0.0, 1.0 - 2.0**-24)
+        u1 = jnp.mod(jnp.arctan2(w[:, 1], w[:, 0]) / (2.0 * jnp.pi), 1.0)
+        return jnp.stack([u0, jnp.clip(u1, 0.0, 1.0 - 2.0**-24)], -1)
+    wd = scene.env_map.shape[1]
+    row, col, fv, fu, _ = _env_texel(scene, w)
+    k = row * wd + col
+    lo = jnp.where(k > 0, scene.env_cdf[jnp.maximum(k - 1, 0)], 0.0)
+    u0 = jnp.clip(lo + fv * scene.env_pmf[k], 0.0, 1.0 - 2.0**-24)
+    return jnp.stack([u0, jnp.clip(fu, 0.0, 1.0 - 2.0**-24)], -1)
+
+
 def env_radiance(scene, w):
-    """Sky radiance along unit direction w (constant or zenith/horizon/ground gradient, +y up)."""
+    """Sky radiance along unit direction w (constant, zenith/horizon/ground gradient, or map; +y up)."""
     f = scene.features
     if not f.has_env:
         return jnp.zeros(w.shape, jnp.float32)
+    if f.env_kind == "map":
+        row, col, _, _, _ = _env_texel(scene, w)
+        return scene.env_map[row, col]
     if f.env_kind == "constant":
         return jnp.broadcast_to(scene.env_zenith, w.shape)
     y = w[..., 1:2]
@@ -126,9 +181,9 @@ def sample_li(scene, index, x, uv) -> LiSample:
             jnp.where(is_delta, 1.0, pdf_s), is_delta, True)
 
     if f.has_env:
-        w = sample_uniform_sphere(uv)
+        w, pdf_e = env_sample(scene, uv)
         m = index == f.env_index
-        L, wi, dist, pdf, delta, valid = put(m, env_radiance(scene, w), w, jnp.inf, INV_4PI, False, True)
+        L, wi, dist, pdf, delta, valid = put(m, env_radiance(scene, w), w, jnp.inf, pdf_e, False, pdf_e > 0)
 
     valid = valid & (index >= 0) & (index < f.n_lights)
     return LiSample(L=L, wi=wi, dist=dist, pdf=jnp.where(valid, pdf, 0.0), delta=delta, valid=valid)

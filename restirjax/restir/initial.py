@@ -22,9 +22,9 @@ from ..accel import closest_hit
 from ..bsdf import bsdf_pdf, bsdf_sample
 from ..integrators.vanilla import offset_origin
 from ..lights import pdf_mipmap
-from ..lights.lights import triangle_light_pdf
+from ..lights.lights import env_uv_of_direction
 from ..lights.samplers import light_pmf, sample_light
-from ..sampling import INV_4PI, dot, safe_div
+from ..sampling import dot, safe_div
 from . import reservoir as rs
 from .bridge import Surface, evaluate, visible
 
@@ -59,14 +59,6 @@ def _uv_of_triangle_point(b1, b2):
     """Inverse of ``sample_triangle``: barycentrics (b1, b2) -> uv."""
     s = b1 + b2
     return jnp.stack([jnp.clip(s * s, 0.0, 1.0 - 2.0**-24), jnp.clip(safe_div(b2, s), 0.0, 1.0 - 2.0**-24)], -1)
-
-
-def _uv_of_direction(w):
-    """Inverse of ``sample_uniform_sphere``."""
-    u0 = jnp.clip(0.5 * (1.0 - w[:, 2]), 0.0, 1.0 - 2.0**-24)
-    phi = jnp.arctan2(w[:, 1], w[:, 0])
-    u1 = jnp.mod(phi / (2.0 * jnp.pi), 1.0)
-    return jnp.stack([u0, jnp.clip(u1, 0.0, 1.0 - 2.0**-24)], -1)
 
 
 def initial_sampling(scene, accel, st, p, s: Surface, height, width, seed, frame):
@@ -112,7 +104,7 @@ def initial_sampling(scene, accel, st, p, s: Surface, height, width, seed, frame
 
         r = jax.lax.fori_loop(0, st.max_local, local_body, r)
 
-    # ---- Environment candidates (uniform sphere) ----
+    # ---- Environment candidates (uniform sphere, or the map's importance sampling) ----
     if f.has_env and st.max_env > 0:
         def env_body(i, r):
             u = jax.random.uniform(jax.random.fold_in(key, 1000 + i), (n, 3))
@@ -144,7 +136,7 @@ def initial_sampling(scene, accel, st, p, s: Surface, height, width, seed, frame
             if f.has_env:
                 is_e = ok & (h.tri < 0)
                 light = jnp.where(is_e, f.env_index, light)
-                uv = jnp.where(is_e[:, None], _uv_of_direction(wi), uv)
+                uv = jnp.where(is_e[:, None], env_uv_of_direction(scene, wi), uv)
             F, ph, ls, live = evaluate(scene, s, light, uv)
             is_env = light == f.env_index if f.has_env else jnp.zeros((n,), bool)
             p_tech = jnp.where(is_env, c_e, c_l * _local_pmf(scene, st, s, light) if f.n_local > 0 else 0.0)

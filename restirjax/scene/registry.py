@@ -222,9 +222,25 @@ def load_scene_file(path, assets_dir=None) -> Scene:
     env = None
     if d.get("env"):
         e = d["env"]
-        env = Environment(_vec3(e["zenith"], "env.zenith", path),
-                          _vec3(e["horizon"], "env.horizon", path) if "horizon" in e else None,
-                          _vec3(e["ground"], "env.ground", path) if "ground" in e else None)
+        if "map" in e:
+            # An equirect EXR: relative to the YAML, or to the assets directory as "{assets}/...".
+            mp = str(e["map"])
+            ad = resolve_assets_dir(assets_dir)
+            if "{assets}" in mp:
+                if ad is None:
+                    raise SceneError(f"{path}: env.map {mp!r} names the assets directory, but none is set")
+                mp = mp.replace("{assets}", ad)
+            mpath = Path(mp) if Path(mp).is_absolute() else Path(path).parent / mp
+            from ..io import read_exr
+            try:
+                img = read_exr(mpath)
+            except (OSError, ValueError) as err:
+                raise SceneError(f"{path}: env.map: {err}") from None
+            env = Environment(map=img, scale=float(e.get("scale", 1.0)))
+        else:
+            env = Environment(_vec3(e["zenith"], "env.zenith", path),
+                              _vec3(e["horizon"], "env.horizon", path) if "horizon" in e else None,
+                              _vec3(e["ground"], "env.ground", path) if "ground" in e else None)
     cam = d.get("camera", "auto")
     if cam == "auto" or cam is None:
         used = v[np.unique(faces)]

@@ -42,7 +42,7 @@ class SceneFeatures:
     n_points: int
     has_sun: bool
     has_env: bool
-    env_kind: str  # "none" | "constant" | "gradient"
+    env_kind: str  # "none" | "constant" | "gradient" | "map"
     has_glossy: bool
     use_bvh: bool
 
@@ -106,6 +106,9 @@ class Scene:
     env_zenith: jax.Array  # (3,) sky radiance straight up (constant env: all three equal)
     env_horizon: jax.Array  # (3,)
     env_ground: jax.Array  # (3,) radiance from below the horizon
+    env_map: jax.Array  # (H, W, 3) equirect radiance (env_kind "map"; else (1, 1, 3) zeros)
+    env_cdf: jax.Array  # (H * W,) CDF over texels of lum * sin(theta) (importance sampling the map)
+    env_pmf: jax.Array  # (H * W,) texel probabilities
     light_power: jax.Array  # (n_lights,) luminance power used by the power sampler
     camera: Camera
     bounds_lo: jax.Array  # (3,)
@@ -147,9 +150,17 @@ class Sun:
 
 @dataclasses.dataclass
 class Environment:
-    zenith: Sequence[float]
+    """Sky: constant (``zenith`` only), a zenith/horizon/ground gradient, or an equirect ``map``.
+
+    ``map``: (H, W, 3) linear radiance (e.g. read from an EXR), row 0 = straight up (+y), column u =
+    azimuth phi / 2 pi with direction (sin t cos phi, cos t, sin t sin phi); ``scale`` multiplies it.
+    """
+
+    zenith: Sequence[float] = (0.0, 0.0, 0.0)
     horizon: Sequence[float] | None = None  # None: constant sky equal to zenith
     ground: Sequence[float] | None = None
+    map: object = None
+    scale: float = 1.0
 
 
 @dataclasses.dataclass
@@ -284,7 +295,25 @@ def make_scene(
         powers.append(np.array([np.pi * r_scene**2 * luminance(sun_rad) * solid]))
     env_kind = "none"
     env_z = env_h = env_g = np.zeros(3)
-    if env is not None:
+    env_map = np.zeros((1, 1, 3))
+    env_pmf = np.ones(1)
+    if env is not None and env.map is not None:
+        env_map = np.asarray(env.map, np.float64) * float(env.scale)
+        if env_map.ndim != 3 or env_map.shape[2] != 3 or env_map.shape[0] < 1 or env_map.shape[1] < 1:
+            raise SceneError(f"{name}: env map must be (H, W, 3), got {env_map.shape}")
+        if not np.all(np.isfinite(env_map)) or np.any(env_map < 0):
+            n_bad = int((~np.isfinite(env_map) | (env_map < 0)).any(2).sum())
+            log.warning("%s: env map: %d texels with Inf/NaN/negative radiance set to 0", name, n_bad)
+            env_map = np.where(np.isfinite(env_map) & (env_map >= 0), env_map, 0.0)
+        hh, ww = env_map.shape[:2]
+        sin_t = np.sin(np.pi * (np.arange(hh) + 0.5) / hh)
+        w_tex = luminance(env_map) * sin_t[:, None]  # texel solid angle is proportional to sin(theta)
+        tot = w_tex.sum()
+        env_pmf = (w_tex / tot if tot > 0 else np.full_like(w_tex, 1.0 / w_tex.size)).reshape(-1)
+        env_kind = "map"
+        mean_l = (luminance(env_map) * sin_t[:, None]).sum() / (sin_t.sum() * ww) if hh else 0.0
+        powers.append(np.array([np.pi * r_scene**2 * 4 * np.pi * mean_l]))
+    elif env is not None:
         env_z = np.asarray(env.zenith, np.float64)
         env_h = env_z if env.horizon is None else np.asarray(env.horizon, np.float64)
         env_g = env_h if env.ground is None else np.asarray(env.ground, np.float64)
@@ -308,7 +337,7 @@ def make_scene(
         light_power = np.delete(light_power, features.n_local)
 
     h = hashlib.sha256()
-    for a in (tv, fm, albedo, emission, rough, spec, pl_pos, pl_int, sun_dir, sun_rad, env_z, env_h, env_g):
+    for a in (tv, fm, albedo, emission, rough, spec, pl_pos, pl_int, sun_dir, sun_rad, env_z, env_h, env_g, env_map):
         h.update(np.ascontiguousarray(a, np.float64).tobytes())
     h.update(repr((camera, exposure, sun_cos, two_sided.tolist())).encode())
 
@@ -321,7 +350,8 @@ def make_scene(
         light_radiance=f32(light_rad), light_two_sided=f32(two_sided), point_pos=f32(pl_pos),
         point_intensity=f32(pl_int), sun_dir=f32(sun_dir), sun_radiance=f32(sun_rad),
         sun_cos_max=f32(sun_cos), env_zenith=f32(env_z), env_horizon=f32(env_h),
-        env_ground=f32(env_g), light_power=f32(light_power), camera=make_camera(camera),
+        env_ground=f32(env_g), env_map=f32(env_map), env_cdf=f32(np.minimum(np.cumsum(env_pmf) / env_pmf.sum(), 1.0)),
+        env_pmf=f32(env_pmf), light_power=f32(light_power), camera=make_camera(camera),
         bounds_lo=f32(lo), bounds_hi=f32(hi), scale=f32(scale), exposure=f32(exposure),
         features=features, name=name, label=label or name, content_hash=h.hexdigest()[:16],
     )
