@@ -13,6 +13,7 @@ shaded pixel of a scene that has area lights or an environment (nothing else can
 from __future__ import annotations
 
 
+import jax
 import jax.numpy as jnp
 
 from .. import rng
@@ -37,6 +38,25 @@ def shadow_t_max(scene, dist):
     ``(dist - eps)(1 - 1e-4)`` never reaches the light's own surface.
     """
     return jnp.where(jnp.isfinite(dist), jnp.maximum(dist - scene.eps, 0.0) * (1.0 - 1e-4), jnp.inf)
+
+
+def masked_eval(fn, mask, cap: int, *args):
+    """``fn(*args)`` (per-lane, first axis N) where ``mask``; 0 elsewhere.  When at most ``cap`` lanes are
+    set, only those lanes are gathered and evaluated (the usual case for rare events such as a BSDF ray
+    hitting an emitter); otherwise every lane is.  Exact either way."""
+    n = mask.shape[0]
+    if cap >= n:
+        return jnp.where(mask, fn(*args), 0.0)
+
+    def compact(_):
+        idx = jnp.nonzero(mask, size=cap, fill_value=0)[0]
+        vals = fn(*(a[idx] for a in args))
+        return jnp.zeros((n,), vals.dtype).at[idx].set(jnp.where(mask[idx], vals, 0.0))
+
+    def full(_):
+        return jnp.where(mask, fn(*args), 0.0)
+
+    return jax.lax.cond(jnp.sum(mask) <= cap, compact, full, None)
 
 
 def shade_vanilla(scene, accel, g: GBuffer, sampler: str, seed, frame):
@@ -88,9 +108,15 @@ def shade_vanilla(scene, accel, g: GBuffer, sampler: str, seed, frame):
             cos_l = -dot(scene.tri_normal[tri], wi)
             Le = emitted(scene, hit_tri, cos_l)
             li = scene.tri_light[tri]
-            p_l = light_pmf(sampler, scene, g.x, g.n, li) * triangle_light_pdf(scene, li, h.t, cos_l)
+            hit_l = (hit_tri >= 0) & (li >= 0)
+            # The light pmf is needed only where the BSDF ray hit an emitter (for the shading-point
+            # conditional light BVH that is a full tree replay, so only those lanes are evaluated).
+            pmf_l = (masked_eval(lambda x, nn, i: light_pmf(sampler, scene, x, nn, i), hit_l, max(n_px // 8, 1),
+                                 g.x, g.n, li) if sampler == "light_bvh"
+                     else light_pmf(sampler, scene, g.x, g.n, li))
+            p_l = pmf_l * triangle_light_pdf(scene, li, h.t, cos_l)
             w = power_heuristic(p_b, p_l)
-            contrib = contrib + jnp.where(((hit_tri >= 0) & (li >= 0))[:, None], Le * w[:, None], 0.0)
+            contrib = contrib + jnp.where(hit_l[:, None], Le * w[:, None], 0.0)
         if f.has_env:
             miss = ok & (h.tri < 0)
             p_l = light_pmf(sampler, scene, g.x, g.n, jnp.full(n_px, f.env_index)) * env_pdf(scene, wi)
