@@ -84,7 +84,7 @@ def pool_pass(st, scene, accel, state, rp, fresh: rs.Reservoir, s: Surface, fram
         new = {"keys": keys}
     state0 = rs.combine(rs.empty(n), fresh, fresh.p_hat, jnp.full((n,), 0.5))
     merged, q, ok, src = pool.read(scene, P, S, cell, st.max_k_pool, k, state0, s, key, can_read)
-    pi_w, pi_sum_w = pool.mis_terms(scene, P, q, ok, src, merged)
+    pi_w, pi_sum_w = pool.mis_terms(scene, P, q, ok, src, merged, k)
     pi = jnp.where(src >= 0, pi_w, merged.p_hat)
     r = rs.finalize(merged, pi, merged.p_hat * fresh.M + pi_sum_w).replace(M=jnp.where(s.hit, 1.0, 0.0))
     new["pool"] = pool.insert_at(P, dst, fresh, s)

@@ -128,8 +128,15 @@ def triangle_light_pdf(scene, li, dist, cos_l):
     return safe_div(dist * dist, jnp.abs(cos_l) * a)
 
 
-def sample_li(scene, index, x, uv) -> LiSample:
-    """Map the light sample (index, uv) to incident radiance at receiver points x. Shapes (N,), (N,3), (N,2)."""
+LIGHT_TYPES = ("triangle", "point", "sun", "env")
+
+
+def sample_li(scene, index, x, uv, types=LIGHT_TYPES) -> LiSample:
+    """Map the light sample (index, uv) to incident radiance at receiver points x. Shapes (N,), (N,3), (N,2).
+
+    ``types``: the light types ``index`` can belong to (a static subset; a caller that knows its stream
+    draws only local lights, say, skips the other branches).  Indices of other types are invalid.
+    """
     f = scene.features
     n_rays = x.shape[0]
     L = jnp.zeros((n_rays, 3), jnp.float32)
@@ -144,7 +151,7 @@ def sample_li(scene, index, x, uv) -> LiSample:
         return (jnp.where(m3, L_, L), jnp.where(m3, wi_, wi), jnp.where(mask, dist_, dist),
                 jnp.where(mask, pdf_, pdf), jnp.where(mask, delta_, delta), jnp.where(mask, valid_, valid))
 
-    if f.n_emissive > 0:
+    if f.n_emissive > 0 and "triangle" in types:
         li = jnp.clip(index, 0, f.n_emissive - 1)
         tri = scene.light_tri[li]
         v = scene.tri_verts[tri]
@@ -161,7 +168,7 @@ def sample_li(scene, index, x, uv) -> LiSample:
         m = index < f.n_emissive
         L, wi, dist, pdf, delta, valid = put(m, scene.light_radiance[li], w, r, pdf_t, False, ok)
 
-    if f.n_points > 0:
+    if f.n_points > 0 and "point" in types:
         pi_ = jnp.clip(index - f.n_emissive, 0, f.n_points - 1)
         d = scene.point_pos[pi_] - x
         r2 = dot(d, d)
@@ -170,7 +177,7 @@ def sample_li(scene, index, x, uv) -> LiSample:
         m = (index >= f.n_emissive) & (index < f.n_local)
         L, wi, dist, pdf, delta, valid = put(m, Lp, normalize(d), r, 1.0, True, r2 > 0)
 
-    if f.has_sun:
+    if f.has_sun and "sun" in types:
         local = sample_uniform_cone(uv, scene.sun_cos_max)
         w = to_world(local, jnp.broadcast_to(scene.sun_dir, x.shape))
         pdf_s = uniform_cone_pdf(scene.sun_cos_max)
@@ -180,7 +187,7 @@ def sample_li(scene, index, x, uv) -> LiSample:
             m, jnp.broadcast_to(scene.sun_radiance, x.shape), w, jnp.inf,
             jnp.where(is_delta, 1.0, pdf_s), is_delta, True)
 
-    if f.has_env:
+    if f.has_env and "env" in types:
         w, pdf_e = env_sample(scene, uv)
         m = index == f.env_index
         L, wi, dist, pdf, delta, valid = put(m, env_radiance(scene, w), w, jnp.inf, pdf_e, False, pdf_e > 0)

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 from ..accel import occluded
 from ..bsdf import bsdf_eval
 from ..integrators.vanilla import offset_origin, shadow_t_max
-from ..lights.lights import sample_li
+from ..lights.lights import LIGHT_TYPES, sample_li
 from ..sampling import dot, luminance, safe_div
 from ..types import pytree_dataclass
 
@@ -40,9 +40,11 @@ def take(s: Surface, idx) -> Surface:
     return jax.tree.map(lambda a: a[i], s)
 
 
-def evaluate(scene, s: Surface, light, uv):
-    """Unshadowed contribution F (N,3), target p_hat (N,), the LiSample, and liveness (F > 0)."""
-    ls = sample_li(scene, jnp.where(light >= 0, light, 0), s.x, uv)
+def evaluate(scene, s: Surface, light, uv, types=LIGHT_TYPES):
+    """Unshadowed contribution F (N,3), target p_hat (N,), the LiSample, and liveness (F > 0).
+
+    ``types``: the light types ``light`` may be (static; restricts the traced branches)."""
+    ls = sample_li(scene, jnp.where(light >= 0, light, 0), s.x, uv, types)
     cos_x = dot(s.n, ls.wi)
     fs = bsdf_eval(scene, s.mat, s.n, s.wo, ls.wi)
     F = ls.L * fs * safe_div(jnp.maximum(cos_x, 0.0), ls.pdf)[:, None]

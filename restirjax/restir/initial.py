@@ -97,7 +97,7 @@ def initial_sampling(scene, accel, st, p, s: Surface, height, width, seed, frame
                 light, pmf = t_light[e], t_pmf[e]
             else:
                 light, pmf = sample_light(st.local_sampler, scene, s.x, s.n, u[:, 0], local_only=True)
-            F, ph, ls, live = evaluate(scene, s, light, u[:, 1:3])
+            F, ph, ls, live = evaluate(scene, s, light, u[:, 1:3], ("triangle", "point"))
             q = c_l * pmf + brdf_density(light, ls)
             live = live & (i < n_l) & (pmf > 0)
             return rs.stream(r, jnp.where(live, light, -1), u[:, 1:3], ph, safe_div(1.0, q), u[:, 3], 0.0)
@@ -109,7 +109,7 @@ def initial_sampling(scene, accel, st, p, s: Surface, height, width, seed, frame
         def env_body(i, r):
             u = jax.random.uniform(jax.random.fold_in(key, 1000 + i), (n, 3))
             light = jnp.full((n,), f.env_index, jnp.int32)
-            F, ph, ls, live = evaluate(scene, s, light, u[:, :2])
+            F, ph, ls, live = evaluate(scene, s, light, u[:, :2], ("env",))
             q = c_e + brdf_density(light, ls)
             live = live & (i < n_e)
             return rs.stream(r, jnp.where(live, light, -1), u[:, :2], ph, safe_div(1.0, q), u[:, 2], 0.0)
@@ -137,7 +137,7 @@ def initial_sampling(scene, accel, st, p, s: Surface, height, width, seed, frame
                 is_e = ok & (h.tri < 0)
                 light = jnp.where(is_e, f.env_index, light)
                 uv = jnp.where(is_e[:, None], env_uv_of_direction(scene, wi), uv)
-            F, ph, ls, live = evaluate(scene, s, light, uv)
+            F, ph, ls, live = evaluate(scene, s, light, uv, ("triangle", "env"))
             is_env = light == f.env_index if f.has_env else jnp.zeros((n,), bool)
             p_tech = jnp.where(is_env, c_e, c_l * _local_pmf(scene, st, s, light) if f.n_local > 0 else 0.0)
             q = p_tech + brdf_density(light, ls)
@@ -155,7 +155,7 @@ def initial_sampling(scene, accel, st, p, s: Surface, height, width, seed, frame
         def inf_body(i, ri):
             u = jax.random.uniform(jax.random.fold_in(key, 3000 + i), (n, 3))
             light = jnp.full((n,), f.sun_index, jnp.int32)
-            F, ph, ls, live = evaluate(scene, s, light, u[:, :2])
+            F, ph, ls, live = evaluate(scene, s, light, u[:, :2], ("sun",))
             live = live & (i < n_i)
             return rs.stream(ri, jnp.where(live, light, -1), u[:, :2], ph, jnp.ones(n), u[:, 2], 0.0)
 

@@ -21,6 +21,7 @@ import jax.numpy as jnp
 
 from . import reservoir as rs
 from .bridge import Surface, evaluate
+from .reuse import dynamic_scan
 from ..types import pytree_dataclass
 
 
@@ -99,12 +100,12 @@ def read(scene, pool: Pool, slots: int, cell, k_max: int, k, state: rs.Reservoir
         st, took = rs.combine(st, pr, ph, uu, return_take=True)
         return (st, jnp.where(took, i, src)), None
 
-    (state, src), _ = jax.lax.scan(step, (state, jnp.full((n,), -1, jnp.int32)),
-                                   (q, ok, u[1], jnp.arange(k_max, dtype=jnp.int32)))
+    (state, src), _ = dynamic_scan(step, (state, jnp.full((n,), -1, jnp.int32)),
+                                   (q, ok, u[1], jnp.arange(k_max, dtype=jnp.int32)), jnp.clip(k, 0, k_max))
     return state, q, ok, src
 
 
-def mis_terms(scene, pool: Pool, q, ok, src, state: rs.Reservoir):
+def mis_terms(scene, pool: Pool, q, ok, src, state: rs.Reservoir, k=None):
     """Basic-mode MIS sums over the pool inputs: (pi of the selected sample, sum_j M_j p_hat_j(y))."""
     def step(carry, xs):
         pi, pi_sum = carry
@@ -115,6 +116,7 @@ def mis_terms(scene, pool: Pool, q, ok, src, state: rs.Reservoir):
         return (jnp.where(src == i, ph, pi), pi_sum + ph * m), None
 
     n = state.light.shape[0]
-    (pi, pi_sum), _ = jax.lax.scan(step, (jnp.zeros((n,)), jnp.zeros((n,))),
-                                   (q, ok, jnp.arange(q.shape[0], dtype=jnp.int32)))
+    n_rows = q.shape[0] if k is None else jnp.clip(k, 0, q.shape[0])
+    (pi, pi_sum), _ = dynamic_scan(step, (jnp.zeros((n,)), jnp.zeros((n,))),
+                                   (q, ok, jnp.arange(q.shape[0], dtype=jnp.int32)), n_rows)
     return pi, pi_sum

@@ -143,6 +143,17 @@ def boiling_filter(r: rs.Reservoir, strength, width, height, group: int):
     return rs.discard(r, drop)
 
 
+def dynamic_scan(step, carry, xs, n_active):
+    """``lax.scan(step, carry, xs)`` over only the first ``n_active`` (traced) rows of ``xs``.
+
+    Loops sized by a static capacity but a traced count (spatial samples, pool draws) cost only the
+    rows in use: a ``fori_loop`` with a traced trip count; ``step`` returns (carry, None).
+    """
+    def body(i, c):
+        return step(c, jax.tree.map(lambda a: a[i], xs))[0]
+    return jax.lax.fori_loop(0, n_active, body, carry), None
+
+
 def _pairwise_weight(a, b, ma, mb):
     d = ma * a + mb * b
     return jnp.where(d > 0, ma * a / jnp.where(d > 0, d, 1.0), 0.0)
@@ -199,7 +210,7 @@ def spatial_pass(scene, accel, st, p, res: rs.Reservoir, s: Surface, width, heig
                                weight=ph_c_yi * nr.W * w0, m_add=jnp.where(ok, nr.M * mf, 0.0))
             return (state, canonical_w + jnp.where(ok, 1.0 - w1, 0.0)), None
 
-        (state, canonical_w), _ = jax.lax.scan(pw_step, (rs.empty(n), jnp.zeros((n,))), (nb_q, nb_ok, u_nb))
+        (state, canonical_w), _ = dynamic_scan(pw_step, (rs.empty(n), jnp.zeros((n,))), (nb_q, nb_ok, u_nb), jnp.max(k))
         canonical_w = jnp.where(jnp.any(nb_ok, axis=0), canonical_w, 1.0)
         state = rs.combine(state, center, ph_c_yc, u[1], weight=ph_c_yc * center.W * canonical_w, m_add=center.M)
         return rs.finalize(state, 1.0, kf), {"shadow_rays": jnp.int32(0)}
@@ -214,8 +225,8 @@ def spatial_pass(scene, accel, st, p, res: rs.Reservoir, s: Surface, width, heig
         return (state, jnp.where(took, i, src)), None
 
     state0 = rs.combine(rs.empty(n), center, center.p_hat, jnp.full((n,), 0.5))
-    (state, src), _ = jax.lax.scan(sel_step, (state0, jnp.full((n,), -1, jnp.int32)),
-                                   (nb_q, nb_ok, u_nb, jnp.arange(kmax, dtype=jnp.int32)))
+    (state, src), _ = dynamic_scan(sel_step, (state0, jnp.full((n,), -1, jnp.int32)),
+                                   (nb_q, nb_ok, u_nb, jnp.arange(kmax, dtype=jnp.int32)), jnp.max(k))
     if st.bias_spatial == "off":
         return rs.finalize(state, 1.0, state.M), {"shadow_rays": jnp.int32(0)}
     raytraced = st.bias_spatial == "raytraced"
@@ -228,8 +239,8 @@ def spatial_pass(scene, accel, st, p, res: rs.Reservoir, s: Surface, width, heig
         pi_sum = pi_sum + jnp.where(ok, ph_i * res.M[q], 0.0)
         return (pi, pi_sum, rays + r_i), None
 
-    (pi, pi_sum, rays), _ = jax.lax.scan(mis_step, (state.p_hat, state.p_hat * center.M, jnp.int32(0)),
-                                         (nb_q, nb_ok, jnp.arange(kmax, dtype=jnp.int32)))
+    (pi, pi_sum, rays), _ = dynamic_scan(mis_step, (state.p_hat, state.p_hat * center.M, jnp.int32(0)),
+                                         (nb_q, nb_ok, jnp.arange(kmax, dtype=jnp.int32)), jnp.max(k))
     return rs.finalize(state, pi, pi_sum), {"shadow_rays": rays}
 
 
