@@ -13,8 +13,9 @@ import argparse
 import sys
 import time
 
-import jax
 import numpy as np
+
+from .common import add_row, device_line, resolution, start_table, write
 
 
 def main(argv=None) -> int:
@@ -34,13 +35,9 @@ def main(argv=None) -> int:
     from restirjax.render import RenderConfig, render
     from restirjax.scene import load_scene
 
-    dev = jax.devices()[0]
-    res = a.res or ("256x256" if dev.platform == "cpu" else "1920x1080")
-    w, h = (int(v) for v in res.lower().split("x"))
-    lines = [f"device: {dev.device_kind} ({dev.platform}), jax {jax.__version__}", "",
-             "| scene | variant | sampler | backend | res | build s | compile s | ms/frame | Mrays/s | rays/px | shadow rays/px |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
-    print("\n".join(lines), flush=True)
+    w, h = resolution(a.res)
+    lines = start_table([device_line(), ""], ["scene", "variant", "sampler", "backend", "res", "build s",
+                                              "compile s", "ms/frame", "Mrays/s", "rays/px", "shadow rays/px"])
     for name in a.scenes.split(","):
         scene = load_scene(name, assets_dir=a.assets)
         t0 = time.perf_counter()
@@ -54,12 +51,9 @@ def main(argv=None) -> int:
         row = (f"| {scene.label} | {a.variant} | {smp} | {accel.kind} | {w}x{h} | {build_s:.2f} | {r.compile_s:.2f} | "
                f"{r.ms_per_frame:.2f} | {mrays:.2f} | {r.stats['rays_per_px']:.2f} | "
                f"{r.stats['shadow_rays_per_px']:.2f} |")
-        lines.append(row)
-        print(row, flush=True)
+        add_row(lines, row)
         assert np.isfinite(r.image).all()
-    if a.out:
-        with open(a.out, "w") as f:
-            f.write("\n".join(lines) + "\n")
+    write(lines, a.out)
     return 0
 
 

@@ -20,6 +20,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .common import add_row, device_line, resolution, start_table, write
+
 
 def _t(fn, *a, repeats=5):
     jax.block_until_ready(fn(*a))
@@ -107,13 +109,9 @@ def main(argv=None) -> int:
     from restirjax.render import RenderConfig, frame, init_state, make_params, prepare, render
     from restirjax.scene import load_scene
 
-    dev = jax.devices()[0]
-    res = a.res or ("256x256" if dev.platform == "cpu" else "1920x1080")
-    w, h = (int(v) for v in res.lower().split("x"))
-    lines = [f"device: {dev.device_kind} ({dev.platform}), jax {jax.__version__}, {w}x{h}", "",
-             "| scene | variant | frame ms | gbuffer | initial | temporal | spatial | shade | compile s | rays/px |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
-    print("\n".join(lines), flush=True)
+    w, h = resolution(a.res)
+    lines = start_table([device_line(f"{w}x{h}"), ""], ["scene", "variant", "frame ms", "gbuffer", "initial",
+                                                        "temporal", "spatial", "shade", "compile s", "rays/px"])
     for name in a.scenes.split(","):
         base = load_scene(name)
         for v in a.variants.split(","):
@@ -130,11 +128,8 @@ def main(argv=None) -> int:
             row = (f"| {scene.label} | {v} | {r.ms_per_frame:.2f} | {cell('gbuffer')} | {cell('initial')} | "
                    f"{cell('temporal')} | {cell('spatial')} | {cell('shade')} | {r.compile_s:.1f} | "
                    f"{r.stats['rays_per_px']:.2f} |")
-            lines.append(row)
-            print(row, flush=True)
-    if a.out:
-        with open(a.out, "w") as f:
-            f.write("\n".join(lines) + "\n")
+            add_row(lines, row)
+    write(lines, a.out)
     return 0
 
 

@@ -15,6 +15,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .common import add_row, device_line, start_table, write
+
 
 def random_light_scene(n_lights: int, seed: int = 0):
     from restirjax.scene.scene import CameraSpec, Material, make_scene
@@ -51,10 +53,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     from restirjax.lights.samplers import light_pmf, prepare_scene, sample_light
 
-    dev = jax.devices()[0]
-    lines = [f"device: {dev.device_kind} ({dev.platform}), jax {jax.__version__}, {a.n} queries", "",
-             "| lights | sampler | build s | ns/sample | ns/pmf |", "|---|---|---|---|---|"]
-    print("\n".join(lines), flush=True)
+    lines = start_table([device_line(f"{a.n} queries"), ""], ["lights", "sampler", "build s", "ns/sample", "ns/pmf"])
     sample = jax.jit(sample_light, static_argnums=0)
     pmf = jax.jit(light_pmf, static_argnums=0)
     rng = np.random.default_rng(1)
@@ -72,11 +71,8 @@ def main(argv=None) -> int:
             idx, _ = sample(kind, sc, x, nn, u)
             tp = _time(pmf, kind, sc, x, nn, idx, repeats=a.repeats)
             row = f"| {n_lights} | {kind} | {build:.2f} | {1e9 * ts / a.n:.1f} | {1e9 * tp / a.n:.1f} |"
-            lines.append(row)
-            print(row, flush=True)
-    if a.out:
-        with open(a.out, "w") as f:
-            f.write("\n".join(lines) + "\n")
+            add_row(lines, row)
+    write(lines, a.out)
     return 0
 
 
