@@ -1,9 +1,10 @@
 """Command line: ``python -m restirjax render scene=cornell_1al spp=64 out=cornell.exr``.
 
-Renders with the vanilla integrator, writes the EXR and a PNG preview next to it, ensures the cached
+Renders with the vanilla integrator (or ``variant=`` a ReSTIR preset), writes the EXR and a PNG preview next to it, ensures the cached
 reference and prints every metric against it together with the cost (ms/frame, rays).
 
-Keys (``key=value``): scene, spp, out, width, height (default 64; ``res=N`` sets both), sampler
+Keys (``key=value``): scene, spp, out, variant (vanilla | rtxdi_falcor | rtxdi_library | restir_2d |
+restir_3d; ReSTIR variants warm up 16 frames unless warmup= says otherwise), width, height (default 64; ``res=N`` sets both), sampler
 (uniform|power|light_bvh|pdf_mipmap), seed, warmup, reference_spp (default 4096), reference_sampler
 (default power: one reference serves every sampler), assets (default $RESTIRJAX_ASSETS),
 results (default ./results), flip (1|0).
@@ -15,8 +16,8 @@ import sys
 import time
 from pathlib import Path
 
-DEFAULTS = {"scene": "cornell_1al", "spp": "64", "out": "render.exr", "width": None, "height": None,
-            "res": "64", "sampler": "power", "seed": "0", "warmup": "0", "reference_spp": "4096", "reference_sampler": "power",
+DEFAULTS = {"scene": "cornell_1al", "variant": "vanilla", "spp": "64", "out": "render.exr", "width": None, "height": None,
+            "res": "64", "sampler": "power", "seed": "0", "warmup": None, "reference_spp": "4096", "reference_sampler": "power",
             "assets": None, "results": "results", "flip": "1"}
 
 
@@ -50,7 +51,7 @@ def render_main(argv) -> int:
     height = _int(kv, "height", 1, 8192) if kv["height"] else res
     spp = _int(kv, "spp", 1)
     seed = _int(kv, "seed", 0, 2**32 - 1)
-    warmup = _int(kv, "warmup", 0)
+    warmup = _int(kv, "warmup", 0) if kv["warmup"] is not None else (0 if kv["variant"] == "vanilla" else 16)
     ref_spp = _int(kv, "reference_spp", 1)
 
     from tqdm import tqdm
@@ -63,13 +64,13 @@ def render_main(argv) -> int:
 
     try:
         scene = load_scene(kv["scene"], assets_dir=kv["assets"])
-        cfg = RenderConfig(variant="vanilla", sampler=kv["sampler"], width=width, height=height)
+        cfg = RenderConfig(variant=kv["variant"], sampler=kv["sampler"], width=width, height=height)
     except (SceneError, ConfigError) as e:
         raise SystemExit(f"error: {e}") from None
     from .accel import build_accel
     accel = build_accel(scene)
     print(f"scene {scene.label}: {scene.features.n_tris} triangles, {scene.features.n_lights} lights, "
-          f"accel={accel.kind}, {width}x{height}, sampler={cfg.sampler}")
+          f"accel={accel.kind}, {width}x{height}, variant={cfg.variant}, sampler={cfg.sampler}")
     t0 = time.perf_counter()
     with tqdm(total=ref_spp, desc="reference", unit="spp", leave=False, file=sys.stderr) as bar:
         ref, _, ref_path = ensure_reference(scene, width, height, spp=ref_spp, sampler=kv["reference_sampler"],
