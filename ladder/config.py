@@ -476,6 +476,7 @@ def _restir_runtime(run: RunSpec):
         ex = ex | {"restir.bias_correction", "restir.spatial.radius", "restir.spatial.samples",
                    "restir.spatial.iterations"}
         st = dataclasses.replace(st, slots_per_cell=int(k["pool.slots_per_cell"]), bayer_n=int(k["pool.bayer_n"]),
+                                 read_convention=k["pool.read_convention"],
                                  local_sampler=k["main.sampler"],
                                  max_k_pool=max(st.max_k_pool, int(k["pool.k_pool"])))
         knobs["k_pool"] = int(k["pool.k_pool"])

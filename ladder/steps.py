@@ -50,8 +50,6 @@ UNSUPPORTED_KNOBS = {
     "pool.prepass": (lambda v: bool(v), "the pool pre-pass (pool.prepass=true) is not implemented"),
     "pool.prepass_sampler": (lambda v: True, "pool.prepass_sampler needs the pool pre-pass, not implemented"),
     "pool.k_pre": (lambda v: True, "pool.k_pre needs the pool pre-pass, not implemented"),
-    "pool.read_convention": (lambda v: v != "reader_eval",
-                             "only pool.read_convention=reader_eval is implemented"),
 }
 
 

@@ -83,11 +83,19 @@ def pool_pass(st, scene, accel, state, rp, fresh: rs.Reservoir, s: Surface, fram
         dst = pool.unique_slots(n_slots, cell * S + slot, write & on & owned)
         new = {"keys": keys}
     state0 = rs.combine(rs.empty(n), fresh, fresh.p_hat, jnp.full((n,), 0.5))
-    merged, q, ok, src = pool.read(scene, P, S, cell, st.max_k_pool, k, state0, s, key, can_read)
-    pi_w, pi_sum_w = pool.mis_terms(scene, P, q, ok, src, merged, k)
-    pi = jnp.where(src >= 0, pi_w, merged.p_hat)
-    r = rs.finalize(merged, pi, merged.p_hat * fresh.M + pi_sum_w).replace(M=jnp.where(s.hit, 1.0, 0.0))
-    new["pool"] = pool.insert_at(P, dst, fresh, s)
+    merged, q, ok, src = pool.read(scene, P, S, cell, st.max_k_pool, k, state0, s, key, can_read,
+                                   st.read_convention)
+    if st.read_convention == "conv_a":
+        r = rs.finalize(merged, 1.0, merged.M)
+    else:
+        pi_w, pi_sum_w = pool.mis_terms(scene, P, q, ok, src, merged, k)
+        pi = jnp.where(src >= 0, pi_w, merged.p_hat)
+        r = rs.finalize(merged, pi, merged.p_hat * fresh.M + pi_sum_w)
+    r = r.replace(M=jnp.where(s.hit, 1.0, 0.0))
+    pdf_w = None
+    if st.read_convention == "conv_b_writer_pdf":
+        pdf_w = evaluate(scene, s, fresh.light, fresh.uv)[2].pdf  # the writer's own solid-angle pdf
+    new["pool"] = pool.insert_at(P, dst, fresh, s, pdf_w)
     counters["reads"] = jnp.sum(ok)
     return r, new, counters
 

@@ -66,6 +66,7 @@ class RestirStatic:
     bayer_n: int = 4  # N x N Bayer subframes coordinate the pool fill
     cell_space: str = "screen"  # screen: tiles of pool_tile px (restir_2d); world: hash grid (restir_3d)
     hash_capacity: int = 1 << 14  # world cells in the hash table (power of two)
+    read_convention: str = "reader_eval"  # reader_eval | conv_b_writer_pdf | conv_a (restir/pool.py)
 
     def __post_init__(self):
         for k in ("max_local", "max_infinite", "max_env", "max_brdf"):
@@ -82,6 +83,9 @@ class RestirStatic:
             raise RestirConfigError(f"restir.max_spatial_iterations={self.max_spatial_iterations} outside [1, 16]")
         if self.pool and not (1 <= self.slots_per_cell <= 4096 and 1 <= self.max_k_pool <= 4096 and self.pool_tile >= 1):
             raise RestirConfigError("pool: slots_per_cell in [1, 4096], max_k_pool in [1, 4096], pool_tile >= 1")
+        if self.read_convention not in ("reader_eval", "conv_b_writer_pdf", "conv_a"):
+            raise RestirConfigError(f"pool.read_convention={self.read_convention!r} is not one of "
+                                    "('reader_eval', 'conv_b_writer_pdf', 'conv_a')")
         if self.cell_space not in ("screen", "world"):
             raise RestirConfigError(f"restir.cell_space={self.cell_space!r} is not one of ('screen', 'world')")
         for k in ("tile_count", "tile_size", "bayer_n", "hash_capacity"):

@@ -29,13 +29,18 @@ from ..types import pytree_dataclass
 class Pool:
     res: rs.Reservoir  # (C * S,) slot reservoirs (finalized; light -1 = empty)
     surf: Surface  # (C * S,) the writers' surfaces
+    pdf_w: jax.Array  # (C * S,) the writer's solid-angle pdf of its sample (conv_b_writer_pdf only)
+
+
+READ_CONVENTIONS = ("reader_eval", "conv_b_writer_pdf", "conv_a")
 
 
 def empty_pool(n_cells: int, slots: int) -> Pool:
     n = n_cells * slots
     z3 = jnp.zeros((n, 3), jnp.float32)
     return Pool(res=rs.empty(n), surf=Surface(hit=jnp.zeros((n,), bool), x=z3, n=z3, wo=z3,
-                                              mat=jnp.zeros((n,), jnp.int32), depth=jnp.full((n,), jnp.inf, jnp.float32)))
+                                              mat=jnp.zeros((n,), jnp.int32), depth=jnp.full((n,), jnp.inf, jnp.float32)),
+                pdf_w=jnp.zeros((n,), jnp.float32))
 
 
 def bayer_matrix(n: int):
@@ -63,10 +68,11 @@ def insert(pool: Pool, slots: int, cell, write, rank, writers: int, frame, r: rs
     return insert_at(pool, dst, r, s)
 
 
-def insert_at(pool: Pool, dst, r: rs.Reservoir, s: Surface) -> Pool:
+def insert_at(pool: Pool, dst, r: rs.Reservoir, s: Surface, pdf_w=None) -> Pool:
     """Scatter lanes into slots ``dst`` (out of range: dropped).  Callers make ``dst`` collision-free."""
     put = lambda a, b: a.at[dst].set(b, mode="drop")  # noqa: E731
-    return Pool(res=jax.tree.map(put, pool.res, r), surf=jax.tree.map(put, pool.surf, s))
+    pw = pool.pdf_w if pdf_w is None else put(pool.pdf_w, pdf_w)
+    return Pool(res=jax.tree.map(put, pool.res, r), surf=jax.tree.map(put, pool.surf, s), pdf_w=pw)
 
 
 def unique_slots(n_slots_total: int, dst, want):
@@ -78,9 +84,16 @@ def unique_slots(n_slots_total: int, dst, want):
     return jnp.where(ok, dst, n_slots_total)
 
 
-def read(scene, pool: Pool, slots: int, cell, k_max: int, k, state: rs.Reservoir, s: Surface, key, can_read=None):
+def read(scene, pool: Pool, slots: int, cell, k_max: int, k, state: rs.Reservoir, s: Surface, key, can_read=None,
+         convention: str = "reader_eval"):
     """Resample ``k`` (<= k_max) uniformly drawn slots of each lane's cell into ``state``.
 
+    ``convention`` (how a reader weights a slot, selectable to reproduce the notebook's diagnoses):
+    ``reader_eval`` (canonical) — the target and its solid-angle pdf are evaluated at the reader;
+    ``conv_b_writer_pdf`` — the writer's solid-angle pdf is used in place of the reader's (the
+    notebook's failure: the weight is off by pdf_reader / pdf_writer = (r_r^2 cos_w) / (r_w^2 cos_r),
+    bright where readers are farther from the light than writers); ``conv_a`` — reader-evaluated
+    targets but the merge is normalised by 1/M (no MIS against the writers' domains).
     Returns (state, lists for normalisation): slot indices (k_max, N) and their validity.
     """
     n = s.hit.shape[0]
@@ -96,7 +109,10 @@ def read(scene, pool: Pool, slots: int, cell, k_max: int, k, state: rs.Reservoir
         qq, okk, uu, i = xs
         pr = rs.sanitize(jax.tree.map(lambda a: a[qq], pool.res))
         pr = pr.replace(light=jnp.where(okk, pr.light, -1), M=jnp.where(okk, pr.M, 0.0))
-        ph = evaluate(scene, s, pr.light, pr.uv)[1]
+        _, ph, ls, _ = evaluate(scene, s, pr.light, pr.uv)
+        if convention == "conv_b_writer_pdf":
+            pw = pool.pdf_w[qq]
+            ph = jnp.where(pw > 0, ph * ls.pdf / jnp.where(pw > 0, pw, 1.0), 0.0)
         st, took = rs.combine(st, pr, ph, uu, return_take=True)
         return (st, jnp.where(took, i, src)), None
 
