@@ -248,3 +248,28 @@ def test_restir_3d_world_pool_finite_deterministic_and_footprint_zero_disables()
     assert off.stats["nonfinite"] == 0
     # With the pool off no pool draws are candidates: fewer visibility queries per frame.
     assert off.stats["vis_queries"] < a.stats["vis_queries"]
+
+
+def _restir_3d_means(scene, convention, footprint_px):
+    st = dataclasses.replace(PRESETS["restir_3d"][0], candidate_visibility=False, read_convention=convention,
+                             slots_per_cell=16, max_k_pool=8, bayer_n=2, max_spatial_samples=2, hash_capacity=1024)
+    cfg = RenderConfig(variant="restir_3d", width=RES, height=RES, restir=st)
+    out = []
+    for s in range(SEEDS):
+        r = render(scene, cfg, FRAMES, seed=s + 1, warmup=WARMUP, timing=False,
+                   params=make_params(s + 1, cfg, k_pool=8, n_local=2, footprint_px=footprint_px))
+        assert r.stats["nonfinite"] == 0
+        out.append(r.image.mean(dtype=np.float64))
+    return np.array(out)
+
+
+def test_read_convention_diagnosis_reproduces():
+    """Large world cells (footprint 512 px: readers far from writers): the reader-evaluated convention
+    stays unbiased; the writer's stored solid-angle pdf (conv_b_writer_pdf) is measurably biased —
+    the notebook's diagnosis (its sign depends on where readers sit relative to the writers)."""
+    scene = load_scene("cornell_1al")
+    v = _vanilla_means(scene, 0.0)
+    t_ok, t_crit = paired_t(_restir_3d_means(scene, "reader_eval", 512.0) - v)
+    assert t_ok < t_crit
+    t_bad, _ = paired_t(_restir_3d_means(scene, "conv_b_writer_pdf", 512.0) - v)
+    assert t_bad > t_crit, t_bad
