@@ -16,7 +16,6 @@ RESTIR_TILES = 3  # tile_count * tile_size presampled lights
 RESTIR_INITIAL = 4  # per candidate stream: fold_in(candidate index) -> (N, 3..4)
 RESTIR_TEMPORAL = 5  # 9 tries x 2 offsets + 1 selection
 RESTIR_SPATIAL = 6  # per iteration: start index + per neighbour 1 selection
-RESTIR_CANONICAL = 7  # merges that select with a fresh number
 RESTIR_POOL = 8  # pool reads: slot choice + selection, 2 x k_max per pixel
 
 

@@ -60,14 +60,6 @@ def screen_cells(width: int, height: int, tile: int):
     return cell, tiles_x * (-(-height // tile))
 
 
-def insert(pool: Pool, slots: int, cell, write, rank, writers: int, frame, r: rs.Reservoir, s: Surface, bayer_n: int):
-    """Write reservoirs ``r`` of the lanes where ``write`` into their cell's slot for this subframe."""
-    sub = (frame % (bayer_n * bayer_n)).astype(jnp.int32)
-    slot = (sub * writers + rank) % slots
-    dst = jnp.where(write & s.hit, cell * slots + slot, pool.res.light.shape[0])  # out of range: dropped
-    return insert_at(pool, dst, r, s)
-
-
 def insert_at(pool: Pool, dst, r: rs.Reservoir, s: Surface, pdf_w=None) -> Pool:
     """Scatter lanes into slots ``dst`` (out of range: dropped).  Callers make ``dst`` collision-free."""
     put = lambda a, b: a.at[dst].set(b, mode="drop")  # noqa: E731
