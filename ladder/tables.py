@@ -229,6 +229,16 @@ def metrics_table(df: pd.DataFrame, metrics: Sequence[str] = METRICS_TABLE_COLUM
     return md_table(["Scene", "Variant", "spp", *(LABELS.get(m, m) for m in metrics)], rows)
 
 
+def _compare_setup(df: pd.DataFrame, spp: int, baseline: str):
+    """Rows at one spp and the variant order (baseline first) shared by the comparison tables."""
+    d = df[df["spp"] == spp]
+    keys, cells = _cells(d, knob_columns(df))
+    variants = _ordered(d["variant"])
+    if baseline in variants:
+        variants = [baseline] + [v for v in variants if v != baseline]
+    return d, keys, cells, variants, [v for v in variants if v != baseline]
+
+
 def delta_table(df: pd.DataFrame, metric: str, spp: int, baseline: str) -> str:
     """``| Scene | baseline | v1 | … | Δ vs baseline |`` with ``−0.03 win`` cells and summary line(s).
 
@@ -236,13 +246,7 @@ def delta_table(df: pd.DataFrame, metric: str, spp: int, baseline: str) -> str:
     and the summary line is the notebook's exactly; with several, each line is prefixed by the
     variant's name.
     """
-    d = df[df["spp"] == spp]
-    knobs = knob_columns(df)
-    keys, cells = _cells(d, knobs)
-    variants = _ordered(d["variant"])
-    if baseline in variants:
-        variants = [baseline] + [v for v in variants if v != baseline]
-    challengers = [v for v in variants if v != baseline]
+    d, keys, cells, variants, challengers = _compare_setup(df, spp, baseline)
     hib = metric in HIGHER_IS_BETTER
     header = ["Scene", *variants]
     header += [f"Δ vs {baseline}" if len(challengers) == 1 else f"Δ {c} vs {baseline}" for c in challengers]
@@ -267,13 +271,7 @@ def delta_table(df: pd.DataFrame, metric: str, spp: int, baseline: str) -> str:
 
 def ratio_table(df: pd.DataFrame, metric: str, spp: int, baseline: str) -> str:
     """``| Scene_x4 | baseline | v | v / baseline |`` with ``0.93×`` cells (``(parity)`` by seed spread)."""
-    d = df[df["spp"] == spp]
-    knobs = knob_columns(df)
-    keys, cells = _cells(d, knobs)
-    variants = _ordered(d["variant"])
-    if baseline in variants:
-        variants = [baseline] + [v for v in variants if v != baseline]
-    challengers = [v for v in variants if v != baseline]
+    d, keys, cells, variants, challengers = _compare_setup(df, spp, baseline)
     header = [f"Scene_x{int(spp)}", *variants, *(f"{c} / {baseline}" for c in challengers)]
     rows = []
     for key, label in cells:
