@@ -104,6 +104,8 @@ class PoolCfg:
     bayer_n: int = 4  # N x N Bayer subframes
     prepass: bool = False
     footprint_px: float = 16.0  # restir_3d cell size in pixels at the shading point (0 disables the pool)
+    fresh: bool = True  # false: pool-only (no fresh K-RIS merged; the notebook's PoolOnly failure)
+    insert: str = "overwrite"  # overwrite | bitterli_ris (Bitterli RIS at insert with the writer's p_hat)
 
 
 @dataclass
@@ -215,6 +217,8 @@ KNOBS: dict[str, Knob] = {
     "pool.bayer_n": Knob("int", 1, 16, traced=False),
     "pool.footprint_px": Knob("float", 0.0, 1e4),
     "pool.prepass": Knob("bool", traced=False),
+    "pool.fresh": Knob("bool", traced=False),
+    "pool.insert": Knob("choice", choices=("overwrite", "bitterli_ris"), traced=False),
     "restir.bias_correction": Knob("choice", choices=BIAS_MODES, traced=False),
     "restir.m_cap": Knob("int", 1, 10**6),
     "restir.boiling_filter": Knob("float", 0.0, 1.0),
@@ -478,8 +482,13 @@ def _restir_runtime(run: RunSpec):
         st = dataclasses.replace(st, slots_per_cell=int(k["pool.slots_per_cell"]), bayer_n=int(k["pool.bayer_n"]),
                                  read_convention=k["pool.read_convention"],
                                  local_sampler=k["main.sampler"],
-                                 max_k_pool=max(st.max_k_pool, int(k["pool.k_pool"])))
+                                 max_k_pool=max(st.max_k_pool, int(k["pool.k_pool"])),
+                                 prepass=bool(k["pool.prepass"]), prepass_sampler=k["pool.prepass_sampler"],
+                                 max_k_pre=max(st.max_k_pre, int(k["pool.k_pre"])),
+                                 fresh=bool(k["pool.fresh"]), insert=k["pool.insert"])
         knobs["k_pool"] = int(k["pool.k_pool"])
+        if st.prepass:
+            knobs["k_pre"] = int(k["pool.k_pre"])
         knobs["m_cap"] = float(k["pool.m_cap"])
         if st.cell_space == "world":
             knobs["footprint_px"] = float(k["pool.footprint_px"])

@@ -213,7 +213,7 @@ def config_hash(run: RunSpec, scene, cfg, device: str = "") -> str:
                     run.width, run.height, run.spp, run.seed, run.warmup, run.accel],
             "knobs": [[k, v] for k, v in run.knobs], "scene_hash": scene.content_hash,
             "reference": [cfg.reference.spp, cfg.reference.sampler], "flip": bool(cfg.flip),
-            "code": code_version(), "device": device}
+            "code": code_version(everything=True), "device": device}
     return hashlib.sha256(json.dumps(blob, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 

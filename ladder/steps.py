@@ -46,11 +46,7 @@ def implemented_features() -> tuple:
 
 # Knob values the implemented integrators do not honour yet: a variant or sweep that sets them cannot
 # run (it would silently produce the canonical variant's numbers under another name).
-UNSUPPORTED_KNOBS = {
-    "pool.prepass": (lambda v: bool(v), "the pool pre-pass (pool.prepass=true) is not implemented"),
-    "pool.prepass_sampler": (lambda v: True, "pool.prepass_sampler needs the pool pre-pass, not implemented"),
-    "pool.k_pre": (lambda v: True, "pool.k_pre needs the pool pre-pass, not implemented"),
-}
+UNSUPPORTED_KNOBS: dict = {}
 
 
 def knob_availability(keys_values) -> tuple[bool, str]:

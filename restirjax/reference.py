@@ -28,10 +28,15 @@ _CODE_FILES = ("render.py", "rng.py", "sampling.py", "bsdf.py", "integrators/gbu
                "lights/pdf_mipmap.py")
 
 
-def code_version() -> str:
+def code_version(everything: bool = False) -> str:
+    """Hash of the estimator's source: the reference path's modules, or (``everything``) every module
+    of the package (the ladder keys its runs on this, so a changed estimator never reuses old runs)."""
     h = hashlib.sha256()
     root = Path(__file__).parent
-    for f in _CODE_FILES:
+    files = sorted(p.relative_to(root).as_posix() for p in root.rglob("*.py")) if everything else _CODE_FILES
+    for f in files:
+        if everything:
+            h.update(f.encode())
         h.update((root / f).read_bytes())
     return h.hexdigest()[:12]
 

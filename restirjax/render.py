@@ -67,7 +67,10 @@ class RenderConfig:
         """Light samplers whose host structures this config uses (``prepare_scene`` builds them)."""
         if self.restir is None:
             return (self.sampler,)
-        need = ("pdf_mipmap",) if self.restir.presampled_tiles else (self.restir.local_sampler,)
+        r = self.restir
+        need = ("pdf_mipmap",) if r.presampled_tiles else (r.local_sampler,)
+        if r.pool and r.prepass and r.prepass_sampler not in need:
+            need = need + (r.prepass_sampler,)
         return need
 
 

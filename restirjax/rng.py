@@ -17,6 +17,8 @@ RESTIR_INITIAL = 4  # per candidate stream: fold_in(candidate index) -> (N, 3..4
 RESTIR_TEMPORAL = 5  # 9 tries x 2 offsets + 1 selection
 RESTIR_SPATIAL = 6  # per iteration: start index + per neighbour 1 selection
 RESTIR_POOL = 8  # pool reads: slot choice + selection, 2 x k_max per pixel
+RESTIR_PREPASS = 9  # pool pre-pass: candidate streams as RESTIR_INITIAL, at the Bayer phase's writers
+RESTIR_POOL_INSERT = 10  # Bitterli RIS at insert: 2 selections per writer
 
 
 def stage_key(seed, frame, stage: int):

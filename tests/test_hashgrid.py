@@ -45,3 +45,11 @@ def test_claim_is_deterministic_largest_checksum_wins():
     check = jnp.array([7, 9, 3, 5], jnp.uint32)
     out = np.asarray(hg.claim(keys, bucket, check, jnp.array([True, True, True, False])))
     assert out.tolist() == [0, 9, 0, 0]
+
+
+def test_auto_capacity_covers_the_screen_cells():
+    for w, h in ((8, 8), (64, 64), (640, 480), (1920, 1080), (3840, 2160)):
+        cap = hg.auto_capacity(w, h)
+        cells = -(-w // 16) * -(-h // 16)
+        assert cap & (cap - 1) == 0 and cap >= max(1024, 2 * cells) and (cap == 1024 or cap < 4 * cells)
+    assert hg.auto_capacity(1920, 1080) == 1 << 14

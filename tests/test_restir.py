@@ -273,3 +273,76 @@ def test_read_convention_diagnosis_reproduces():
     assert t_ok < t_crit
     t_bad, _ = paired_t(_restir_3d_means(scene, "conv_b_writer_pdf", 512.0) - v)
     assert t_bad > t_crit, t_bad
+
+
+# ---------------------------------------------------------------------------------------------------
+# Pool fill switches: pre-pass, pool-only, Bitterli RIS at insert
+
+
+def test_writer_lanes_are_exactly_the_bayer_phase():
+    from restirjax.restir import pool
+
+    for w, h, n in ((16, 16, 4), (13, 7, 4), (9, 5, 2), (6, 6, 1), (20, 11, 8)):
+        b = np.asarray(pool.bayer_matrix(n))
+        yy, xx = np.mgrid[0:h, 0:w]
+        for phase in range(n * n):
+            lane, valid = pool.writer_lanes(w, h, n, jnp.int32(phase))
+            got = np.sort(np.asarray(lane)[np.asarray(valid)])
+            want = np.flatnonzero(b[yy % n, xx % n] == phase)
+            assert np.array_equal(got, want), (w, h, n, phase)
+
+
+def _pool_means(scene, switches, **knobs):
+    st = dataclasses.replace(PRESETS["restir_3d"][0], candidate_visibility=False, slots_per_cell=16, max_k_pool=8,
+                             bayer_n=2, max_spatial_samples=2, max_k_pre=16, **switches)
+    cfg = RenderConfig(variant="restir_3d", width=RES, height=RES, restir=st)
+    out = []
+    for s in range(SEEDS):
+        r = render(scene, cfg, FRAMES, seed=s + 1, warmup=WARMUP, timing=False,
+                   params=make_params(s + 1, cfg, k_pool=8, n_local=2, **knobs))
+        assert r.stats["nonfinite"] == 0
+        out.append(r.image.mean(dtype=np.float64))
+    return np.array(out), r
+
+
+@pytest.mark.parametrize("switches,knobs", [
+    (dict(prepass=True, prepass_sampler="pdf_mipmap"), dict(k_pre=12)),
+    (dict(fresh=False), {}),
+], ids=["prepass_pdf_mipmap", "pool_only"])
+def test_pool_fill_switches_unbiased(switches, knobs):
+    """The pre-pass (a second writer set with its own sampler: Basic MIS still sums to one over the
+    inputs) and pool-only (no fresh winner in the merge) stay unbiased (paired t, alpha 0.01)."""
+    scene = load_scene("cornell_32pl")
+    m, _ = _pool_means(scene, switches, **knobs)
+    t, t_crit = paired_t(m - _vanilla_means(scene, 0.0))
+    assert t < t_crit, (t, t_crit)
+
+
+def test_prepass_counts_its_candidates_and_bitterli_insert_runs():
+    scene = load_scene("cornell_3al")
+    base = dataclasses.replace(PRESETS["restir_3d"][0], max_k_pre=16)
+    cfgs = {k: RenderConfig(variant="restir_3d", width=16, height=16, restir=dataclasses.replace(base, **sw))
+            for k, sw in (("off", {}), ("pre", dict(prepass=True)), ("ris", dict(insert="bitterli_ris")))}
+    off = render(scene, cfgs["off"], 2, seed=3, warmup=4, timing=False)
+    pre = render(scene, cfgs["pre"], 2, seed=3, warmup=4, timing=False, params=make_params(3, cfgs["pre"], k_pre=16))
+    ris = render(scene, cfgs["ris"], 2, seed=3, warmup=4, timing=False)
+    # 16x16 px, Bayer 4x4: 16 writers per frame x 16 pre-pass candidates x 2 frames, on hit pixels only.
+    extra = pre.stats["vis_queries"] - off.stats["vis_queries"]
+    assert 0 < extra <= 16 * 16 * 2
+    for r in (pre, ris):
+        assert r.stats["nonfinite"] == 0 and r.image.max() > 0
+    assert not np.array_equal(ris.image, off.image)
+
+
+def test_pool_switch_validation():
+    from restirjax.render import ConfigError
+    from restirjax.restir.config import RestirConfigError
+
+    with pytest.raises(RestirConfigError, match="pool.prepass_sampler"):
+        dataclasses.replace(PRESETS["restir_3d"][0], prepass_sampler="bogus")
+    with pytest.raises(RestirConfigError, match="pool.insert"):
+        dataclasses.replace(PRESETS["restir_3d"][0], insert="merge")
+    cfg = RenderConfig(variant="restir_3d", width=8, height=8,
+                       restir=dataclasses.replace(PRESETS["restir_3d"][0], prepass=True, max_k_pre=16))
+    with pytest.raises(ConfigError, match=r"k_pre=17 outside \[0, 16\]"):
+        make_params(0, cfg, k_pre=17)

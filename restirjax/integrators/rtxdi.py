@@ -36,8 +36,9 @@ def init_state(st, scene, height: int, width: int) -> dict:
         _, n_cells = pool.screen_cells(width, height, st.pool_tile)
         state["pool"] = pool.empty_pool(n_cells, st.slots_per_cell)
     elif st.pool:
-        state["pool"] = pool.empty_pool(st.hash_capacity, st.slots_per_cell)
-        state["keys"] = jnp.zeros((st.hash_capacity,), jnp.uint32)
+        cap = st.hash_capacity or hashgrid.auto_capacity(width, height)
+        state["pool"] = pool.empty_pool(cap, st.slots_per_cell)
+        state["keys"] = jnp.zeros((cap,), jnp.uint32)
     return state
 
 
@@ -47,6 +48,10 @@ def pool_pass(st, scene, accel, state, rp, fresh: rs.Reservoir, s: Surface, fram
 
     Cells: screen tiles of ``pool_tile`` px (restir_2d) or world-space hash-grid cells whose entry level
     comes from the pixel footprint (restir_3d; ``footprint_px = 0`` turns the pool off).
+    Optional (static switches): the pre-pass (``st.prepass``: this phase's writers also insert a K-RIS
+    winner of ``k_pre`` candidates from ``st.prepass_sampler`` before the read, into a second set of
+    slots), pool-only (``st.fresh = False``: the fresh winner fills the pool but is not merged) and
+    Bitterli RIS at insert (``st.insert = "bitterli_ris"``).
     Returns (reservoir, new pool state dict entries, counters).
     """
     key = rng.stage_key(seed, frame, rng.RESTIR_POOL)
@@ -55,7 +60,8 @@ def pool_pass(st, scene, accel, state, rp, fresh: rs.Reservoir, s: Surface, fram
     idx = jnp.arange(n, dtype=jnp.int32)
     px, py = idx % width, idx // width
     b = pool.bayer_matrix(st.bayer_n)
-    write = (b[py % st.bayer_n, px % st.bayer_n] == (frame % (st.bayer_n * st.bayer_n)).astype(jnp.int32)) & s.hit
+    sub = (frame % (st.bayer_n * st.bayer_n)).astype(jnp.int32)
+    write = (b[py % st.bayer_n, px % st.bayer_n] == sub) & s.hit
     P = state["pool"]
     n_slots = P.res.light.shape[0]
     counters = {}
@@ -64,9 +70,11 @@ def pool_pass(st, scene, accel, state, rp, fresh: rs.Reservoir, s: Surface, fram
         can_read = None
         k = jnp.minimum(rp.k_pool, S)
         per = max(st.pool_tile // st.bayer_n, 1)
-        rank = ((py % st.pool_tile) // st.bayer_n) * per + (px % st.pool_tile) // st.bayer_n
-        sub = (frame % (st.bayer_n * st.bayer_n)).astype(jnp.int32)
-        dst = jnp.where(write, cell * S + (sub * per * per + rank) % S, n_slots)
+
+        def dest(lane, want, offset):
+            lx, ly = lane % width, lane // width
+            rank = ((ly % st.pool_tile) // st.bayer_n) * per + (lx % st.pool_tile) // st.bayer_n
+            return jnp.where(want, cell[lane] * S + (sub * per * per + rank + offset) % S, n_slots)
         new = {}
     else:
         on = rp.footprint_px > 0
@@ -78,11 +86,30 @@ def pool_pass(st, scene, accel, state, rp, fresh: rs.Reservoir, s: Surface, fram
         keys = hashgrid.claim(state["keys"], cell, check, write & on)
         owned = keys[cell] == check
         counters["collisions"] = jnp.sum(write & on & ~owned)
-        slot = (hashgrid._mix(idx.astype(jnp.uint32) * jnp.uint32(2654435761) ^ jnp.asarray(frame, jnp.uint32))
-                % jnp.uint32(S)).astype(jnp.int32)
-        dst = pool.unique_slots(n_slots, cell * S + slot, write & on & owned)
+
+        def dest(lane, want, offset):
+            h = hashgrid._mix(lane.astype(jnp.uint32) * jnp.uint32(2654435761) ^ jnp.asarray(frame, jnp.uint32)
+                              ^ jnp.uint32(offset * 0x9E3779B9 & 0xFFFFFFFF))
+            slot = (h % jnp.uint32(S)).astype(jnp.int32)
+            return pool.unique_slots(n_slots, cell[lane] * S + slot, want & on & owned[lane])
         new = {"keys": keys}
-    state0 = rs.combine(rs.empty(n), fresh, fresh.p_hat, jnp.full((n,), 0.5))
+    n_pre = jnp.int32(0)
+    if st.prepass:
+        # The pre-pass runs at this phase's writers only (gathered: 1/bayer_n^2 of the pixels).
+        lane, valid = pool.writer_lanes(width, height, st.bayer_n, sub)
+        sw = jax.tree.map(lambda a: a[lane], s)
+        sw = sw.replace(hit=sw.hit & valid)
+        st_pre = dataclasses.replace(st, local_sampler=st.prepass_sampler, max_local=st.max_k_pre,
+                                     presampled_tiles=False, candidate_visibility=False)
+        pre, cpre = initial_sampling(scene, accel, st_pre, rp.replace(n_local=rp.k_pre), sw, height, width, seed,
+                                     frame, stage=rng.RESTIR_PREPASS)
+        pdf_pre = evaluate(scene, sw, pre.light, pre.uv)[2].pdf if st.read_convention == "conv_b_writer_pdf" else None
+        P = pool.insert_at(P, dest(lane, sw.hit, S // 2 if st.cell_space == "screen" else 1), pre, sw, pdf_pre)
+        n_pre = cpre["candidates"]
+    if st.fresh:
+        state0 = rs.combine(rs.empty(n), fresh, fresh.p_hat, jnp.full((n,), 0.5))
+    else:
+        state0 = rs.empty(n)  # pool-only
     merged, q, ok, src = pool.read(scene, P, S, cell, st.max_k_pool, k, state0, s, key, can_read,
                                    st.read_convention)
     if st.read_convention == "conv_a":
@@ -90,13 +117,20 @@ def pool_pass(st, scene, accel, state, rp, fresh: rs.Reservoir, s: Surface, fram
     else:
         pi_w, pi_sum_w = pool.mis_terms(scene, P, q, ok, src, merged, k)
         pi = jnp.where(src >= 0, pi_w, merged.p_hat)
-        r = rs.finalize(merged, pi, merged.p_hat * fresh.M + pi_sum_w)
+        own = merged.p_hat * fresh.M if st.fresh else 0.0
+        r = rs.finalize(merged, pi, own + pi_sum_w)
     r = r.replace(M=jnp.where(s.hit, 1.0, 0.0))
-    pdf_w = None
-    if st.read_convention == "conv_b_writer_pdf":
-        pdf_w = evaluate(scene, s, fresh.light, fresh.uv)[2].pdf  # the writer's own solid-angle pdf
-    new["pool"] = pool.insert_at(P, dst, fresh, s, pdf_w)
+    dst = dest(idx, write, 0)
+    if st.insert == "bitterli_ris":
+        new["pool"] = pool.insert_ris(scene, P, dst, fresh, s, rp.m_cap,
+                                      rng.stage_key(seed, frame, rng.RESTIR_POOL_INSERT))
+    else:
+        pdf_w = None
+        if st.read_convention == "conv_b_writer_pdf":
+            pdf_w = evaluate(scene, s, fresh.light, fresh.uv)[2].pdf  # the writer's own solid-angle pdf
+        new["pool"] = pool.insert_at(P, dst, fresh, s, pdf_w)
     counters["reads"] = jnp.sum(ok)
+    counters["prepass_candidates"] = n_pre
     return r, new, counters
 
 
@@ -113,7 +147,7 @@ def frame_rtxdi(st, scene, accel, state, params, rp, frame, height: int, width: 
         fresh, c = initial_sampling(scene, accel, st0, rp, s, height, width, seed, frame)
         r, new_pool, cp = pool_pass(st, scene, accel, state, rp, fresh, s, frame, height, width, seed, cam)
         new_state.update(new_pool)
-        c["candidates"] = c["candidates"] + cp["reads"]
+        c["candidates"] = c["candidates"] + cp["reads"] + cp["prepass_candidates"]
         shadow = jnp.int32(0)
         if st.candidate_visibility:
             F, ph, ls, live = evaluate(scene, s, r.light, r.uv)

@@ -32,6 +32,7 @@ from ..types import pytree_dataclass
 
 BIAS_TEMPORAL = ("off", "basic", "raytraced")
 BIAS_SPATIAL = ("off", "basic", "pairwise", "raytraced")
+POOL_INSERT = ("overwrite", "bitterli_ris")
 MAX_SPATIAL_SAMPLES = 32  # RTXDI's cap (a 32-bit mask of accepted neighbours)
 
 
@@ -65,8 +66,20 @@ class RestirStatic:
     max_k_pool: int = 32  # capacity of pool.k_pool
     bayer_n: int = 4  # N x N Bayer subframes coordinate the pool fill
     cell_space: str = "screen"  # screen: tiles of pool_tile px (restir_2d); world: hash grid (restir_3d)
-    hash_capacity: int = 1 << 14  # world cells in the hash table (power of two)
+    hash_capacity: int = 0  # world cells in the hash table (a power of two; 0: hashgrid.auto_capacity)
     read_convention: str = "reader_eval"  # reader_eval | conv_b_writer_pdf | conv_a (restir/pool.py)
+    # Pool fill.  prepass: before the main pass reads, this Bayer phase's writers also run K-RIS with
+    # ``k_pre`` local candidates from ``prepass_sampler`` (shading-agnostic by default) and insert the
+    # winners in a second set of slots (the notebook's wsCellPoolPrePass; off is canonical).
+    prepass: bool = False
+    prepass_sampler: str = "pdf_mipmap"
+    max_k_pre: int = 64  # capacity of k_pre
+    # Failed approaches kept as switches (the notebook's diagnoses): fresh = False is "pool-only" (the
+    # pixel reservoir draws from the pool alone; fresh winners still fill it); insert = "bitterli_ris"
+    # resamples the writer's winner into the slot's reservoir with the writer's target instead of
+    # overwriting the slot.
+    fresh: bool = True
+    insert: str = "overwrite"
 
     def __post_init__(self):
         for k in ("max_local", "max_infinite", "max_env", "max_brdf"):
@@ -86,10 +99,19 @@ class RestirStatic:
         if self.read_convention not in ("reader_eval", "conv_b_writer_pdf", "conv_a"):
             raise RestirConfigError(f"pool.read_convention={self.read_convention!r} is not one of "
                                     "('reader_eval', 'conv_b_writer_pdf', 'conv_a')")
+        if self.prepass_sampler not in ("uniform", "power", "light_bvh", "pdf_mipmap"):
+            raise RestirConfigError(f"pool.prepass_sampler={self.prepass_sampler!r} is not one of "
+                                    "('uniform', 'power', 'light_bvh', 'pdf_mipmap')")
+        if not 1 <= self.max_k_pre <= 1024:
+            raise RestirConfigError(f"pool.max_k_pre={self.max_k_pre} outside [1, 1024]")
+        if self.insert not in POOL_INSERT:
+            raise RestirConfigError(f"pool.insert={self.insert!r} is not one of {POOL_INSERT}")
         if self.cell_space not in ("screen", "world"):
             raise RestirConfigError(f"restir.cell_space={self.cell_space!r} is not one of ('screen', 'world')")
         for k in ("tile_count", "tile_size", "bayer_n", "hash_capacity"):
             v = getattr(self, k)
+            if k == "hash_capacity" and v == 0:
+                continue
             if v < 1 or v & (v - 1):
                 raise RestirConfigError(f"restir.{k}={v} must be a power of two >= 1")
 
@@ -110,18 +132,20 @@ class RestirParams:
     boiling_strength: jax.Array  # () in [0, 1]; 0 = off
     k_pool: jax.Array  # () int32 pool draws per pixel (<= max_k_pool, <= slots_per_cell)
     footprint_px: jax.Array  # () world cell size in pixels at the shading point (restir_3d; 0 = no pool)
+    k_pre: jax.Array  # () int32 pre-pass local candidates per writer (<= max_k_pre; pool.prepass only)
 
 
 def make_restir_params(n_local=24, n_infinite=8, n_env=8, n_brdf=1, m_cap=20.0, normal_threshold=0.5,
                        depth_threshold=0.1, spatial_radius=30.0, spatial_samples=1, spatial_iterations=5,
-                       disocclusion_boost=1, boiling_strength=0.0, k_pool=16, footprint_px=16.0) -> RestirParams:
+                       disocclusion_boost=1, boiling_strength=0.0, k_pool=16, footprint_px=16.0, k_pre=32) -> RestirParams:
     i = lambda v: jnp.asarray(v, dtype=jnp.int32)  # noqa: E731
     f = lambda v: jnp.asarray(v, dtype=jnp.float32)  # noqa: E731
     return RestirParams(n_local=i(n_local), n_infinite=i(n_infinite), n_env=i(n_env), n_brdf=i(n_brdf),
                         m_cap=f(m_cap), normal_threshold=f(normal_threshold), depth_threshold=f(depth_threshold),
                         spatial_radius=f(spatial_radius), spatial_samples=i(spatial_samples),
                         spatial_iterations=i(spatial_iterations), disocclusion_boost=i(disocclusion_boost),
-                        boiling_strength=f(boiling_strength), k_pool=i(k_pool), footprint_px=f(footprint_px))
+                        boiling_strength=f(boiling_strength), k_pool=i(k_pool), footprint_px=f(footprint_px),
+                        k_pre=i(k_pre))
 
 
 def check_params(st: RestirStatic, p: dict) -> None:
@@ -131,6 +155,8 @@ def check_params(st: RestirStatic, p: dict) -> None:
             "disocclusion_boost": MAX_SPATIAL_SAMPLES}
     if st.pool:
         caps["k_pool"] = min(st.max_k_pool, st.slots_per_cell)
+    if st.pool and st.prepass:
+        caps["k_pre"] = st.max_k_pre
     for k, cap in caps.items():
         if k in p and not (0 <= int(p[k]) <= cap):
             raise RestirConfigError(f"restir.{k}={p[k]} outside [0, {cap}] (its static capacity)")
@@ -167,7 +193,7 @@ PRESETS = {
         RestirStatic(max_local=8, max_infinite=4, max_env=4, max_brdf=0, local_sampler="light_bvh",
                      presampled_tiles=False, bias_temporal="basic", bias_spatial="basic", max_spatial_samples=4,
                      max_spatial_iterations=1, pool=True, slots_per_cell=128, max_k_pool=32, bayer_n=4,
-                     cell_space="world", hash_capacity=1 << 14),
+                     cell_space="world", hash_capacity=0),
         dict(_R2D, footprint_px=16.0),
     ),
     "rtxdi_falcor": (

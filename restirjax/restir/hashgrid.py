@@ -25,6 +25,16 @@ def _mix(h):
     return h ^ (h >> 16)
 
 
+def auto_capacity(width: int, height: int, footprint_px: float = 16.0) -> int:
+    """Default table size: a power of two >= 2x the screen's cells at ``footprint_px`` (min 1024).
+
+    At 1920x1080 and 16 px: 16384 buckets (x 128 slots: ~170 MB of pool).  The table is static; a
+    traced footprint much smaller than 16 px needs an explicit ``hash_capacity``.
+    """
+    cells = -(-width // int(footprint_px)) * -(-height // int(footprint_px))
+    return max(1024, 1 << int(2 * cells - 1).bit_length())
+
+
 def pixel_size(cam, depth, height: int):
     """World-space size of one pixel at distance ``depth`` from a pinhole camera."""
     return 2.0 * depth * cam.tan_half_fov / height

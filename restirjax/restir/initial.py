@@ -61,15 +61,21 @@ def _uv_of_triangle_point(b1, b2):
     return jnp.stack([jnp.clip(s * s, 0.0, 1.0 - 2.0**-24), jnp.clip(safe_div(b2, s), 0.0, 1.0 - 2.0**-24)], -1)
 
 
-def initial_sampling(scene, accel, st, p, s: Surface, height, width, seed, frame):
-    """Returns (reservoir after initial RIS (+ visibility), counters dict)."""
+def initial_sampling(scene, accel, st, p, s: Surface, height, width, seed, frame, stage: int = rng.RESTIR_INITIAL):
+    """Returns (reservoir after initial RIS (+ visibility), counters dict).
+
+    Each candidate stream loops over its traced count (at most its static capacity), so a count below
+    the capacity costs only what it draws.
+
+    ``stage``: the RNG stage (the pool pre-pass draws its own streams with ``rng.RESTIR_PREPASS``).
+    """
     f = scene.features
     n = s.hit.shape[0]
     n_l, n_i, n_e, n_b = effective_counts(scene, p)
     n_mis = (n_l + n_e + n_b).astype(jnp.float32)
     inv_mis = safe_div(1.0, n_mis)
     c_l, c_e, c_b = n_l * inv_mis, n_e * inv_mis, n_b * inv_mis
-    key = rng.stage_key(seed, frame, rng.RESTIR_INITIAL)
+    key = rng.stage_key(seed, frame, stage)
 
     def brdf_density(light, ls):
         """c_B p_B(w) / pdf_omega for non-delta samples (the BRDF technique in light-selection measure)."""
@@ -102,7 +108,7 @@ def initial_sampling(scene, accel, st, p, s: Surface, height, width, seed, frame
             live = live & (i < n_l) & (pmf > 0)
             return rs.stream(r, jnp.where(live, light, -1), u[:, 1:3], ph, safe_div(1.0, q), u[:, 3], 0.0)
 
-        r = jax.lax.fori_loop(0, st.max_local, local_body, r)
+        r = jax.lax.fori_loop(0, jnp.minimum(n_l, st.max_local), local_body, r)
 
     # ---- Environment candidates (uniform sphere, or the map's importance sampling) ----
     if f.has_env and st.max_env > 0:
@@ -114,7 +120,7 @@ def initial_sampling(scene, accel, st, p, s: Surface, height, width, seed, frame
             live = live & (i < n_e)
             return rs.stream(r, jnp.where(live, light, -1), u[:, :2], ph, safe_div(1.0, q), u[:, 2], 0.0)
 
-        r = jax.lax.fori_loop(0, st.max_env, env_body, r)
+        r = jax.lax.fori_loop(0, jnp.minimum(n_e, st.max_env), env_body, r)
 
     # ---- BRDF candidates: trace, and express what they hit as a light sample (l, uv) ----
     brdf_rays = jnp.int32(0)
@@ -145,7 +151,7 @@ def initial_sampling(scene, accel, st, p, s: Surface, height, width, seed, frame
             r = rs.stream(r, jnp.where(live, light, -1), uv, ph, safe_div(1.0, q), u[:, 3], 0.0)
             return r, nr + jnp.sum(ok)
 
-        r, brdf_rays = jax.lax.fori_loop(0, st.max_brdf, brdf_body, (r, brdf_rays))
+        r, brdf_rays = jax.lax.fori_loop(0, jnp.minimum(n_b, st.max_brdf), brdf_body, (r, brdf_rays))
     r = rs.finalize(r, 1.0, n_mis)
 
     # ---- Infinite-light (sun) candidates: their own partition ----
@@ -159,7 +165,7 @@ def initial_sampling(scene, accel, st, p, s: Surface, height, width, seed, frame
             live = live & (i < n_i)
             return rs.stream(ri, jnp.where(live, light, -1), u[:, :2], ph, jnp.ones(n), u[:, 2], 0.0)
 
-        ri = jax.lax.fori_loop(0, st.max_infinite, inf_body, ri)
+        ri = jax.lax.fori_loop(0, jnp.minimum(n_i, st.max_infinite), inf_body, ri)
         ri = rs.finalize(ri, 1.0, n_i.astype(jnp.float32))
         um = jax.random.uniform(jax.random.fold_in(key, 4000), (n,))
         m = rs.combine(rs.empty(n), r.replace(M=jnp.ones(n)), r.p_hat, jnp.full((n,), 0.5))

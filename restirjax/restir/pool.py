@@ -60,6 +60,39 @@ def screen_cells(width: int, height: int, tile: int):
     return cell, tiles_x * (-(-height // tile))
 
 
+def writer_lanes(width: int, height: int, n: int, phase):
+    """Pixel indices of the Bayer phase's writers (static count ceil(W/n) * ceil(H/n)) and validity.
+
+    The writers of phase ``phase`` are the pixels whose ``bayer_matrix(n)`` entry equals it: one per
+    n x n block, at the same offset in every block.  Gathering them lets a pass that only writers run
+    (the pre-pass) cost 1/n^2 of a full-screen pass.
+    """
+    b = bayer_matrix(n).reshape(-1)
+    pos = jnp.argmax(b == phase).astype(jnp.int32)
+    oy, ox = pos // n, pos % n
+    wx, wy = -(-width // n), -(-height // n)
+    j = jnp.arange(wx * wy, dtype=jnp.int32)
+    px, py = ox + n * (j % wx), oy + n * (j // wx)
+    valid = (px < width) & (py < height)
+    return jnp.where(valid, py * width + px, 0), valid
+
+
+def insert_ris(scene, pool: Pool, dst, r: rs.Reservoir, s: Surface, m_cap, key) -> Pool:
+    """Bitterli RIS at insert (a failed approach kept as a switch): the slot's old reservoir and the
+    writer's winner are resampled with the *writer's* target, 1/M normalised, M capped at ``m_cap``;
+    the slot then claims the writer's surface.  Biases the pool toward the writer's shading point."""
+    n_tot = pool.res.light.shape[0]
+    d = jnp.clip(dst, 0, n_tot - 1)
+    old = rs.sanitize(jax.tree.map(lambda a: a[d], pool.res))
+    old = old.replace(light=jnp.where(dst < n_tot, old.light, -1), M=jnp.minimum(old.M, m_cap))
+    u = jax.random.uniform(key, (2, dst.shape[0]))
+    ph_old = evaluate(scene, s, old.light, old.uv)[1]
+    m = rs.combine(rs.empty(dst.shape[0]), old, ph_old, u[0])
+    m = rs.combine(m, r, r.p_hat, u[1])
+    m = rs.finalize(m, 1.0, m.M)
+    return insert_at(pool, dst, m, s)
+
+
 def insert_at(pool: Pool, dst, r: rs.Reservoir, s: Surface, pdf_w=None) -> Pool:
     """Scatter lanes into slots ``dst`` (out of range: dropped).  Callers make ``dst`` collision-free."""
     put = lambda a, b: a.at[dst].set(b, mode="drop")  # noqa: E731
