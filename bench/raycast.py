@@ -133,8 +133,16 @@ def main(argv=None):
     ap.add_argument("--n-rays", type=int, default=1 << 16)
     ap.add_argument("--n-rays-bvh", type=int, default=None, help="ray count for the JAX BVH (default: n-rays)")
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--compact", default=None, metavar="MIN_BATCH,FACTOR,MIN_LANES",
+                    help="JAX BVH ray compaction (restirjax.accel.bvh; 0 as MIN_BATCH turns it off)")
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
+    if a.compact:
+        from restirjax.accel import bvh
+
+        mb, fac, ml = (int(x) for x in a.compact.split(","))
+        bvh.COMPACT_MIN_BATCH, bvh.COMPACT_FACTOR, bvh.COMPACT_MIN_LANES = (mb or 1 << 62), fac, ml
+        print(f"bvh compaction: min batch {mb or 'off'}, factor {fac}, min lanes {ml}", flush=True)
 
     lines = [f"device: `{jax.devices()[0].device_kind}` ({jax.default_backend()}), jax {jax.__version__}, "
              f"{os.cpu_count()} CPU cores; rays per batch: {a.n_rays}"

@@ -232,3 +232,22 @@ def test_bvh_tiny_and_cache(tmp_path, monkeypatch):
     b2 = cached_build(tv, key="abc")
     for k in ("nodes_f", "nodes_i", "prim_id", "tris"):
         np.testing.assert_array_equal(b1[k], b2[k])
+
+
+def test_bvh_compaction_levels_match_the_single_loop(accels, rays, monkeypatch):
+    """The compacting traversal (forced here on a small batch) returns exactly the single loop's hits."""
+    from restirjax.accel import bvh as bvh_mod
+
+    assert bvh_mod.compaction_levels(1000) == [1000]
+    assert bvh_mod.compaction_levels(1 << 21) == [1 << 21, 1 << 19, 1 << 17, 1 << 15, 1 << 13]
+    a = accels["bvh"]
+    ref_h = jax.tree.map(np.asarray, jax.jit(bvh_mod.closest_hit)(a, *rays))
+    ref_o = np.asarray(jax.jit(bvh_mod.occluded)(a, *rays))
+    monkeypatch.setattr(bvh_mod, "COMPACT_MIN_BATCH", 256)
+    monkeypatch.setattr(bvh_mod, "COMPACT_MIN_LANES", 64)
+    assert len(bvh_mod.compaction_levels(N_RAYS)) >= 3
+    h = jax.tree.map(np.asarray, jax.jit(bvh_mod.closest_hit)(a, *rays))
+    o = np.asarray(jax.jit(bvh_mod.occluded)(a, *rays))
+    for f in ("t", "tri", "b1", "b2"):
+        assert np.array_equal(getattr(h, f), getattr(ref_h, f)), f
+    assert np.array_equal(o, ref_o)

@@ -1,13 +1,16 @@
-"""Pure-JAX BVH traversal: one batched ``lax.while_loop`` over all rays, per-ray static-depth stack.
+"""Pure-JAX BVH traversal: batched ``lax.while_loop`` over the rays, per-ray static-depth stack.
 
 Each step every live ray handles one node: an inner node tests both child boxes (stored in the
 parent) and descends into the nearer hit child, pushing the farther one; a leaf tests its (at most
 ``leaf_size``) triangles and pops.  The push is written before the pop (they never both happen in one
 step, and the slot above the top of stack is free), which keeps XLA from copying the stack.  Occlusion
-uses the same loop and stops a ray at its first hit.
+uses the same loop and stops a ray at its first hit.  Large batches compact their live rays into
+ever smaller loops as rays finish (``compaction_levels``), so the slowest rays do not keep every lane
+busy.
 """
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
@@ -54,72 +57,93 @@ def _slab(ox, oy, oz, ix, iy, iz, f, base, t_lo, t_hi):
     return tn <= tf, tn
 
 
+COMPACT_MIN_BATCH = 1 << 17  # batches at least this large compact their live rays as they finish
+COMPACT_FACTOR = 4  # each compaction level holds 1/4 of the previous level's lanes
+COMPACT_MIN_LANES = 1 << 13  # the last level's size (it runs until every ray is done)
+
+
+def compaction_levels(n: int) -> list[int]:
+    """Static lane counts of the traversal's loops: ``[n]`` for small batches, else ``n, n/4, ...``.
+
+    Rays finish after very different step counts (a prototype on an H100: mean 32, max 418), so a
+    single batched loop keeps every lane busy until the slowest ray is done.  Each level runs while
+    more rays are live than the next level holds, then the live rays are compacted into it.
+    """
+    sizes = [n]
+    if n >= COMPACT_MIN_BATCH:
+        while sizes[-1] // COMPACT_FACTOR >= COMPACT_MIN_LANES:
+            sizes.append(-(-sizes[-1] // COMPACT_FACTOR))
+    return sizes
+
+
 def _traverse(accel: Accel, o, d, t_min, t_max, any_hit: bool):
     n = o.shape[0]
     nn = accel.nodes_i.shape[0]
     nt = accel.n_tris
     ls = accel.leaf_size
     ss = accel.stack_size
-    rs = ray_space(o, d)
-    ox, oy, oz = o[:, 0], o[:, 1], o[:, 2]
-    ix, iy, iz = _safe_inv(d[:, 0]), _safe_inv(d[:, 1]), _safe_inv(d[:, 2])
-    rows = jnp.arange(n, dtype=jnp.int32)
     t_min = t_min.astype(jnp.float32)
     t_max = t_max.astype(jnp.float32)
-    # rays that cannot hit anything start dead
-    alive0 = rs.valid & (t_max > t_min)
+    rs = ray_space(o, d)
+    # Per-ray constants (compacted with the state): origin, inverse direction, ray space, t_min, index.
+    ray = (o[:, 0], o[:, 1], o[:, 2], _safe_inv(d[:, 0]), _safe_inv(d[:, 1]), _safe_inv(d[:, 2]), rs, t_min,
+           jnp.arange(n, dtype=jnp.int32))
+    alive0 = rs.valid & (t_max > t_min)  # rays that cannot hit anything start dead
 
-    def cond(s):
-        return jnp.any(s[0] >= 0)
+    def make_body(ray):
+        ox, oy, oz, ix, iy, iz, rs, t_lo, _ = ray
+        rows = jnp.arange(ox.shape[0], dtype=jnp.int32)
 
-    def body(s):
-        node, sp, stack, bt, bi, bb1, bb2 = s
-        live = node >= 0
-        nd = jnp.clip(node, 0, nn - 1)
-        ni = accel.nodes_i[nd]
-        a0, cnt = ni[:, 0], ni[:, 1]
-        leaf = live & (cnt > 0)
-        inner = live & (cnt == 0)
-        # --- leaf: test up to leaf_size triangles
-        for k in range(ls):
-            m = leaf & (k < cnt)
-            ti = jnp.clip(a0 + k, 0, nt - 1)
-            tv = accel.tris[ti]
-            v0 = (tv[:, 0], tv[:, 1], tv[:, 2])
-            v1 = (tv[:, 3], tv[:, 4], tv[:, 5])
-            v2 = (tv[:, 6], tv[:, 7], tv[:, 8])
-            hit, t, b1, b2 = intersect(rs, v0, v1, v2, t_min, bt)
-            hit = hit & m
-            bt = jnp.where(hit, t, bt)
-            bi = jnp.where(hit, ti, bi)
-            bb1 = jnp.where(hit, b1, bb1)
-            bb2 = jnp.where(hit, b2, bb2)
-        # --- inner: child boxes
-        f = accel.nodes_f[nd]
-        hl, tl = _slab(ox, oy, oz, ix, iy, iz, f, 0, t_min, bt)
-        hr, tr = _slab(ox, oy, oz, ix, iy, iz, f, 6, t_min, bt)
-        hl, hr = hl & inner, hr & inner
-        lc = nd + 1
-        rc = a0
-        both = hl & hr
-        r_first = both & (tr < tl)
-        near = jnp.where(hl & ~r_first, lc, rc)
-        far = jnp.where(r_first, lc, rc)
-        # push (far child) before pop; unconditional write to the free slot above the top
-        # (the stack has ss + 1 slots: a ray at depth k holds at most k <= ss entries)
-        stack = stack.at[rows, jnp.clip(sp, 0, ss)].set(far, mode="promise_in_bounds")
-        sp = sp + both.astype(jnp.int32)
-        descend = hl | hr
-        pop = live & ~descend
-        top = jnp.clip(sp - 1, 0, ss)
-        popped = jnp.where(sp > 0, stack[rows, top], -1)
-        nxt = jnp.where(descend, near, jnp.where(pop, popped, -1))
-        sp = jnp.where(pop & (sp > 0), sp - 1, sp)
-        if any_hit:
-            nxt = jnp.where(bi >= 0, -1, nxt)
-        return nxt, sp, stack, bt, bi, bb1, bb2
+        def body(s):
+            node, sp, stack, bt, bi, bb1, bb2 = s
+            live = node >= 0
+            nd = jnp.clip(node, 0, nn - 1)
+            ni = accel.nodes_i[nd]
+            a0, cnt = ni[:, 0], ni[:, 1]
+            leaf = live & (cnt > 0)
+            inner = live & (cnt == 0)
+            # --- leaf: test up to leaf_size triangles
+            for k in range(ls):
+                m = leaf & (k < cnt)
+                ti = jnp.clip(a0 + k, 0, nt - 1)
+                tv = accel.tris[ti]
+                v0 = (tv[:, 0], tv[:, 1], tv[:, 2])
+                v1 = (tv[:, 3], tv[:, 4], tv[:, 5])
+                v2 = (tv[:, 6], tv[:, 7], tv[:, 8])
+                hit, t, b1, b2 = intersect(rs, v0, v1, v2, t_lo, bt)
+                hit = hit & m
+                bt = jnp.where(hit, t, bt)
+                bi = jnp.where(hit, ti, bi)
+                bb1 = jnp.where(hit, b1, bb1)
+                bb2 = jnp.where(hit, b2, bb2)
+            # --- inner: child boxes
+            f = accel.nodes_f[nd]
+            hl, tl = _slab(ox, oy, oz, ix, iy, iz, f, 0, t_lo, bt)
+            hr, tr = _slab(ox, oy, oz, ix, iy, iz, f, 6, t_lo, bt)
+            hl, hr = hl & inner, hr & inner
+            lc = nd + 1
+            rc = a0
+            both = hl & hr
+            r_first = both & (tr < tl)
+            near = jnp.where(hl & ~r_first, lc, rc)
+            far = jnp.where(r_first, lc, rc)
+            # push (far child) before pop; unconditional write to the free slot above the top
+            # (the stack has ss + 1 slots: a ray at depth k holds at most k <= ss entries)
+            stack = stack.at[rows, jnp.clip(sp, 0, ss)].set(far, mode="promise_in_bounds")
+            sp = sp + both.astype(jnp.int32)
+            descend = hl | hr
+            pop = live & ~descend
+            top = jnp.clip(sp - 1, 0, ss)
+            popped = jnp.where(sp > 0, stack[rows, top], -1)
+            nxt = jnp.where(descend, near, jnp.where(pop, popped, -1))
+            sp = jnp.where(pop & (sp > 0), sp - 1, sp)
+            if any_hit:
+                nxt = jnp.where(bi >= 0, -1, nxt)
+            return nxt, sp, stack, bt, bi, bb1, bb2
 
-    init = (
+        return body
+
+    state = (
         jnp.where(alive0, 0, -1).astype(jnp.int32),
         jnp.zeros(n, jnp.int32),
         jnp.zeros((n, ss + 1), jnp.int32),
@@ -128,8 +152,27 @@ def _traverse(accel: Accel, o, d, t_min, t_max, any_hit: bool):
         jnp.zeros(n, jnp.float32),
         jnp.zeros(n, jnp.float32),
     )
-    _, _, _, bt, bi, bb1, bb2 = lax.while_loop(cond, body, init)
-    return bt, bi, bb1, bb2
+    sizes = compaction_levels(n)
+    if len(sizes) == 1:
+        _, _, _, bt, bi, bb1, bb2 = lax.while_loop(lambda s: jnp.any(s[0] >= 0), make_body(ray), state)
+        return bt, bi, bb1, bb2
+    out = (t_max, jnp.full(n, -1, jnp.int32), jnp.zeros(n, jnp.float32), jnp.zeros(n, jnp.float32))
+    for level, size in enumerate(sizes):
+        nxt_size = sizes[level + 1] if level + 1 < len(sizes) else 0
+        state = lax.while_loop(lambda s, m=nxt_size: jnp.sum(s[0] >= 0) > m, make_body(ray), state)
+        # every lane's current result goes home (final for finished rays; live ones are redone later)
+        orig = ray[-1]
+        out = tuple(a.at[orig].set(b, mode="drop") for a, b in zip(out, state[3:]))
+        if nxt_size:
+            live = state[0] >= 0
+            dst = jnp.where(live, jnp.cumsum(live.astype(jnp.int32)) - 1, nxt_size)
+
+            def pack(a, fill, m=nxt_size, dst=dst):
+                return jnp.full((m,) + a.shape[1:], fill, a.dtype).at[dst].set(a, mode="drop")
+
+            ray = jax.tree.map(lambda a: pack(a, 0), ray[:-1]) + (pack(orig, n),)
+            state = (pack(state[0], -1),) + tuple(pack(a, 0) for a in state[1:])
+    return out
 
 
 def closest_hit(accel: Accel, o, d, t_min, t_max) -> Hit:
