@@ -114,6 +114,7 @@ class FrameStats:
     vis_queries: jax.Array  # visibility queries the estimator would issue with no early-out / cache
     rays: jax.Array  # all rays: camera + shadow + BSDF
     nonfinite: jax.Array  # NaN/Inf pixel values in this frame's radiance
+    pool_collisions: jax.Array  # restir_3d pool writers dropped because another cell owns their bucket
 
 
 def init_state(cfg: RenderConfig, scene) -> dict:
@@ -143,7 +144,8 @@ def _frame(cfg: RenderConfig, scene, accel, state, params, frame_index):
         shaded=c["shaded"].astype(jnp.int32), shadow_rays=c["shadow_rays"].astype(jnp.int32),
         vis_queries=c["vis_queries"].astype(jnp.int32),
         rays=(cfg.n_pixels + c["shadow_rays"] + c["bsdf_rays"]).astype(jnp.int32),
-        nonfinite=jnp.sum(jnp.any(bad, axis=-1)).astype(jnp.int32))
+        nonfinite=jnp.sum(jnp.any(bad, axis=-1)).astype(jnp.int32),
+        pool_collisions=jnp.asarray(c.get("pool_collisions", 0), jnp.int32))
     return state, L.reshape(cfg.height, cfg.width, 3), stats
 
 
@@ -162,7 +164,7 @@ def _accumulate(cfg: RenderConfig, scene, accel, state, params, frame0, n_frames
         L = jnp.where(jnp.isfinite(L), L, 0.0)  # counted in s.nonfinite, never averaged in silently
         tot = jax.tree.map(lambda a, b: a + b, tot, s)
         return st, acc + L, acc2 + L * L, tot
-    zero = FrameStats(*(jnp.int32(0),) * 5)
+    zero = FrameStats(*(jnp.int32(0),) * 6)
     acc0 = jnp.zeros((cfg.height, cfg.width, 3), jnp.float32)
     return jax.lax.fori_loop(0, n_frames, body, (state, acc0, acc0, zero))
 
@@ -187,7 +189,8 @@ class RenderResult:
 
 
 def stats_summary(total: FrameStats, cfg: RenderConfig, n_frames: int) -> dict[str, float]:
-    t = {k: float(np.asarray(getattr(total, k))) for k in ("shaded", "shadow_rays", "vis_queries", "rays", "nonfinite")}
+    t = {k: float(np.asarray(getattr(total, k))) for k in ("shaded", "shadow_rays", "vis_queries", "rays", "nonfinite",
+                                                          "pool_collisions")}
     n = cfg.n_pixels * max(n_frames, 1)
     return {
         **t,
@@ -221,7 +224,7 @@ def render(scene, cfg: RenderConfig, spp: int, *, seed: int = 0, warmup: int = 0
         state, L, s = frame(cfg, scene, accel, state, params, jnp.uint32(i))
     jax.block_until_ready((state, L))  # the first timed frame must not pay for the warm-up frames
     acc = jnp.zeros((cfg.height, cfg.width, 3), jnp.float32)
-    total = FrameStats(*(jnp.int32(0),) * 5)
+    total = FrameStats(*(jnp.int32(0),) * 6)
     times = []
     for i in range(spp):
         t1 = time.perf_counter()

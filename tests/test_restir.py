@@ -346,3 +346,59 @@ def test_pool_switch_validation():
                        restir=dataclasses.replace(PRESETS["restir_3d"][0], prepass=True, max_k_pre=16))
     with pytest.raises(ConfigError, match=r"k_pre=17 outside \[0, 16\]"):
         make_params(0, cfg, k_pre=17)
+
+
+def test_restir_3d_reader_eval_unbiased_moving_camera():
+    """Canonical restir_3d (reader-eval pool reads at 16 px cells) under the animated camera path."""
+    scene = load_scene("cornell_3al")
+    st = dataclasses.replace(PRESETS["restir_3d"][0], candidate_visibility=False, slots_per_cell=16, max_k_pool=8,
+                             bayer_n=2, max_spatial_samples=2)
+    cfg = RenderConfig(variant="restir_3d", width=RES, height=RES, restir=st)
+    out = []
+    for s in range(SEEDS):
+        r = render(scene, cfg, FRAMES, seed=s + 1, warmup=WARMUP, timing=False,
+                   params=make_params(s + 1, cfg, camera_orbit=1.0, k_pool=8, n_local=2))
+        out.append(r.image.mean(dtype=np.float64))
+    t, t_crit = paired_t(np.array(out) - _vanilla_means(scene, 1.0))
+    assert t < t_crit, (t, t_crit)
+
+
+@pytest.mark.parametrize("mods,knobs", [
+    (dict(slots_per_cell=1, max_k_pool=1), dict(k_pool=1)),
+    (dict(slots_per_cell=4096, max_k_pool=64, hash_capacity=64), dict(k_pool=64)),  # 64 buckets: 16 MB of pool
+    ({}, dict(k_pool=0)),
+    (dict(hash_capacity=2), {}),  # far more cells than buckets
+], ids=["slots1", "slots4096", "k_pool0", "hash2"])
+def test_restir_3d_pool_extremes(mods, knobs):
+    from restirjax import render as R
+    from restirjax.accel import build_accel
+
+    scene = load_scene("cornell_3al")
+    st = dataclasses.replace(PRESETS["restir_3d"][0], **mods)
+    cfg = RenderConfig(variant="restir_3d", width=16, height=16, restir=st)
+    sc = R.prepare(scene, cfg)
+    acc = build_accel(sc)
+    p = make_params(2, cfg, **knobs)
+    state = R.init_state(cfg, sc)
+    total = 0
+    for i in range(6):
+        state, L, s = R.frame(cfg, sc, acc, state, p, jnp.uint32(i))
+        total += int(s.pool_collisions)
+        assert int(s.nonfinite) == 0 and np.all(np.isfinite(np.asarray(L)))
+    P = state["pool"]
+    for a in (P.res.W, P.res.M, P.res.p_hat, P.res.uv, P.surf.x):
+        assert np.all(np.isfinite(np.asarray(a)))  # pool slots never hold NaN/Inf
+    assert np.all(np.asarray(P.res.W) >= 0)
+    if mods.get("hash_capacity") == 2:
+        assert total > 0  # collisions are counted, not merged
+    elif "hash_capacity" not in mods:
+        assert total == 0  # the default table holds this screen's cells
+
+
+def test_k_pool_above_slots_is_rejected():
+    from restirjax.render import ConfigError
+
+    cfg = RenderConfig(variant="restir_3d", width=8, height=8,
+                       restir=dataclasses.replace(PRESETS["restir_3d"][0], slots_per_cell=8, max_k_pool=32))
+    with pytest.raises(ConfigError, match=r"k_pool=9 outside \[0, 8\]"):
+        make_params(0, cfg, k_pool=9)

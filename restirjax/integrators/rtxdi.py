@@ -141,12 +141,14 @@ def frame_rtxdi(st, scene, accel, state, params, rp, frame, height: int, width: 
     g = primary(scene, accel, height, width, seed, frame, cam)
     s = surface_of(g)
     new_state = {}
+    pool_collisions = jnp.int32(0)
     if st.pool:
         # Fresh K-RIS first (no visibility), the pool merge, then candidate visibility on the result.
         st0 = dataclasses.replace(st, candidate_visibility=False)
         fresh, c = initial_sampling(scene, accel, st0, rp, s, height, width, seed, frame)
         r, new_pool, cp = pool_pass(st, scene, accel, state, rp, fresh, s, frame, height, width, seed, cam)
         new_state.update(new_pool)
+        pool_collisions = cp.get("collisions", jnp.int32(0))
         c["candidates"] = c["candidates"] + cp["reads"] + cp["prepass_candidates"]
         shadow = jnp.int32(0)
         if st.candidate_visibility:
@@ -181,5 +183,5 @@ def frame_rtxdi(st, scene, accel, state, params, rp, frame, height: int, width: 
 
     new_state.update({"res": r, "surf": s, "has_prev": jnp.asarray(True)})
     counters = {"shaded": jnp.sum(g.hit), "shadow_rays": shadow, "vis_queries": c["candidates"],
-                "bsdf_rays": c["bsdf_rays"]}
+                "bsdf_rays": c["bsdf_rays"], "pool_collisions": pool_collisions}
     return new_state, L, counters
