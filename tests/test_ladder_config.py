@@ -184,7 +184,7 @@ def test_nonfinite_frame_fails_the_run_unless_allowed(make_cfg, monkeypatch, tmp
     def fake_render(scene, cfg, spp, **kw):
         img = np.full((cfg.height, cfg.width, 3), 0.5, np.float32)
         stats = {"shaded": 64.0, "shadow_rays": 32.0, "vis_queries": 64.0, "rays": 160.0, "nonfinite": 3.0,
-                 "rays_traced_pct": 50.0, "shadow_rays_per_px": 0.5, "rays_per_px": 2.5}
+                 "rays_traced_pct": 50.0, "shadow_rays_per_px": 0.5, "rays_per_px": 2.5, "pool_collisions": 0.0}
         return restirjax.render.RenderResult(image=img, spp=spp, stats=stats, ms_per_frame=1.0, frame_ms=[1.0],
                                              compile_s=0.0)
 
