@@ -250,7 +250,7 @@ def test_restir_3d_world_pool_finite_deterministic_and_footprint_zero_disables()
     assert off.stats["vis_queries"] < a.stats["vis_queries"]
 
 
-def _restir_3d_means(scene, convention, footprint_px):
+def _restir_3d_images(scene, convention, footprint_px):
     st = dataclasses.replace(PRESETS["restir_3d"][0], candidate_visibility=False, read_convention=convention,
                              slots_per_cell=16, max_k_pool=8, bayer_n=2, max_spatial_samples=2, hash_capacity=1024)
     cfg = RenderConfig(variant="restir_3d", width=RES, height=RES, restir=st)
@@ -259,20 +259,54 @@ def _restir_3d_means(scene, convention, footprint_px):
         r = render(scene, cfg, FRAMES, seed=s + 1, warmup=WARMUP, timing=False,
                    params=make_params(s + 1, cfg, k_pool=8, n_local=2, footprint_px=footprint_px))
         assert r.stats["nonfinite"] == 0
-        out.append(r.image.mean(dtype=np.float64))
+        out.append(r.image.astype(np.float64).mean(-1))
     return np.array(out)
 
 
+def _vanilla_images(scene):
+    cfg = RenderConfig(variant="vanilla", sampler="power", width=RES, height=RES)
+    return np.array([render(scene, cfg, FRAMES, seed=s + 1, warmup=WARMUP, timing=False).image.astype(np.float64)
+                     .mean(-1) for s in range(SEEDS)])
+
+
 def test_read_convention_diagnosis_reproduces():
-    """Large world cells (footprint 512 px: readers far from writers): the reader-evaluated convention
-    stays unbiased; the writer's stored solid-angle pdf (conv_b_writer_pdf) is measurably biased —
-    the notebook's diagnosis (its sign depends on where readers sit relative to the writers)."""
+    """The notebook's writer-pdf firefly diagnosis, with its sign.
+
+    Large world cells (footprint 512 px: the whole Cornell box is one cell, every reader reads every
+    writer).  ``conv_b_writer_pdf`` weights a slot by p_hat / pdf_writer instead of p_hat / pdf_reader,
+    off by pdf_reader / pdf_writer = (r_r^2 / cos_r) / (r_w^2 / cos_w) (distance and cosine at the
+    light): readers *farther* from the light than the cell's writers (large r^2 / cos) come out too
+    bright, nearer ones too dark.  The pixels are split at the median of r^2 / cos to the light's
+    centre; per half a paired t-test against vanilla (alpha 0.01 each): reader_eval unbiased in both
+    halves, writer_pdf significantly bright in the far half and dark in the near half.
+    """
+    from restirjax.accel import build_accel
+    from restirjax.integrators.gbuffer import camera_at, primary
+
     scene = load_scene("cornell_1al")
-    v = _vanilla_means(scene, 0.0)
-    t_ok, t_crit = paired_t(_restir_3d_means(scene, "reader_eval", 512.0) - v)
-    assert t_ok < t_crit
-    t_bad, _ = paired_t(_restir_3d_means(scene, "conv_b_writer_pdf", 512.0) - v)
-    assert t_bad > t_crit, t_bad
+    cam = camera_at(scene, jnp.uint32(0), jnp.float32(0.0))
+    g = primary(scene, build_accel(scene), RES, RES, jnp.uint32(1), jnp.uint32(0), cam)
+    d = np.asarray(g.x) - np.array([278.0, 548.3, 279.5])  # from the light's centre
+    r2 = (d**2).sum(-1)
+    below = np.asarray(g.hit) & (d[:, 1] < -1.0)  # the one-sided light shines downward
+    cos_l = np.clip(-d[:, 1] / np.sqrt(r2), 1e-3, None)
+    gfac = (r2 / cos_l)[below]
+    far = np.zeros(RES * RES, bool)
+    near = np.zeros(RES * RES, bool)
+    far[np.flatnonzero(below)[gfac > np.median(gfac)]] = True
+    near[np.flatnonzero(below)[gfac <= np.median(gfac)]] = True
+    v = _vanilla_images(scene).reshape(SEEDS, -1)
+    t_crit = stats.t.ppf(1 - ALPHA / 2, SEEDS - 1)
+
+    def t_of(x, m):
+        dd = x[:, m].mean(1) - v[:, m].mean(1)
+        return dd.mean() / (dd.std(ddof=1) / np.sqrt(SEEDS))
+
+    ok = _restir_3d_images(scene, "reader_eval", 512.0).reshape(SEEDS, -1)
+    assert abs(t_of(ok, far)) < t_crit and abs(t_of(ok, near)) < t_crit
+    bad = _restir_3d_images(scene, "conv_b_writer_pdf", 512.0).reshape(SEEDS, -1)
+    assert t_of(bad, far) > t_crit, t_of(bad, far)  # too bright where readers are farther than writers
+    assert t_of(bad, near) < -t_crit, t_of(bad, near)  # too dark where they are nearer
 
 
 # ---------------------------------------------------------------------------------------------------
