@@ -46,7 +46,11 @@ def implemented_features() -> tuple:
 
 # Knob values the implemented integrators do not honour yet: a variant or sweep that sets them cannot
 # run (it would silently produce the canonical variant's numbers under another name).
-UNSUPPORTED_KNOBS: dict = {}
+UNSUPPORTED_KNOBS: dict = {
+    # The cell-pool variants cap their pixel reservoir's history with pool.m_cap (the notebook's wsMCap);
+    # sweeping restir.m_cap there would render identical rows under different labels.
+    "restir.m_cap": (lambda v: True, "restir.m_cap is RTXDI's maxHistoryLength; the cell-pool variants use pool.m_cap"),
+}
 
 
 def knob_availability(keys_values) -> tuple[bool, str]:

@@ -180,14 +180,21 @@ def _knob_value(v) -> str:
     return str(v)
 
 
+def knob_names(knobs: list[str]) -> list[str]:
+    """Display names: the last component of each dotted key, the full key where two would collide."""
+    last = [k.split(".")[-1] for k in knobs]
+    return [n if last.count(n) == 1 else k for n, k in zip(last, knobs)]
+
+
 def _cells(df: pd.DataFrame, knobs: list[str]):
     """Row keys in order of appearance: (scene_label, knob values...) with a display label."""
     keys = ["scene_label"] + knobs
+    names = knob_names(knobs)
     out = []
     for key in _ordered(tuple(r) for r in df[keys].itertuples(index=False, name=None)):
         label = key[0]
         if knobs:
-            label += " · " + ", ".join(f"{k.split('.')[-1]}={_knob_value(v)}" for k, v in zip(knobs, key[1:]))
+            label += " · " + ", ".join(f"{n}={_knob_value(v)}" for n, v in zip(names, key[1:]))
         out.append((key, label))
     return keys, out
 

@@ -140,3 +140,10 @@ def test_parity_table_marks_agreement():
     assert rows["samplingRadius"] == "| samplingRadius | 30 | 30 ✓ |"
     assert rows["spatialIterations"] == "| spatialIterations | 5 | 1 |"
     assert len(t) == 2 + len(tables.PARITY_ROWS)
+
+
+def test_knob_names_disambiguate_colliding_keys():
+    from ladder.tables import knob_names
+
+    assert knob_names(["pool.k_pool", "pool.bayer_n"]) == ["k_pool", "bayer_n"]
+    assert knob_names(["pool.m_cap", "restir.m_cap", "pool.k_pre"]) == ["pool.m_cap", "restir.m_cap", "k_pre"]
