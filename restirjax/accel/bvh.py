@@ -10,6 +10,8 @@ busy.
 """
 from __future__ import annotations
 
+import os
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -57,7 +59,10 @@ def _slab(ox, oy, oz, ix, iy, iz, f, base, t_lo, t_hi):
     return tn <= tf, tn
 
 
-COMPACT_MIN_BATCH = 1 << 17  # batches at least this large compact their live rays as they finish
+# Batches at least this large compact their live rays as they finish.  RESTIRJAX_BVH_COMPACT=0 turns
+# compaction off: ~4x faster compiles on a GPU (Sponza frame: 23 s -> 6 s on an H100) for ~2x slower
+# ray queries (bench/RESULTS.md).
+COMPACT_MIN_BATCH = (1 << 17) if os.environ.get("RESTIRJAX_BVH_COMPACT", "1") != "0" else (1 << 62)
 COMPACT_FACTOR = 4  # each compaction level holds 1/4 of the previous level's lanes
 COMPACT_MIN_LANES = 1 << 13  # the last level's size (it runs until every ray is done)
 
