@@ -39,15 +39,13 @@ def _t(fn, *a, repeats=5):
 
 
 def stage_times(scene, accel, cfg, state, params, frame_idx, repeats):
+    """ms of each stage of ``restirjax.integrators.rtxdi.frame_rtxdi``, each stage jitted on its own."""
     from restirjax.integrators import rtxdi
-    from restirjax.integrators.gbuffer import camera_at, primary, project
-    from restirjax.restir import reservoir as rs
-    from restirjax.restir.bridge import evaluate, surface_of, visible
-    from restirjax.restir.initial import initial_sampling
-    from restirjax.restir.reuse import boiling_filter, spatial, temporal
+    from restirjax.integrators.gbuffer import camera_at, primary
+    from restirjax.restir.bridge import surface_of
+    from restirjax.restir.reuse import spatial
 
-    st, rp, H, W = cfg.restir, params.restir, cfg.height, cfg.width
-    seed = params.seed
+    st, H, W = cfg.restir, cfg.height, cfg.width
     f = jnp.uint32(frame_idx)
 
     @jax.jit
@@ -58,44 +56,30 @@ def stage_times(scene, accel, cfg, state, params, frame_idx, repeats):
     s = surface_of(g)
 
     @jax.jit
-    def init_stage(scene, accel, state, rp, s, f):
-        if st.pool:
-            st0 = dataclasses.replace(st, candidate_visibility=False)
-            fresh, _ = initial_sampling(scene, accel, st0, rp, s, H, W, seed, f)
-            r, _, _ = rtxdi.pool_pass(st, scene, accel, state, rp, fresh, s, f, H, W, seed,
-                                      camera_at(scene, f, params.camera_orbit))
-            F, ph, ls, live = evaluate(scene, s, r.light, r.uv)
-            return rs.discard(r, live & ~visible(scene, accel, s, ls, live))
-        return initial_sampling(scene, accel, st, rp, s, H, W, seed, f)[0]
+    def init_stage(scene, accel, state, params, s, f):
+        cam = camera_at(scene, f, params.camera_orbit)
+        return rtxdi.initial_stage(st, scene, accel, state, params.restir, s, f, H, W, params.seed, cam)[0]
 
-    r = init_stage(scene, accel, state, rp, s, f)
+    r = init_stage(scene, accel, state, params, s, f)
 
     @jax.jit
-    def temporal_stage(scene, accel, state, rp, r, s, f):
-        prev_cam = camera_at(scene, f - 1, params.camera_orbit)
-        col, row, dist = project(prev_cam, s.x, H, W)
-        inside = (col >= 0) & (col < W) & (row >= 0) & (row < H) & s.hit
-        xy = jnp.where(inside[:, None], jnp.stack([jnp.floor(col), jnp.floor(row)], -1).astype(jnp.int32), -1)
-        out, _ = temporal(scene, accel, st, rp, r, s, state["res"], state["surf"], xy, dist, W, H, seed, f)
-        return boiling_filter(out, rp.boiling_strength, W, H, st.boiling_group)
+    def temporal_stage(scene, accel, state, params, r, s, f):
+        return rtxdi.temporal_stage(st, scene, accel, state, params, params.restir, r, s, f, H, W)[0]
 
     @jax.jit
-    def spatial_stage(scene, accel, rp, r, s, f):
-        return spatial(scene, accel, st, rp, r, s, W, H, seed, f)[0]
+    def spatial_stage(scene, accel, params, r, s, f):
+        return spatial(scene, accel, st, params.restir, r, s, W, H, params.seed, f)[0]
 
     @jax.jit
     def shade_stage(scene, accel, r, s, Le):
-        F, ph, ls, live = evaluate(scene, s, r.light, r.uv)
-        live = live & (r.W > 0)
-        vis = visible(scene, accel, s, ls, live)
-        return Le + jnp.where((live & vis)[:, None], r.W[:, None] * F, 0.0)
+        return rtxdi.shade(scene, accel, s, r, Le)[0]
 
     out = {"gbuffer": _t(g_stage, scene, accel, params, f, repeats=repeats),
-           "initial": _t(init_stage, scene, accel, state, rp, s, f, repeats=repeats)}
+           "initial": _t(init_stage, scene, accel, state, params, s, f, repeats=repeats)}
     if st.temporal:
-        out["temporal"] = _t(temporal_stage, scene, accel, state, rp, r, s, f, repeats=repeats)
+        out["temporal"] = _t(temporal_stage, scene, accel, state, params, r, s, f, repeats=repeats)
     if st.spatial:
-        out["spatial"] = _t(spatial_stage, scene, accel, rp, r, s, f, repeats=repeats)
+        out["spatial"] = _t(spatial_stage, scene, accel, params, r, s, f, repeats=repeats)
     out["shade"] = _t(shade_stage, scene, accel, r, s, g.Le, repeats=repeats)
     return out
 

@@ -23,6 +23,8 @@ from typing import Any, Dict, List, Optional
 
 from omegaconf import MISSING, DictConfig, ListConfig, OmegaConf
 
+from .steps import KNOWN_FEATURES, KNOWN_INTEGRATORS, KNOWN_SAMPLERS
+
 # ---------------------------------------------------------------------------------------------------
 # Errors
 
@@ -212,7 +214,7 @@ KNOBS: dict[str, Knob] = {
     "pool.k_pre": Knob("int", 1, 1024),
     "pool.k_pool": Knob("int", 1, 4096),
     "pool.m_cap": Knob("int", 1, 10**6),
-    "pool.prepass_sampler": Knob("choice", choices=("uniform", "power", "light_bvh", "pdf_mipmap"), traced=False),
+    "pool.prepass_sampler": Knob("choice", choices=KNOWN_SAMPLERS, traced=False),
     "pool.read_convention": Knob("choice", choices=READ_CONVENTIONS, traced=False),
     "pool.bayer_n": Knob("int", 1, 16, traced=False),
     "pool.footprint_px": Knob("float", 0.0, 1e4),
@@ -225,7 +227,7 @@ KNOBS: dict[str, Knob] = {
     "restir.spatial.radius": Knob("float", 0.0, 1e4),
     "restir.spatial.samples": Knob("int", 0, 64),
     "restir.spatial.iterations": Knob("int", 0, 16, traced=False),
-    "main.sampler": Knob("choice", choices=("uniform", "power", "light_bvh", "pdf_mipmap"), traced=False),
+    "main.sampler": Knob("choice", choices=KNOWN_SAMPLERS, traced=False),
     "pt.bounces": Knob("int", 0, 64, traced=False),
 }
 TRACED_KNOBS = tuple(k for k, v in KNOBS.items() if v.traced)
@@ -360,8 +362,6 @@ def validate(cfg: DictConfig) -> None:
     from restirjax.accel import BACKENDS
     from restirjax.render import MAX_RESOLUTION
     from restirjax.scene import SCENE_NAMES
-
-    from .steps import KNOWN_FEATURES, KNOWN_INTEGRATORS, KNOWN_SAMPLERS
 
     scenes = as_list(cfg.scene)
     if not scenes:

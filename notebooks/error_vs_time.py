@@ -13,7 +13,7 @@
 #
 # Per scene: each variant's error against its cost, cost = spp × median ms/frame (the time to make
 # the xN image), one point per measured spp, and the Pareto front over all variants (the cheapest
-# way to reach each error level).  Reads only `metrics.parquet` files under the results folder;
+# way to reach each error level).  Reads the `metrics.parquet` files under the results folder;
 # writes `error_vs_time.png`.
 
 # %% tags=["parameters"]
@@ -31,14 +31,12 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
-import pandas as pd
+
+from ladder.aggregate import collect
 
 root = Path(RESULTS)
-files = sorted(root.rglob("metrics.parquet"))
-assert files, f"no metrics.parquet under {root}"
-df = pd.concat([pd.read_parquet(p) for p in files], ignore_index=True)
-if "config_hash" in df:
-    df = df.drop_duplicates("config_hash")
+df = collect(root)  # every metrics.parquet below, one row per run (duplicate config hashes dropped)
+assert not df.empty, f"no metrics.parquet under {root}"
 if "status" in df:
     df = df[df["status"] == "ok"]
 out = Path(OUT) if OUT else root / "plots"

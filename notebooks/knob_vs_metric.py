@@ -12,8 +12,8 @@
 # # Knob vs metric
 #
 # Every swept knob of a ladder sweep against every metric, one panel per metric family:
-# perceptual (err%, art5) and linear (rmse, relmse, psnr).  Reads only `metrics.parquet` files under
-# the results folder (it never imports the ladder); writes one PNG per knob.
+# perceptual (err%, art5) and linear (rmse, relmse, psnr).  Reads the `metrics.parquet` files under
+# the results folder (`ladder.aggregate.collect`); writes one PNG per knob.
 #
 # Run headless: `LADDER_RESULTS=results/step_13 jupytext --to notebook --execute notebooks/knob_vs_metric.py`
 
@@ -34,17 +34,16 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
+from ladder.aggregate import collect
+
 root = Path(RESULTS)
-files = sorted(p for p in root.rglob("metrics.parquet"))
-assert files, f"no metrics.parquet under {root}"
-df = pd.concat([pd.read_parquet(p) for p in files], ignore_index=True)
-if "config_hash" in df:
-    df = df.drop_duplicates("config_hash")
+df = collect(root)  # every metrics.parquet below, one row per run (duplicate config hashes dropped)
+assert not df.empty, f"no metrics.parquet under {root}"
 if "status" in df:
     df = df[df["status"] == "ok"]
 out = Path(OUT) if OUT else root / "plots"
 out.mkdir(parents=True, exist_ok=True)
-print(f"{len(df)} runs from {len(files)} file(s)")
+print(f"{len(df)} runs from {df['job_dir'].nunique()} job(s)")
 
 # %%
 # the swept knobs: dotted config keys that vary, and spp / resolution when they vary

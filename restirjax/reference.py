@@ -7,6 +7,7 @@ change to any of them renders a fresh reference instead of reusing a stale one.
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -28,9 +29,11 @@ _CODE_FILES = ("render.py", "rng.py", "sampling.py", "bsdf.py", "integrators/gbu
                "lights/pdf_mipmap.py")
 
 
+@functools.lru_cache(maxsize=2)
 def code_version(everything: bool = False) -> str:
     """Hash of the estimator's source: the reference path's modules, or (``everything``) every module
-    of the package (the ladder keys its runs on this, so a changed estimator never reuses old runs)."""
+    of the package (the ladder keys its runs on this, so a changed estimator never reuses old runs).
+    Read once per process."""
     h = hashlib.sha256()
     root = Path(__file__).parent
     files = sorted(p.relative_to(root).as_posix() for p in root.rglob("*.py")) if everything else _CODE_FILES

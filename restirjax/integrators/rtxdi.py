@@ -20,7 +20,7 @@ import dataclasses
 from .. import rng
 from ..restir import hashgrid, pool
 from ..restir import reservoir as rs
-from ..restir.bridge import Surface, evaluate, surface_of, visible
+from ..restir.bridge import Surface, empty_surface, evaluate, surface_of, visible
 from ..restir.initial import initial_sampling
 from ..restir.reuse import boiling_filter, spatial, temporal
 from .gbuffer import camera_at, primary, project
@@ -28,10 +28,7 @@ from .gbuffer import camera_at, primary, project
 
 def init_state(st, scene, height: int, width: int) -> dict:
     n = height * width
-    z3 = jnp.zeros((n, 3), jnp.float32)
-    prev_s = Surface(hit=jnp.zeros((n,), bool), x=z3, n=z3, wo=z3, mat=jnp.zeros((n,), jnp.int32),
-                     depth=jnp.full((n,), jnp.inf, jnp.float32))
-    state = {"res": rs.empty(n), "surf": prev_s, "has_prev": jnp.asarray(False)}
+    state = {"res": rs.empty(n), "surf": empty_surface(n), "has_prev": jnp.asarray(False)}
     if st.pool and st.cell_space == "screen":
         _, n_cells = pool.screen_cells(width, height, st.pool_tile)
         state["pool"] = pool.empty_pool(n_cells, st.slots_per_cell)
@@ -134,54 +131,72 @@ def pool_pass(st, scene, accel, state, rp, fresh: rs.Reservoir, s: Surface, fram
     return r, new, counters
 
 
+def initial_stage(st, scene, accel, state, rp, s: Surface, frame, height: int, width: int, seed, cam):
+    """Initial RIS (+ the pool merge and insert for the cell-pool variants, + candidate visibility).
+
+    Returns (reservoir, new pool state entries, counters: candidates, bsdf_rays, shadow_rays,
+    pool_collisions).
+    """
+    if not st.pool:
+        r, c = initial_sampling(scene, accel, st, rp, s, height, width, seed, frame)
+        return r, {}, {**c, "pool_collisions": jnp.int32(0)}
+    # Fresh K-RIS first (no visibility), the pool merge, then candidate visibility on the result.
+    fresh, c = initial_sampling(scene, accel, dataclasses.replace(st, candidate_visibility=False), rp, s,
+                                height, width, seed, frame)
+    r, new_pool, cp = pool_pass(st, scene, accel, state, rp, fresh, s, frame, height, width, seed, cam)
+    c = {**c, "candidates": c["candidates"] + cp["reads"] + cp["prepass_candidates"],
+         "pool_collisions": cp.get("collisions", jnp.int32(0))}
+    if st.candidate_visibility:
+        F, ph, ls, live = evaluate(scene, s, r.light, r.uv)
+        r = rs.discard(r, live & ~visible(scene, accel, s, ls, live))
+        c["shadow_rays"] = jnp.sum(live)
+    return r, new_pool, c
+
+
+def reprojection(scene, camera_orbit, s: Surface, frame, height: int, width: int, has_prev):
+    """Each pixel's integer position in the previous frame (-1 where off screen or no history) and
+    its distance to the previous camera."""
+    prev_cam = camera_at(scene, frame - 1, camera_orbit)
+    col, row, dist = project(prev_cam, s.x, height, width)
+    inside = (col >= 0) & (col < width) & (row >= 0) & (row < height) & has_prev & s.hit
+    xy = jnp.stack([jnp.floor(col), jnp.floor(row)], -1).astype(jnp.int32)
+    return jnp.where(inside[:, None], xy, -1), dist
+
+
+def temporal_stage(st, scene, accel, state, params, rp, r, s: Surface, frame, height: int, width: int):
+    """Temporal reuse against last frame's reservoirs, then the boiling filter.  Returns (r, shadow rays)."""
+    xy, dist = reprojection(scene, params.camera_orbit, s, frame, height, width, state["has_prev"])
+    r, ct = temporal(scene, accel, st, rp, r, s, state["res"], state["surf"], xy, dist, width, height,
+                     params.seed, frame)
+    return boiling_filter(r, rp.boiling_strength, width, height, st.boiling_group), ct["shadow_rays"]
+
+
+def shade(scene, accel, s: Surface, r: rs.Reservoir, Le):
+    """Final shading: Le + W * F * V with one visibility ray.  Returns (radiance, shadow rays)."""
+    F, ph, ls, live = evaluate(scene, s, r.light, r.uv)
+    live = live & (r.W > 0)
+    vis = visible(scene, accel, s, ls, live)
+    return Le + jnp.where((live & vis)[:, None], r.W[:, None] * F, 0.0), jnp.sum(live)
+
+
 def frame_rtxdi(st, scene, accel, state, params, rp, frame, height: int, width: int):
     """One frame. Returns (state, radiance (N, 3), counters)."""
     seed = params.seed
     cam = camera_at(scene, frame, params.camera_orbit)
     g = primary(scene, accel, height, width, seed, frame, cam)
     s = surface_of(g)
-    new_state = {}
-    pool_collisions = jnp.int32(0)
-    if st.pool:
-        # Fresh K-RIS first (no visibility), the pool merge, then candidate visibility on the result.
-        st0 = dataclasses.replace(st, candidate_visibility=False)
-        fresh, c = initial_sampling(scene, accel, st0, rp, s, height, width, seed, frame)
-        r, new_pool, cp = pool_pass(st, scene, accel, state, rp, fresh, s, frame, height, width, seed, cam)
-        new_state.update(new_pool)
-        pool_collisions = cp.get("collisions", jnp.int32(0))
-        c["candidates"] = c["candidates"] + cp["reads"] + cp["prepass_candidates"]
-        shadow = jnp.int32(0)
-        if st.candidate_visibility:
-            F, ph, ls, live = evaluate(scene, s, r.light, r.uv)
-            r = rs.discard(r, live & ~visible(scene, accel, s, ls, live))
-            shadow = jnp.sum(live)
-    else:
-        r, c = initial_sampling(scene, accel, st, rp, s, height, width, seed, frame)
-        shadow = c["shadow_rays"]
-
+    r, new_state, c = initial_stage(st, scene, accel, state, rp, s, frame, height, width, seed, cam)
+    shadow = c["shadow_rays"]
     if st.temporal:
-        prev_cam = camera_at(scene, frame - 1, params.camera_orbit)
-        col, row, dist = project(prev_cam, s.x, height, width)
-        inside = (col >= 0) & (col < width) & (row >= 0) & (row < height) & state["has_prev"] & s.hit
-        xy = jnp.stack([jnp.floor(col), jnp.floor(row)], -1).astype(jnp.int32)
-        xy = jnp.where(inside[:, None], xy, -1)
-        r, ct = temporal(scene, accel, st, rp, r, s, state["res"], state["surf"], xy, dist, width, height,
-                         seed, frame)
-        shadow = shadow + ct["shadow_rays"]
-        r = boiling_filter(r, rp.boiling_strength, width, height, st.boiling_group)
-
+        r, n = temporal_stage(st, scene, accel, state, params, rp, r, s, frame, height, width)
+        shadow = shadow + n
     if st.spatial:
         r, cs = spatial(scene, accel, st, rp, r, s, width, height, seed, frame)
         shadow = shadow + cs["shadow_rays"]
-
-    # ---- Final shading: W * F * V with one visibility ray ----
-    F, ph, ls, live = evaluate(scene, s, r.light, r.uv)
-    live = live & (r.W > 0)
-    vis = visible(scene, accel, s, ls, live)
-    L = g.Le + jnp.where((live & vis)[:, None], r.W[:, None] * F, 0.0)
-    shadow = shadow + jnp.sum(live)
+    L, n = shade(scene, accel, s, r, g.Le)
+    shadow = shadow + n
 
     new_state.update({"res": r, "surf": s, "has_prev": jnp.asarray(True)})
     counters = {"shaded": jnp.sum(g.hit), "shadow_rays": shadow, "vis_queries": c["candidates"],
-                "bsdf_rays": c["bsdf_rays"], "pool_collisions": pool_collisions}
+                "bsdf_rays": c["bsdf_rays"], "pool_collisions": c["pool_collisions"]}
     return new_state, L, counters

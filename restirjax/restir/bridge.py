@@ -29,6 +29,13 @@ class Surface:
     depth: jax.Array  # (N,) distance to the camera (inf on miss)
 
 
+def empty_surface(n: int) -> Surface:
+    """``n`` miss surfaces (no hit, depth inf): the state before any frame, empty pool slots."""
+    z3 = jnp.zeros((n, 3), jnp.float32)
+    return Surface(hit=jnp.zeros((n,), bool), x=z3, n=z3, wo=z3, mat=jnp.zeros((n,), jnp.int32),
+                   depth=jnp.full((n,), jnp.inf, jnp.float32))
+
+
 def surface_of(g) -> Surface:
     return Surface(hit=g.hit, x=g.x, n=g.n, wo=g.wo, mat=g.mat, depth=g.depth)
 

@@ -28,6 +28,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from ..lights.samplers import SAMPLERS
 from ..types import pytree_dataclass
 
 BIAS_TEMPORAL = ("off", "basic", "raytraced")
@@ -99,9 +100,8 @@ class RestirStatic:
         if self.read_convention not in ("reader_eval", "conv_b_writer_pdf", "conv_a"):
             raise RestirConfigError(f"pool.read_convention={self.read_convention!r} is not one of "
                                     "('reader_eval', 'conv_b_writer_pdf', 'conv_a')")
-        if self.prepass_sampler not in ("uniform", "power", "light_bvh", "pdf_mipmap"):
-            raise RestirConfigError(f"pool.prepass_sampler={self.prepass_sampler!r} is not one of "
-                                    "('uniform', 'power', 'light_bvh', 'pdf_mipmap')")
+        if self.prepass_sampler not in SAMPLERS:
+            raise RestirConfigError(f"pool.prepass_sampler={self.prepass_sampler!r} is not one of {SAMPLERS}")
         if not 1 <= self.max_k_pre <= 1024:
             raise RestirConfigError(f"pool.max_k_pre={self.max_k_pre} outside [1, 1024]")
         if self.insert not in POOL_INSERT:

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 
 from . import reservoir as rs
-from .bridge import Surface, evaluate
+from .bridge import Surface, empty_surface, evaluate
 from .reuse import dynamic_scan
 from ..types import pytree_dataclass
 
@@ -37,10 +37,7 @@ READ_CONVENTIONS = ("reader_eval", "conv_b_writer_pdf", "conv_a")
 
 def empty_pool(n_cells: int, slots: int) -> Pool:
     n = n_cells * slots
-    z3 = jnp.zeros((n, 3), jnp.float32)
-    return Pool(res=rs.empty(n), surf=Surface(hit=jnp.zeros((n,), bool), x=z3, n=z3, wo=z3,
-                                              mat=jnp.zeros((n,), jnp.int32), depth=jnp.full((n,), jnp.inf, jnp.float32)),
-                pdf_w=jnp.zeros((n,), jnp.float32))
+    return Pool(res=rs.empty(n), surf=empty_surface(n), pdf_w=jnp.zeros((n,), jnp.float32))
 
 
 def bayer_matrix(n: int):
