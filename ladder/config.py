@@ -51,7 +51,7 @@ class VariantCfg:
 
     label: str = MISSING  # the name used in tables and in ``variant=`` filters
     integrator: str = "vanilla"  # vanilla | rtxdi_falcor | rtxdi_library | restir_2d | restir_3d | pt
-    sampler: Optional[str] = "power"  # emissive sampler: uniform | power | light_bvh | pdf_mipmap
+    sampler: Optional[str] = None  # vanilla's emissive sampler (the ``sampler`` knob; None: power)
     features: List[str] = field(default_factory=list)  # e.g. [viscache]
     params: Dict[str, Any] = field(default_factory=dict)  # dotted knob -> value, for this variant only
     note: str = ""
@@ -86,61 +86,50 @@ class ReferenceCfg:
     sampler: str = "power"
 
 
-@dataclass
-class ViscacheCfg:
-    ct: float = 2.0  # trust count before a cell may skip shadow rays (step 12 decides)
-    vt: float = 0.1  # visibility-variance threshold in [0, 1] (step 12/13 decide)
-    decay_period: int = 64  # frames
-    accel_decay_disagree: float = 0.0  # half-decay on disagreement (seed: broken, default off)
-    wilson: bool = False  # two-tier Wilson-interval ct (step 18)
+def _knob_groups():
+    """Nested dataclasses, one per dotted prefix of the declared knobs, every leaf ``Any = None``.
+
+    ``None`` means *not set*: the run's integrator uses its own (preset) default.  A value means set on
+    purpose (by the step file or the command line); a list is an in-job sweep axis.  Types and ranges
+    are checked by ``validate`` against the knob's declaration (``restirjax.knobs``), which names the key
+    and the allowed range, not by OmegaConf.
+    """
+    from restirjax.knobs import registry
+
+    tree: dict = {}
+    for key in registry():
+        parts = key.split(".")
+        if len(parts) == 1:
+            continue  # top-level knobs (``sampler``) are LadderConfig fields
+        node = tree
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        node[parts[-1]] = None
+
+    def make(name, node):
+        fields = []
+        for k, v in node.items():
+            if v is None:
+                fields.append((k, Any, field(default=None)))
+            else:
+                sub = make(f"{name}_{k}", v)
+                fields.append((k, sub, field(default_factory=sub)))
+        return dataclasses.make_dataclass(f"Knobs_{name}", fields)
+
+    return {k: make(k, v) for k, v in tree.items()}
+
+
+KNOB_GROUPS = _knob_groups()
 
 
 @dataclass
-class PoolCfg:
-    slots_per_cell: int = 128  # WS_CELL_POOL_N (static capacity)
-    k_pre: int = 32  # wsInitialCandidates
-    k_pool: int = 16  # wsCellPoolDrawK (<= slots_per_cell)
-    m_cap: int = 5  # wsMCap
-    prepass_sampler: str = "pdf_mipmap"
-    read_convention: str = "reader_eval"  # conv_a | conv_b_writer_pdf | reader_eval
-    bayer_n: int = 4  # N x N Bayer subframes
-    prepass: bool = False
-    footprint_px: float = 16.0  # restir_3d cell size in pixels at the shading point (0 disables the pool)
-    fresh: bool = True  # false: pool-only (no fresh K-RIS merged; the notebook's PoolOnly failure)
-    insert: str = "overwrite"  # overwrite | bitterli_ris (Bitterli RIS at insert with the writer's p_hat)
+class _LadderBase:
+    """The ladder's typed root without the knob groups (``LadderConfig`` adds them)."""
 
-
-@dataclass
-class SpatialCfg:
-    radius: float = 30.0  # pixels
-    samples: int = 1
-    iterations: int = 1
-
-
-@dataclass
-class RestirCfg:
-    bias_correction: str = "basic"  # off | basic | pairwise | raytraced
-    m_cap: int = 20  # maxHistoryLength
-    boiling_filter: float = 0.0
-    spatial: SpatialCfg = field(default_factory=SpatialCfg)
-
-
-@dataclass
-class MainCfg:
-    sampler: str = "light_bvh"  # main-pass emissive sampler of the restir variants
-
-
-@dataclass
-class PtCfg:
-    bounces: int = 0
-
-
-@dataclass
-class LadderConfig:
     step: StepCfg = field(default_factory=StepCfg)
     scene: Any = MISSING  # a scene name or a list (the step sets its list; scene= overrides it)
     variant: Any = None  # None: the step's variants; a label/integrator name or a list filters them
-    sampler: Optional[str] = None  # overrides every variant's sampler
+    sampler: Any = None  # the vanilla NEE sampler of every variant that consumes it (a knob; a list sweeps)
     spp: Any = MISSING  # an int or a list of ints (xN = N accumulated 1-spp frames)
     seeds: int = 3  # number of seeds per cell: seed0 .. seed0 + seeds - 1
     seed0: int = 0
@@ -148,13 +137,10 @@ class LadderConfig:
     res: int = 64
     width: Optional[int] = None  # default: res
     height: Optional[int] = None  # default: res
-    accel: str = "auto"
+    accel: str = "auto"  # ray-query backend: auto | brute | bvh | embree
+    bvh_compact: bool = True  # the JAX BVH compacts live rays as they finish (static; recorded, hashed)
+    embree_threads: int = 0  # Embree query threads (0: min(2, cores); static; recorded, hashed)
     reference: ReferenceCfg = field(default_factory=ReferenceCfg)
-    viscache: ViscacheCfg = field(default_factory=ViscacheCfg)
-    pool: PoolCfg = field(default_factory=PoolCfg)
-    restir: RestirCfg = field(default_factory=RestirCfg)
-    main: MainCfg = field(default_factory=MainCfg)
-    pt: PtCfg = field(default_factory=PtCfg)
     name: str = "${now:%Y-%m-%d_%H-%M-%S}"
     results_dir: str = "${oc.env:RESTIRJAX_RESULTS,results}"
     assets_dir: Optional[str] = None  # default: $RESTIRJAX_ASSETS
@@ -168,6 +154,19 @@ class LadderConfig:
     jax_cache_dir: Optional[str] = None  # default: <results_dir>/.jax_cache
 
 
+def _with_knob_groups(base):
+    """``base`` plus one field per knob group: the schema's knob section is generated from the registry."""
+    fields = []
+    for f in dataclasses.fields(base):
+        dflt = field(default=f.default) if f.default is not dataclasses.MISSING else field(default_factory=f.default_factory)
+        fields.append((f.name, f.type, dflt))
+    fields += [(g, c, field(default_factory=c)) for g, c in KNOB_GROUPS.items()]
+    return dataclasses.make_dataclass("LadderConfig", fields, module=__name__)
+
+
+LadderConfig = _with_knob_groups(_LadderBase)
+
+
 def register_configs() -> None:
     from hydra.core.config_store import ConfigStore
 
@@ -178,59 +177,7 @@ def register_configs() -> None:
 
 
 # ---------------------------------------------------------------------------------------------------
-# Knob table: type, range, traced/static
-
-
-@dataclass(frozen=True)
-class Knob:
-    kind: str  # int | float | bool | choice
-    lo: float = -math.inf
-    hi: float = math.inf
-    choices: tuple = ()
-    traced: bool = True
-
-    def allowed(self) -> str:
-        if self.kind == "choice":
-            return f"one of {list(self.choices)}"
-        if self.kind == "bool":
-            return "true or false"
-        return f"{'an integer' if self.kind == 'int' else 'a number'} in [{_num(self.lo)}, {_num(self.hi)}]"
-
-
-def _num(x) -> str:
-    return f"{x:g}" if isinstance(x, float) else str(x)
-
-
-BIAS_MODES = ("off", "basic", "pairwise", "raytraced")
-READ_CONVENTIONS = ("conv_a", "conv_b_writer_pdf", "reader_eval")
-
-KNOBS: dict[str, Knob] = {
-    "viscache.ct": Knob("float", 0.0, 1e9),
-    "viscache.vt": Knob("float", 0.0, 1.0),
-    "viscache.decay_period": Knob("int", 1, 1 << 20),
-    "viscache.accel_decay_disagree": Knob("float", 0.0, 1.0),
-    "viscache.wilson": Knob("bool", traced=False),
-    "pool.slots_per_cell": Knob("int", 1, 4096, traced=False),
-    "pool.k_pre": Knob("int", 1, 1024),
-    "pool.k_pool": Knob("int", 1, 4096),
-    "pool.m_cap": Knob("int", 1, 10**6),
-    "pool.prepass_sampler": Knob("choice", choices=KNOWN_SAMPLERS, traced=False),
-    "pool.read_convention": Knob("choice", choices=READ_CONVENTIONS, traced=False),
-    "pool.bayer_n": Knob("int", 1, 16, traced=False),
-    "pool.footprint_px": Knob("float", 0.0, 1e4),
-    "pool.prepass": Knob("bool", traced=False),
-    "pool.fresh": Knob("bool", traced=False),
-    "pool.insert": Knob("choice", choices=("overwrite", "bitterli_ris"), traced=False),
-    "restir.bias_correction": Knob("choice", choices=BIAS_MODES, traced=False),
-    "restir.m_cap": Knob("int", 1, 10**6),
-    "restir.boiling_filter": Knob("float", 0.0, 1.0),
-    "restir.spatial.radius": Knob("float", 0.0, 1e4),
-    "restir.spatial.samples": Knob("int", 0, 64),
-    "restir.spatial.iterations": Knob("int", 0, 16, traced=False),
-    "main.sampler": Knob("choice", choices=KNOWN_SAMPLERS, traced=False),
-    "pt.bounces": Knob("int", 0, 64, traced=False),
-}
-TRACED_KNOBS = tuple(k for k, v in KNOBS.items() if v.traced)
+# Knobs: declared once in the renderer (restirjax.knobs); here only their ladder-side views
 
 MAX_SPP = 1 << 20
 MAX_SEEDS = 1000
@@ -240,47 +187,33 @@ TABLE_METRICS = ("err_pct", "art5", "rmse", "relmse", "psnr", "flip", "bias_pct"
                  "shadow_rays_per_px", "rays_per_px", "mrays_per_s")
 
 
-def check_knob(key: str, value: Any) -> Any:
-    """Validate one knob value against ``KNOBS``; returns it as a plain Python value."""
-    k = KNOBS.get(key)
+def knob_registry():
+    from restirjax.knobs import registry
+
+    return registry()
+
+
+def check_knob(key: str, value: Any, where: str = "") -> Any:
+    """Validate one knob value against its declaration; returns it as a plain Python value."""
+    k = knob_registry().get(key)
     if k is None:
-        raise LadderConfigError(key, value, f"not a declared knob; known knobs: {', '.join(KNOBS)}")
-    if k.kind == "choice":
-        if value not in k.choices:
-            raise LadderConfigError(key, value, k.allowed())
-        return value
-    if k.kind == "bool":
-        if not isinstance(value, bool):
-            raise LadderConfigError(key, value, k.allowed())
-        return value
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise LadderConfigError(key, value, k.allowed())
-    if k.kind == "int" and not float(value).is_integer():
-        raise LadderConfigError(key, value, k.allowed())
-    if not (math.isfinite(float(value)) and k.lo <= value <= k.hi):
-        raise LadderConfigError(key, value, k.allowed())
-    return int(value) if k.kind == "int" else float(value)
+        raise LadderConfigError(where + key, value, f"not a declared knob; known knobs: {', '.join(knob_registry())}")
+    try:
+        return k.check(value)
+    except ValueError:
+        raise LadderConfigError(where + key, value, k.allowed()) from None
 
 
 def knob_values(cfg) -> dict[str, Any]:
-    """Every declared knob's value in ``cfg`` (dotted key -> plain value)."""
-    return {key: OmegaConf.select(cfg, key) for key in KNOBS}
-
-
-def knob_defaults() -> dict[str, Any]:
-    """The schema's default (the canonical carry) of every declared knob."""
-    base = OmegaConf.structured(LadderConfig)
-    return {key: OmegaConf.select(base, key) for key in KNOBS}
-
-
-def check_knob_set(knobs: dict[str, Any], where: str = "") -> None:
-    """Cross-knob rules (e.g. the pool cannot be smaller than the number of draws from it)."""
-    kp, n = knobs.get("pool.k_pool"), knobs.get("pool.slots_per_cell")
-    if kp is not None and n is not None and kp > n:
-        raise LadderConfigError(f"{where}pool.k_pool", kp, f"an integer in [1, pool.slots_per_cell={n}]")
-    kpre = knobs.get("pool.k_pre")
-    if kpre is not None and n is not None and kpre > 8 * n:  # pre-pass candidates per slot, sanity cap
-        raise LadderConfigError(f"{where}pool.k_pre", kpre, f"an integer in [1, 8·pool.slots_per_cell={8 * n}]")
+    """The knobs set in ``cfg`` (dotted key -> plain value, or a list of values: a sweep axis); unset
+    knobs (``None``) are left out: the run's integrator then uses its own default."""
+    out = {}
+    for key in knob_registry():
+        v = OmegaConf.select(cfg, key)
+        if v is None:
+            continue
+        out[key] = list(v) if isinstance(v, (ListConfig, list, tuple)) else v
+    return out
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -386,11 +319,16 @@ def validate(cfg: DictConfig) -> None:
         raise LadderConfigError("reference.sampler", cfg.reference.sampler, f"one of {list(KNOWN_SAMPLERS)}")
     if cfg.accel not in BACKENDS:
         raise LadderConfigError("accel", cfg.accel, f"one of {list(BACKENDS)}")
-    if cfg.sampler is not None and cfg.sampler not in KNOWN_SAMPLERS:
-        raise LadderConfigError("sampler", cfg.sampler, f"one of {list(KNOWN_SAMPLERS)}")
-    # knobs: every declared knob and the cross rules
-    knobs = {key: check_knob(key, val) for key, val in knob_values(cfg).items()}
-    check_knob_set(knobs)
+    if not isinstance(cfg.bvh_compact, bool):
+        raise LadderConfigError("bvh_compact", cfg.bvh_compact, "true or false")
+    _check_int("embree_threads", cfg.embree_threads, 0, 256)
+    # knobs: every set knob (a scalar, or a non-empty list: a sweep axis) against its declaration
+    for key, val in knob_values(cfg).items():
+        vals = val if isinstance(val, list) else [val]
+        if not vals:
+            raise LadderConfigError(key, val, "a value or a non-empty list of values")
+        for x in vals:
+            check_knob(key, x)
     # the step
     st = cfg.step
     labels = []
@@ -398,15 +336,13 @@ def validate(cfg: DictConfig) -> None:
         where = f"step.variants[{i}]"
         if v.integrator not in KNOWN_INTEGRATORS:
             raise LadderConfigError(f"{where}.integrator", v.integrator, f"one of {list(KNOWN_INTEGRATORS)}")
-        if v.sampler is not None and v.sampler not in KNOWN_SAMPLERS:
-            raise LadderConfigError(f"{where}.sampler", v.sampler, f"one of {list(KNOWN_SAMPLERS)}")
+        if v.sampler is not None:
+            check_knob("sampler", v.sampler, where=f"{where}.")
         for f_ in v.features:
             if f_ not in KNOWN_FEATURES:
                 raise LadderConfigError(f"{where}.features", f_, f"a list of {list(KNOWN_FEATURES)}")
-        vk = dict(knobs)
         for key, val in v.params.items():
-            vk[key] = check_knob(key, val)
-        check_knob_set(vk, where=f"{where}.params.")
+            check_knob(key, val, where=f"{where}.params.")
         if v.label in labels:
             raise LadderConfigError(f"{where}.label", v.label, "unique labels within a step")
         labels.append(v.label)
@@ -419,7 +355,7 @@ def validate(cfg: DictConfig) -> None:
         if not vals:
             raise LadderConfigError(f"step.sweep.{key}", vals, "a non-empty list of values")
         for val in vals:
-            check_knob(key, val)
+            check_knob(key, val, where="step.sweep.")
     for k in st.tables.kinds:
         if k not in TABLE_KINDS:
             raise LadderConfigError("step.tables.kinds", k, f"a list of {list(TABLE_KINDS)}")
@@ -449,7 +385,7 @@ class RunSpec:
     scene_used: str  # the scene rendered (a *_proxy when the asset is absent)
     variant: str  # the step's label
     integrator: str
-    sampler: str
+    sampler: str  # the light sampler the run used (vanilla: its NEE sampler; ReSTIR: its local-light sampling)
     features: tuple
     width: int
     height: int
@@ -457,80 +393,30 @@ class RunSpec:
     seed: int
     warmup: int
     accel: str
-    knobs: tuple  # ((dotted key, value), ...) sorted
-    # Knobs set on purpose for this run (variant params, the step's sweep, or a value that differs from
-    # the carry default): the only ones that override an RTXDI preset's own values.
-    explicit: tuple = ()
+    applied: tuple  # ((dotted key, value), ...) the knobs set for this run (what ``to_runtime`` applies)
+    knobs: tuple  # ((dotted key, value), ...) the effective value of every knob the integrator consumes
+    bvh_compact: bool = True
+    embree_threads: int = 0
+    static: str = ""  # repr of the RenderConfig (every static field, capacities included): part of the run key
 
     def knob_dict(self) -> dict[str, Any]:
         return dict(self.knobs)
 
 
-def _restir_runtime(run: RunSpec):
-    """RenderConfig + Params of an RTXDI preset run: the preset's values, explicit knobs on top."""
-    from restirjax.render import RenderConfig, make_params
-    from restirjax.restir.config import PRESETS
-
-    st, _ = PRESETS[run.integrator]
-    k = run.knob_dict()
-    ex = set(run.explicit)
-    knobs: dict[str, Any] = {}
-    if st.pool:
-        # The cell-pool variants' defaults are the ladder's carries: every pool/restir knob applies.
-        ex = ex | {"restir.bias_correction", "restir.spatial.radius", "restir.spatial.samples",
-                   "restir.spatial.iterations"}
-        st = dataclasses.replace(st, slots_per_cell=int(k["pool.slots_per_cell"]), bayer_n=int(k["pool.bayer_n"]),
-                                 read_convention=k["pool.read_convention"],
-                                 local_sampler=k["main.sampler"],
-                                 max_k_pool=max(st.max_k_pool, int(k["pool.k_pool"])),
-                                 prepass=bool(k["pool.prepass"]), prepass_sampler=k["pool.prepass_sampler"],
-                                 max_k_pre=max(st.max_k_pre, int(k["pool.k_pre"])),
-                                 fresh=bool(k["pool.fresh"]), insert=k["pool.insert"])
-        knobs["k_pool"] = int(k["pool.k_pool"])
-        if st.prepass:
-            knobs["k_pre"] = int(k["pool.k_pre"])
-        knobs["m_cap"] = float(k["pool.m_cap"])
-        if st.cell_space == "world":
-            knobs["footprint_px"] = float(k["pool.footprint_px"])
-    if "restir.bias_correction" in ex:
-        mode = k["restir.bias_correction"]
-        st = dataclasses.replace(st, bias_spatial=mode, bias_temporal="basic" if mode == "pairwise" else mode)
-    for key, name in ((("pool.m_cap" if st.pool else "restir.m_cap"), "m_cap"), ("restir.boiling_filter", "boiling_strength"),
-                      ("restir.spatial.radius", "spatial_radius"), ("restir.spatial.samples", "spatial_samples"),
-                      ("restir.spatial.iterations", "spatial_iterations")):
-        if key in ex:
-            knobs[name] = k[key]
-    if knobs.get("spatial_samples", 0) > st.max_spatial_samples:
-        st = dataclasses.replace(st, max_spatial_samples=int(knobs["spatial_samples"]))
-    if knobs.get("spatial_iterations", 0) > st.max_spatial_iterations:
-        st = dataclasses.replace(st, max_spatial_iterations=int(knobs["spatial_iterations"]))
-    rc = RenderConfig(variant=run.integrator, sampler=run.sampler, width=int(run.width), height=int(run.height),
-                      restir=st)
-    return rc, make_params(int(run.seed), rc, **knobs)
-
-
 def to_runtime(run: RunSpec):
-    """``(RenderConfig static, Params traced)`` for one run.
+    """``(RenderConfig static, Params traced)`` for one run: its set knobs on top of its integrator's
+    preset, through the renderer's one boundary (``restirjax.knobs.configure``)."""
+    from restirjax.knobs import KnobError, configure
 
-    Traced knobs reach ``Params`` when it has a field of that name (``viscache.vt`` ->
-    ``viscache_vt``); knobs the renderer does not know yet are accepted and recorded, not passed.
-    """
-    import jax.numpy as jnp
+    try:
+        c = configure(run.integrator, dict(run.applied), run.width, run.height, run.seed)
+    except KnobError as e:
+        raise LadderConfigError(e.key, e.value, e.allowed) from None
+    return c.cfg, c.params
 
-    from restirjax.render import Params, RenderConfig, make_params
-    from restirjax.restir.config import PRESETS
 
-    if run.integrator in PRESETS:
-        return _restir_runtime(run)
-    rc = RenderConfig(variant=run.integrator, sampler=run.sampler, width=int(run.width), height=int(run.height))
-    params = make_params(int(run.seed))
-    fields = {f.name: f for f in dataclasses.fields(Params)}
-    changes = {}
-    for key, val in run.knobs:
-        fname = key.replace(".", "_")
-        if KNOBS[key].traced and fname in fields:
-            dtype = jnp.int32 if KNOBS[key].kind == "int" else jnp.float32
-            changes[fname] = jnp.asarray(val, dtype=dtype)
-    if changes:
-        params = params.replace(**changes)
-    return rc, params
+def sampler_used(rc) -> str:
+    """What a row's ``sampler`` column says: the light sampler that ran."""
+    if rc.restir is None:
+        return rc.sampler
+    return "presampled_tiles(pdf_mipmap)" if rc.restir.presampled_tiles else rc.restir.local_sampler

@@ -27,8 +27,8 @@ from omegaconf import DictConfig, OmegaConf
 
 from . import __version__ as LADDER_VERSION
 from . import tables
-from .config import (LadderConfigError, RunSpec, StepUnavailable, as_list, check_knob, knob_defaults, knob_values,
-                     resolution, step_tag, to_runtime, validate)
+from .config import (LadderConfigError, RunSpec, StepUnavailable, as_list, check_knob, knob_values, resolution,
+                     sampler_used, step_tag, to_runtime, validate)
 from .steps import plan_variants
 
 log = logging.getLogger("ladder")
@@ -153,39 +153,97 @@ def resolve_scenes(cfg) -> list[tuple[str, str, Any, list[str]]]:
 
 
 def select_variants(cfg) -> list:
-    """The step's variants after the ``variant=`` filter (label or integrator) and ``sampler=`` override."""
+    """The step's variants after the ``variant=`` filter (label or integrator).  (A top-level ``sampler=``
+    is a knob: ``plan_runs`` applies it to the variants that consume it.)"""
     names = as_list(cfg.variant)
-    vs = [v for v in cfg.step.variants if not names or v.label in names or v.integrator in names]
-    if cfg.sampler is not None:
-        vs = [OmegaConf.merge(v, {"sampler": cfg.sampler}) for v in vs]
-    return vs
+    return [v for v in cfg.step.variants if not names or v.label in names or v.integrator in names]
 
 
-def sweep_combos(cfg) -> list[dict[str, Any]]:
-    """The step's in-job sweep (Cartesian product of ``step.sweep`` axes); [{}] when none."""
-    axes = {k: [check_knob(k, x) for x in as_list(v)] for k, v in cfg.step.sweep.items()}
-    if not axes:
-        return [{}]
-    keys = list(axes)
-    return [dict(zip(keys, vals)) for vals in itertools.product(*(axes[k] for k in keys))]
+def _knob_error(e, where: str = ""):
+    return LadderConfigError(where + e.key, e.value, e.allowed)
 
 
 def plan_runs(cfg, scenes, variants) -> list[RunSpec]:
+    """Every run of the job, each with the knobs set for it and the effective values it renders with.
+
+    Set knobs come from three places; later wins: a variant's ``params`` (and its ``sampler``), the
+    step's sweep axes, then the knobs set at the top level (the step file or the command line).  A
+    top-level value for a swept key replaces that sweep axis (a list replaces the values; the log says
+    so); a top-level list is an extra in-job axis.  A variant's own param that its integrator does not
+    consume is an error; a top-level or swept knob applies to the variants that consume it, and is an
+    error when no variant of the step does.  Runs whose effective configuration coincides (a swept
+    knob a variant does not consume) are planned once.  Everything here runs before any rendering.
+    """
+    from restirjax.knobs import KnobError, configure, registry
+
+    reg = registry()
     w, h = resolution(cfg)
-    base = {k: check_knob(k, v) for k, v in knob_values(cfg).items()}
-    defaults = knob_defaults()
-    changed = {k for k, v in base.items() if v != defaults.get(k)}
-    runs = []
-    for (asked, used, _sc, _n), v, combo, spp, i in itertools.product(
-            scenes, variants, sweep_combos(cfg), as_list(cfg.spp), range(cfg.seeds)):
-        knobs = dict(base)
-        knobs.update({k: check_knob(k, x) for k, x in v.params.items()})
-        knobs.update(combo)
-        runs.append(RunSpec(scene=asked, scene_used=used, variant=v.label, integrator=v.integrator,
-                            sampler=v.sampler or "power", features=tuple(v.features), width=w, height=h,
-                            spp=int(spp), seed=int(cfg.seed0) + i, warmup=int(cfg.warmup), accel=cfg.accel,
-                            knobs=tuple(sorted(knobs.items())),
-                            explicit=tuple(sorted(changed | set(v.params) | set(combo)))))
+    st = cfg.step
+    top = knob_values(cfg)
+    axes = {k: [check_knob(k, x, "step.sweep.") for x in as_list(v)] for k, v in st.sweep.items()}
+    for k, v in top.items():
+        if k in axes:
+            log.warning("%s=%s (set at the top level / command line) replaces step %s's sweep %s=%s", k, v,
+                        step_tag(st.id), k, axes[k])
+            if isinstance(v, list):
+                axes[k] = [check_knob(k, x) for x in v]
+            else:
+                del axes[k]
+        elif isinstance(v, list):
+            axes[k] = [check_knob(k, x) for x in v]
+    scalars = {k: check_knob(k, v) for k, v in top.items() if not isinstance(v, list)}
+    keys = list(axes)
+    combos = [dict(zip(keys, vals)) for vals in itertools.product(*(axes[k] for k in keys))] or [{}]
+    consumed = {k: False for k in list(scalars) + keys}
+    index = {v.label: i for i, v in enumerate(st.variants)}
+    runs, seen = [], set()
+    for v in variants:
+        where = f"step.variants[{index.get(v.label, '?')}] ({v.label})."
+        own = {k: check_knob(k, x, where + "params.") for k, x in v.params.items()}
+        if v.sampler is not None:
+            own["sampler"] = check_knob("sampler", v.sampler, where)
+        for k in own:
+            if k in scalars or k in axes:
+                log.warning("%s: %s from the top level / command line replaces the variant's own %s=%s",
+                            v.label, k, k, own[k])
+        for combo in combos:
+            want = {**own, **combo, **scalars}
+            try:
+                c = configure(v.integrator, want, w, h, 0, strict=False)
+                mine = [k for k in c.unused if k in own and k not in combo and k not in scalars]
+                if mine:
+                    k = mine[0]
+                    raise LadderConfigError(where + ("sampler" if k == "sampler" else f"params.{k}"), own[k],
+                                            f"{v.integrator} does not consume {k} with this variant's settings; "
+                                            f"it is consumed by {reg[k].consumers()}")
+                applied = {k: x for k, x in want.items() if k not in c.unused}
+                unused = set(c.unused)
+                if c.unused:
+                    c = configure(v.integrator, applied, w, h, 0)
+            except KnobError as e:
+                src = (where + ("params." if e.key != "sampler" else "")) if e.key in own and e.key not in scalars \
+                    and e.key not in combo else ""
+                raise _knob_error(e, src) from None
+            for k in want:
+                if k in consumed and k not in unused:
+                    consumed[k] = True
+            for (asked, used, _sc, _n), spp, i in itertools.product(scenes, as_list(cfg.spp), range(cfg.seeds)):
+                run = RunSpec(scene=asked, scene_used=used, variant=v.label, integrator=v.integrator,
+                              sampler=sampler_used(c.cfg), features=tuple(v.features), width=w, height=h,
+                              spp=int(spp), seed=int(cfg.seed0) + i, warmup=int(cfg.warmup), accel=cfg.accel,
+                              applied=tuple(sorted(applied.items())), knobs=tuple(sorted(c.effective.items())),
+                              bvh_compact=bool(cfg.bvh_compact), embree_threads=int(cfg.embree_threads),
+                              static=repr(c.cfg))
+                ident = (run.scene_used, run.variant, run.spp, run.seed, run.knobs, run.static)
+                if ident not in seen:
+                    seen.add(ident)
+                    runs.append(run)
+    for k, used in consumed.items():
+        if not used:
+            val = scalars.get(k, axes.get(k))
+            raise LadderConfigError(k, val, f"no variant of step {step_tag(st.id)} "
+                                    f"({', '.join(v.integrator for v in variants)}) consumes it; "
+                                    f"it is consumed by {reg[k].consumers()}")
     return runs
 
 
@@ -210,8 +268,9 @@ def config_hash(run: RunSpec, scene, cfg, device: str = "") -> str:
     from restirjax.reference import code_version
 
     blob = {"run": [run.scene, run.scene_used, run.variant, run.integrator, run.sampler, list(run.features),
-                    run.width, run.height, run.spp, run.seed, run.warmup, run.accel],
-            "knobs": [[k, v] for k, v in run.knobs], "scene_hash": scene.content_hash,
+                    run.width, run.height, run.spp, run.seed, run.warmup, run.accel, run.bvh_compact,
+                    run.embree_threads],
+            "knobs": [[k, v] for k, v in run.knobs], "static": run.static, "scene_hash": scene.content_hash,
             "reference": [cfg.reference.spp, cfg.reference.sampler], "flip": bool(cfg.flip),
             "code": code_version(everything=True), "device": device}
     return hashlib.sha256(json.dumps(blob, sort_keys=True, default=str).encode()).hexdigest()[:16]
@@ -277,9 +336,10 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
             except (OSError, ValueError):
                 log.warning("unreadable record %s: re-rendering", rec_path)
         t0 = time.perf_counter()
-        if run.scene_used not in accels:
-            accels[run.scene_used] = build_accel(sc, backend=run.accel)
-        accel = accels[run.scene_used]
+        akey = (run.scene_used, run.accel, run.bvh_compact, run.embree_threads)
+        if akey not in accels:
+            accels[akey] = make_accel(sc, run)
+        accel = accels[akey]
         rkey = (run.scene_used, run.width, run.height)
         if rkey not in refs:
             with file_lock(results_dir / "references" / f".{run.scene_used}.lock"):
@@ -309,7 +369,7 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
             "scene": run.scene, "scene_used": run.scene_used, "scene_label": sc.label or run.scene_used,
             "variant": run.variant, "integrator": run.integrator, "sampler": run.sampler,
             "features": ",".join(run.features), "spp": run.spp, "seed": run.seed, "width": run.width,
-            "height": run.height, "warmup": run.warmup, "accel": run.accel,
+            "height": run.height, "warmup": run.warmup, "accel": run.accel, **accel_row(accel),
             "reference_spp": int(cfg.reference.spp), "reference_sampler": cfg.reference.sampler,
             **run.knob_dict(), **m,
             "ms_per_frame": res.ms_per_frame, "ms_mean": float(np.mean(res.frame_ms)),
@@ -377,6 +437,25 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
     log.info("step %s done: %d runs (%d rendered, %d reused, %d failed) in %.1f s -> %s", step_tag(st.id),
              len(runs), rendered, skipped, failed, summary["wall_s"], out_dir)
     return summary
+
+
+def make_accel(scene, run: RunSpec):
+    """The run's ray-query backend with its static options (compaction, threads)."""
+    from restirjax import accel as A
+
+    if hasattr(A, "AccelOptions"):
+        opts = A.AccelOptions(backend=run.accel, bvh_compact=run.bvh_compact, embree_threads=run.embree_threads)
+        return A.build_accel(scene, backend=run.accel, options=opts)
+    return A.build_accel(scene, backend=run.accel)
+
+
+def accel_row(accel) -> dict:
+    """What the row records of the backend that ran (after ``auto`` resolution) and its options."""
+    from restirjax import accel as A
+
+    if hasattr(A, "accel_info"):
+        return dict(A.accel_info(accel))
+    return {"accel_backend": accel.kind}
 
 
 def _json_default(o):

@@ -44,31 +44,22 @@ def implemented_features() -> tuple:
     return tuple(getattr(render, "FEATURES", ()))
 
 
-# Knob values the implemented integrators do not honour yet: a variant or sweep that sets them cannot
-# run (it would silently produce the canonical variant's numbers under another name).
-UNSUPPORTED_KNOBS: dict = {
-    # The cell-pool variants cap their pixel reservoir's history with pool.m_cap (the notebook's wsMCap);
-    # sweeping restir.m_cap there would render identical rows under different labels.
-    "restir.m_cap": (lambda v: True, "restir.m_cap is RTXDI's maxHistoryLength; the cell-pool variants use pool.m_cap"),
-}
+def knob_availability(keys) -> tuple[bool, str]:
+    """A declared knob whose consumer is not implemented yet (``restirjax.knobs.PENDING``) makes a variant
+    unavailable (it would render the knob-less variant's numbers under the knob's name)."""
+    from restirjax.knobs import registry
 
-
-def knob_availability(keys_values) -> tuple[bool, str]:
-    for key, val in keys_values:
-        rule = UNSUPPORTED_KNOBS.get(key)
-        if rule is not None and rule[0](val):
-            return False, f"{key}={val}: {rule[1]}"
+    reg = registry()
+    for key in keys:
+        k = reg.get(key)
+        if k is not None and k.owner == "pending":
+            return False, f"knob {key!r} is not implemented yet"
     return True, ""
 
 
 def variant_availability(v, sweep=None) -> tuple[bool, str]:
     """``(ok, reason)`` for one ``VariantCfg``-like object (reason is '' when ok)."""
-    pairs = list(dict(v.get("params", {}) or {}).items()) if hasattr(v, "get") else list(getattr(v, "params", {}).items())
-    for key, vals in dict(sweep or {}).items():
-        pairs += [(key, x) for x in (vals if isinstance(vals, (list, tuple)) or hasattr(vals, "__len__") and not isinstance(vals, str) else [vals])]
-    ok, why = knob_availability(pairs)
-    if not ok and v.integrator in ("restir_2d", "restir_3d"):
-        return False, why
+    params = dict(v.get("params", {}) or {}) if hasattr(v, "get") else dict(getattr(v, "params", {}))
     if v.integrator not in implemented_integrators():
         return False, f"integrator {v.integrator!r} not implemented"
     if v.sampler is not None and v.sampler not in implemented_samplers():
@@ -76,7 +67,7 @@ def variant_availability(v, sweep=None) -> tuple[bool, str]:
     for f in v.features:
         if f not in implemented_features():
             return False, f"feature {f!r} not implemented"
-    return True, ""
+    return knob_availability(list(params) + list(dict(sweep or {})))
 
 
 @dataclass

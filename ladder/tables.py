@@ -186,12 +186,24 @@ def knob_names(knobs: list[str]) -> list[str]:
     return [n if last.count(n) == 1 else k for n, k in zip(last, knobs)]
 
 
+def _missing(v) -> bool:
+    return v is None or (isinstance(v, float) and math.isnan(v))
+
+
 def _cells(df: pd.DataFrame, knobs: list[str]):
-    """Row keys in order of appearance: (scene_label, knob values...) with a display label."""
+    """Row keys in order of appearance: (scene_label, knob values...) with a display label.
+
+    A run records no value for a knob its integrator does not consume (e.g. ``pool.k_pre`` without the
+    pre-pass); such a run belongs to every cell of that axis (``_select``), so keys with missing values
+    become cells of their own only where no run of that scene sets the knob."""
     keys = ["scene_label"] + knobs
     names = knob_names(knobs)
     out = []
-    for key in _ordered(tuple(r) for r in df[keys].itertuples(index=False, name=None)):
+    allk = _ordered(tuple(r) for r in df[keys].itertuples(index=False, name=None))
+    complete = {k[0] for k in allk if not any(_missing(x) for x in k[1:])}
+    for key in allk:
+        if key[0] in complete and any(_missing(x) for x in key[1:]):
+            continue
         label = key[0]
         if knobs:
             label += " · " + ", ".join(f"{n}={_knob_value(v)}" for n, v in zip(names, key[1:]))
@@ -200,9 +212,11 @@ def _cells(df: pd.DataFrame, knobs: list[str]):
 
 
 def _select(df: pd.DataFrame, keys: list[str], key: tuple) -> pd.DataFrame:
+    """Rows of one cell; a knob a run does not consume (no value recorded) matches every value."""
     m = np.ones(len(df), bool)
-    for k, v in zip(keys, key):
-        m &= (df[k] == v).to_numpy()
+    for i, (k, v) in enumerate(zip(keys, key)):
+        eq = (df[k] == v).to_numpy()
+        m &= (eq | df[k].isna().to_numpy()) if i > 0 else eq
     return df[m]
 
 

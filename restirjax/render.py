@@ -19,6 +19,7 @@ from .accel import Accel, build_accel
 from .integrators import rtxdi
 from .integrators.gbuffer import camera_at, primary
 from .integrators.vanilla import shade_vanilla
+from .knobs import knob
 from .lights.samplers import SAMPLERS, prepare_scene
 from .restir.config import PRESETS, RestirConfigError, RestirParams, RestirStatic, check_params, make_restir_params
 from .types import pytree_dataclass
@@ -41,7 +42,8 @@ class RenderConfig:
     """
 
     variant: str = "vanilla"
-    sampler: str = "power"
+    sampler: str = knob("power", "sampler", "choice", choices=SAMPLERS, used_by=("vanilla",),
+                        doc="the vanilla integrator's emissive light sampler")
     width: int = 64
     height: int = 64
     restir: RestirStatic | None = None
@@ -96,9 +98,9 @@ def make_params(seed: int = 0, cfg: RenderConfig | None = None, camera_orbit: fl
         knobs.update(restir)
         try:
             check_params(cfg.restir, knobs)
+            rp = make_restir_params(**knobs)
         except RestirConfigError as e:
             raise ConfigError(str(e)) from None
-        rp = make_restir_params(**knobs)
     elif restir:
         raise ConfigError(f"restir knobs {sorted(restir)} given for variant without ReSTIR")
     return Params(seed=jnp.asarray(seed, dtype=jnp.uint32), camera_orbit=jnp.asarray(camera_orbit, dtype=jnp.float32),

@@ -52,11 +52,22 @@ def test_command_line_wins_over_step_file(make_cfg):
     assert lc.resolution(make_cfg("step=0", "width=40")) == (40, 64)
 
 
-def test_carries_are_ladder_md_defaults(make_cfg):
-    c = make_cfg("step=0")
-    assert (c.pool.slots_per_cell, c.pool.k_pre, c.pool.k_pool, c.pool.m_cap, c.pool.bayer_n) == (128, 32, 16, 5, 4)
-    assert (c.restir.m_cap, c.restir.bias_correction, c.restir.spatial.radius) == (20, "basic", 30.0)
-    assert c.pool.prepass is False and c.main.sampler == "light_bvh" and c.pool.prepass_sampler == "pdf_mipmap"
+def test_carries_are_ladder_md_defaults():
+    """LADDER.md's canonical carries are the cell-pool variants' declared defaults (the ladder's knob
+    values are unset unless a step or the user sets them)."""
+    from restirjax.knobs import configure
+
+    e = configure("restir_3d", {"pool.prepass": True}, 16, 16).effective
+    assert (e["pool.slots_per_cell"], e["pool.k_pre"], e["pool.k_pool"], e["pool.m_cap"], e["pool.bayer_n"]) == \
+        (128, 32, 16, 5, 4)
+    assert (e["main.sampler"], e["pool.prepass_sampler"], e["pool.read_convention"]) == \
+        ("light_bvh", "pdf_mipmap", "reader_eval")
+    assert (e["restir.bias_correction"], e["restir.spatial.radius"], e["restir.spatial.samples"],
+            e["restir.spatial.iterations"]) == ("basic", 30.0, 1, 1)
+    assert configure("restir_3d", {}, 16, 16).effective["pool.prepass"] is False
+    f = configure("rtxdi_falcor", {}, 16, 16).effective
+    assert (f["restir.m_cap"], f["restir.bias_correction"], f["restir.spatial.radius"],
+            f["restir.spatial.iterations"]) == (20, "basic", 30.0, 5)
 
 
 BAD = [
@@ -68,16 +79,21 @@ BAD = [
     ("height=9000", "height=9000", "[1, 8192]"),
     ("viscache.vt=1.5", "viscache.vt=1.5", "[0, 1]"),
     ("viscache.vt=-0.01", "viscache.vt=-0.01", "[0, 1]"),
-    ("viscache.ct=-1", "viscache.ct=-1.0", "[0, 1e+09]"),
-    ("pool.k_pool=200", "pool.k_pool=200", "[1, pool.slots_per_cell=128]"),
+    ("viscache.ct=-1", "viscache.ct=-1", "[0, 1e+09]"),
+    ("pool.k_pool=5000", "pool.k_pool=5000", "[0, 4096]"),
     ("pool.slots_per_cell=0", "pool.slots_per_cell=0", "[1, 4096]"),
     ("pool.m_cap=0", "pool.m_cap=0", "[1, 1000000]"),
     ("restir.m_cap=0", "restir.m_cap=0", "[1, 1000000]"),
+    ("pool.bayer_n=3", "pool.bayer_n=3", "a power of two in [1, 16]"),
+    ("restir.spatial.samples=33", "restir.spatial.samples=33", "[0, 32]"),
     ("restir.bias_correction=sometimes", "restir.bias_correction='sometimes'", "'pairwise'"),
+    ("pool.prepass=3", "pool.prepass=3", "true or false"),
+    ("restir.spatial.radius=nan", "restir.spatial.radius=nan", "[0, 10000]"),
     ("reference.spp=0", "reference.spp=0", "[1, "),
     ("sampler=magic", "sampler='magic'", "light_bvh"),
     ("variant=rtxdi_falcor", "variant='rtxdi_falcor'", "vanilla"),
     ("warmup=-1", "warmup=-1", "[0, "),
+    ("embree_threads=-1", "embree_threads=-1", "[0, 256]"),
 ]
 
 
@@ -91,11 +107,72 @@ def test_validation_names_key_value_and_range(make_cfg, override, key_value, all
     assert allowed in msg
 
 
+def _plan(cfg):
+    """Everything ``run_step`` checks before rendering: validate, then plan every run (stand-in scenes)."""
+    from ladder import runner
+
+    validate(cfg)
+    p = steps.plan_variants(cfg.step, runner.select_variants(cfg), True)
+    scenes = [(s, s, None, []) for s in lc.as_list(cfg.scene)]
+    return runner.plan_runs(cfg, scenes, p.run)
+
+
 def test_variant_param_cross_check(make_cfg):
-    cfg = make_cfg("step=0")
-    OmegaConf.update(cfg, "step.variants.0.params", {"pool.k_pool": 64, "pool.slots_per_cell": 32}, merge=False)
-    with pytest.raises(LadderConfigError, match=r"step.variants\[0\].params.pool.k_pool=64"):
-        validate(cfg)
+    cfg = make_cfg("step=9", "scene=cornell_1al")
+    OmegaConf.update(cfg, "step.variants.2.params", {"pool.k_pool": 64, "pool.slots_per_cell": 32}, merge=False)
+    with pytest.raises(LadderConfigError, match=r"step.variants\[2\] \(restir_3d\).params.pool.k_pool=64 is not "
+                                                r"allowed: an integer in \[0, pool.slots_per_cell=32\]"):
+        _plan(cfg)
+
+
+def test_knob_not_consumed_is_refused(make_cfg):
+    # a variant's own param that its integrator does not consume (or only under a switch that is off)
+    cfg = make_cfg("step=9", "scene=cornell_1al")
+    OmegaConf.update(cfg, "step.variants.1.params", {"pool.k_pool": 8}, merge=False)
+    with pytest.raises(LadderConfigError, match=r"rtxdi_falcor does not consume pool.k_pool.*consumed by restir_2d, "
+                                                r"restir_3d"):
+        _plan(cfg)
+    cfg = make_cfg("step=9", "scene=cornell_1al")
+    OmegaConf.update(cfg, "step.variants.2.params", {"pool.k_pre": 8}, merge=False)
+    with pytest.raises(LadderConfigError, match=r"with pool.prepass=true"):
+        _plan(cfg)
+    # a top-level knob that no variant of the step consumes
+    with pytest.raises(LadderConfigError, match=r"pool.k_pool=8 is not allowed: no variant of step 02 .*consumed by "
+                                                r"restir_2d, restir_3d"):
+        _plan(make_cfg("step=2", "scene=cornell_1al", "pool.k_pool=8"))
+    # ... but one that some variants consume applies to those only
+    runs = _plan(make_cfg("step=9", "scene=cornell_1al", "spp=[4]", "seeds=1", "pool.k_pool=8"))
+    got = {r.variant: r.knob_dict().get("pool.k_pool") for r in runs}
+    assert got == {"vanilla": None, "rtxdi_falcor": None, "restir_3d": 8}
+
+
+def test_rows_record_effective_values_and_overrides_reach_the_renderer(make_cfg):
+    """The three defects of the knob-registry issue: preset values recorded, explicit values applied even
+    when they equal the schema's old default, a command-line value replaces the step's sweep axis."""
+    runs = {r.variant: r for r in _plan(make_cfg("step=2", "scene=cornell_1al", "spp=[4]", "seeds=1"))}
+    lib, fal = runs["rtxdi_library"].knob_dict(), runs["rtxdi_falcor"].knob_dict()
+    assert (lib["restir.spatial.radius"], lib["restir.bias_correction"], lib["restir.temporal.bias_correction"],
+            lib["restir.boiling_filter"]) == (32.0, "basic", "raytraced", 0.2)
+    assert fal["restir.spatial.iterations"] == 5 and runs["rtxdi_falcor"].sampler == "presampled_tiles(pdf_mipmap)"
+    one = {r.variant: r for r in _plan(make_cfg("step=2", "scene=cornell_1al", "spp=[4]", "seeds=1",
+                                                "restir.spatial.iterations=1"))}
+    assert one["rtxdi_falcor"].knob_dict()["restir.spatial.iterations"] == 1
+    assert one["rtxdi_falcor"].static == runs["rtxdi_falcor"].static  # traced: same compiled frame
+    assert one["rtxdi_falcor"].knobs != runs["rtxdi_falcor"].knobs
+    assert one["vanilla"].knobs == runs["vanilla"].knobs  # vanilla does not consume it
+    rc, params = lc.to_runtime(one["rtxdi_falcor"])
+    assert int(params.restir.spatial_iterations) == 1
+    b3 = _plan(make_cfg("step=5", "scene=cornell_1al", "spp=[4]", "seeds=1", "pool.bayer_n=2"))
+    assert {r.knob_dict()["pool.bayer_n"] for r in b3} == {2}
+    b24 = _plan(make_cfg("step=5", "scene=cornell_1al", "spp=[4]", "seeds=1", "pool.bayer_n=[2,4]"))
+    assert {r.knob_dict()["pool.bayer_n"] for r in b24} == {2, 4}
+    # the sweep over pool.k_pre reaches only the pre-pass variants; the others render once per bayer_n
+    full = _plan(make_cfg("step=5", "scene=cornell_1al", "spp=[4]", "seeds=1"))
+    per = {}
+    for r in full:
+        per.setdefault(r.variant, set()).add((r.knob_dict().get("pool.k_pre"), r.knob_dict()["pool.bayer_n"]))
+    assert per["prepass_power"] == {(k, b) for k in (32, 64) for b in (1, 2, 4, 8)}
+    assert per["no_prepass"] == {(None, b) for b in (1, 2, 4, 8)}
 
 
 def _fake_step(baseline, labels_samplers):
@@ -127,18 +204,13 @@ def test_step17_resolves_and_cannot_run(make_cfg):
 def test_to_runtime_is_plain():
     from restirjax.render import Params, RenderConfig
 
-    knobs = tuple(sorted({"viscache.vt": 0.25, "pool.k_pool": 16}.items()))
-    run = lc.RunSpec(scene="cornell_1al", scene_used="cornell_1al", variant="vanilla", integrator="vanilla",
-                     sampler="power", features=(), width=16, height=8, spp=4, seed=7, warmup=0, accel="auto",
-                     knobs=knobs)
+    run = lc.RunSpec(scene="cornell_1al", scene_used="cornell_1al", variant="v", integrator="restir_3d",
+                     sampler="light_bvh", features=(), width=16, height=8, spp=4, seed=7, warmup=0, accel="auto",
+                     applied=(("pool.k_pool", 8), ("restir.spatial.radius", 12.0)), knobs=())
     rc, params = lc.to_runtime(run)
     assert isinstance(rc, RenderConfig) and isinstance(params, Params)
-    assert (rc.variant, rc.sampler, rc.width, rc.height) == ("vanilla", "power", 16, 8)
-    assert int(params.seed) == 7
-    # a traced knob reaches Params once Params has the field (viscache.vt -> viscache_vt)
-    names = {f.name for f in dataclasses.fields(Params)}
-    if "viscache_vt" in names:
-        assert float(params.viscache_vt) == 0.25
+    assert (rc.variant, rc.width, rc.height, rc.restir.cell_space) == ("restir_3d", 16, 8, "world")
+    assert int(params.seed) == 7 and int(params.restir.k_pool) == 8 and float(params.restir.spatial_radius) == 12.0
 
 
 @pytest.mark.parametrize("launcher,target", [

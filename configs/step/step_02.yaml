@@ -7,8 +7,8 @@ step:
     How does RTXDI-style ReSTIR DI (both presets) compare with vanilla NEE?
   variants:
     - {label: vanilla, integrator: vanilla, sampler: power}
-    - {label: rtxdi_falcor, integrator: rtxdi_falcor, sampler: light_bvh}
-    - {label: rtxdi_library, integrator: rtxdi_library, sampler: light_bvh}
+    - {label: rtxdi_falcor, integrator: rtxdi_falcor}
+    - {label: rtxdi_library, integrator: rtxdi_library}
   baseline: vanilla
   sweep: {}
   tables:

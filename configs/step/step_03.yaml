@@ -6,8 +6,8 @@ step:
   question: >-
     Does the screen-space tile pool reproduce RTXDI?
   variants:
-    - {label: rtxdi_falcor, integrator: rtxdi_falcor, sampler: light_bvh}
-    - {label: restir_2d, integrator: restir_2d, sampler: light_bvh}
+    - {label: rtxdi_falcor, integrator: rtxdi_falcor}
+    - {label: restir_2d, integrator: restir_2d}
   baseline: rtxdi_falcor
   sweep: {}
   tables:

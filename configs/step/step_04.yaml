@@ -6,8 +6,8 @@ step:
   question: >-
     Is restir_3d at one-screen-tile footprint equal to restir_2d within noise?
   variants:
-    - {label: restir_2d, integrator: restir_2d, sampler: light_bvh}
-    - {label: restir_3d, integrator: restir_3d, sampler: light_bvh}
+    - {label: restir_2d, integrator: restir_2d}
+    - {label: restir_3d, integrator: restir_3d}
   baseline: restir_2d
   sweep: 
     pool.slots_per_cell: [64, 128, 256]

@@ -7,11 +7,11 @@ step:
     Which pre-pass sampler, K_pre and Bayer N fill the cell pool best?  Is the pre-pass needed at all, and
     does Bitterli RIS at insert (writer's p_hat) hurt? (Seed: prepass off is algorithm-neutral.)
   variants:
-    - {label: prepass_pdf_mipmap, integrator: restir_3d, sampler: light_bvh, params: {pool.prepass: true, pool.prepass_sampler: pdf_mipmap}}
-    - {label: prepass_light_bvh, integrator: restir_3d, sampler: light_bvh, params: {pool.prepass: true, pool.prepass_sampler: light_bvh}}
-    - {label: prepass_power, integrator: restir_3d, sampler: light_bvh, params: {pool.prepass: true, pool.prepass_sampler: power}}
-    - {label: no_prepass, integrator: restir_3d, sampler: light_bvh, params: {pool.prepass: false}}
-    - {label: bitterli_insert, integrator: restir_3d, sampler: light_bvh, params: {pool.insert: bitterli_ris}}
+    - {label: prepass_pdf_mipmap, integrator: restir_3d, params: {pool.prepass: true, pool.prepass_sampler: pdf_mipmap}}
+    - {label: prepass_light_bvh, integrator: restir_3d, params: {pool.prepass: true, pool.prepass_sampler: light_bvh}}
+    - {label: prepass_power, integrator: restir_3d, params: {pool.prepass: true, pool.prepass_sampler: power}}
+    - {label: no_prepass, integrator: restir_3d, params: {pool.prepass: false}}
+    - {label: bitterli_insert, integrator: restir_3d, params: {pool.insert: bitterli_ris}}
   baseline: prepass_pdf_mipmap
   sweep: 
     pool.k_pre: [32, 64]

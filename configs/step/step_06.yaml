@@ -6,9 +6,9 @@ step:
   question: >-
     Which read convention and K_pool? (Seed: writer-pdf Conv B fireflies on Sponza; reader-eval fixes it.)
   variants:
-    - {label: reader_eval, integrator: restir_3d, sampler: light_bvh, params: {pool.read_convention: reader_eval}}
-    - {label: conv_a, integrator: restir_3d, sampler: light_bvh, params: {pool.read_convention: conv_a}}
-    - {label: conv_b_writer_pdf, integrator: restir_3d, sampler: light_bvh, params: {pool.read_convention: conv_b_writer_pdf}}
+    - {label: reader_eval, integrator: restir_3d, params: {pool.read_convention: reader_eval}}
+    - {label: conv_a, integrator: restir_3d, params: {pool.read_convention: conv_a}}
+    - {label: conv_b_writer_pdf, integrator: restir_3d, params: {pool.read_convention: conv_b_writer_pdf}}
   baseline: reader_eval
   sweep: 
     pool.k_pool: [16, 24, 64]

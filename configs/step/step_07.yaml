@@ -6,9 +6,9 @@ step:
   question: >-
     light_bvh vs pdf_mipmap in the main pass (seed: BistroInt +1.47 pp); pool-only, no fresh K-RIS (seed: Sponza_x1 +9 pp).
   variants:
-    - {label: main_light_bvh, integrator: restir_3d, sampler: light_bvh, params: {main.sampler: light_bvh}}
-    - {label: main_pdf_mipmap, integrator: restir_3d, sampler: light_bvh, params: {main.sampler: pdf_mipmap}}
-    - {label: pool_only, integrator: restir_3d, sampler: light_bvh, params: {pool.fresh: false}}
+    - {label: main_light_bvh, integrator: restir_3d, params: {main.sampler: light_bvh}}
+    - {label: main_pdf_mipmap, integrator: restir_3d, params: {main.sampler: pdf_mipmap}}
+    - {label: pool_only, integrator: restir_3d, params: {pool.fresh: false}}
   baseline: main_light_bvh
   sweep: {}
   tables:

@@ -8,7 +8,7 @@ step:
     maxHistoryLength (restir.m_cap) is the rtxdi presets' knob (steps 10, 11).  Pool slots hold
     single fresh winners (M = 1), so there is no separate slot cap.
   variants:
-    - {label: restir_3d, integrator: restir_3d, sampler: light_bvh}
+    - {label: restir_3d, integrator: restir_3d}
   baseline: restir_3d
   sweep: 
     pool.m_cap: [5, 20]

@@ -7,8 +7,8 @@ step:
     The headline: wins / parities / trails at x4 against RTXDI.
   variants:
     - {label: vanilla, integrator: vanilla, sampler: power}
-    - {label: rtxdi_falcor, integrator: rtxdi_falcor, sampler: light_bvh}
-    - {label: restir_3d, integrator: restir_3d, sampler: light_bvh}
+    - {label: rtxdi_falcor, integrator: rtxdi_falcor}
+    - {label: restir_3d, integrator: restir_3d}
   baseline: rtxdi_falcor
   sweep: {}
   tables:

@@ -7,9 +7,9 @@ step:
   question: >-
     Which RTXDI options still differ from ours, and what does each difference cost (err%, art5, rmse)?
   variants:
-    - {label: rtxdi_falcor, integrator: rtxdi_falcor, sampler: power}
-    - {label: restir_2d, integrator: restir_2d, sampler: light_bvh}
-    - {label: restir_2d_spatial5, integrator: restir_2d, sampler: light_bvh, params: {restir.spatial.iterations: 5}}
+    - {label: rtxdi_falcor, integrator: rtxdi_falcor}
+    - {label: restir_2d, integrator: restir_2d}
+    - {label: restir_2d_spatial5, integrator: restir_2d, params: {restir.spatial.iterations: 5}}
   baseline: rtxdi_falcor
   sweep: {}
   tables:

@@ -8,10 +8,10 @@ step:
     Bias (signed mean error, bias%) and noise per bias-correction mode (off / basic / pairwise /
     raytraced), with the boiling filter off and at RTXDI's 0.2.
   variants:
-    - {label: bias_basic, integrator: rtxdi_falcor, sampler: power, params: {restir.bias_correction: "basic"}}
-    - {label: bias_off, integrator: rtxdi_falcor, sampler: power, params: {restir.bias_correction: "off"}}
-    - {label: bias_pairwise, integrator: rtxdi_falcor, sampler: power, params: {restir.bias_correction: "pairwise"}}
-    - {label: bias_raytraced, integrator: rtxdi_falcor, sampler: power, params: {restir.bias_correction: "raytraced"}}
+    - {label: bias_basic, integrator: rtxdi_falcor, params: {restir.bias_correction: "basic"}}
+    - {label: bias_off, integrator: rtxdi_falcor, params: {restir.bias_correction: "off"}}
+    - {label: bias_pairwise, integrator: rtxdi_falcor, params: {restir.bias_correction: "pairwise"}}
+    - {label: bias_raytraced, integrator: rtxdi_falcor, params: {restir.bias_correction: "raytraced"}}
   baseline: bias_basic
   sweep:
     restir.boiling_filter: [0.0, 0.2]

@@ -6,8 +6,8 @@ step:
   question: >-
     What does the cache save in rays, and what does it cost in quality?
   variants:
-    - {label: cache_off, integrator: restir_3d, sampler: light_bvh}
-    - {label: cache_on, integrator: restir_3d, sampler: light_bvh, features: [viscache]}
+    - {label: cache_off, integrator: restir_3d}
+    - {label: cache_on, integrator: restir_3d, features: [viscache]}
   baseline: cache_off
   sweep: {}
   tables:

@@ -6,8 +6,8 @@ step:
   question: >-
     Per-metric vt optima; art5 vs rmse anti-correlation; SPP dependence.
   variants:
-    - {label: cache_off, integrator: restir_3d, sampler: light_bvh}
-    - {label: cache_on, integrator: restir_3d, sampler: light_bvh, features: [viscache]}
+    - {label: cache_off, integrator: restir_3d}
+    - {label: cache_on, integrator: restir_3d, features: [viscache]}
   baseline: cache_off
   sweep: 
     viscache.vt: [0.001, 0.01, 0.1, 0.3]

@@ -6,8 +6,8 @@ step:
   question: >-
     Is ct the bottleneck (bit-identical under gate sweeps)?
   variants:
-    - {label: cache_off, integrator: restir_3d, sampler: light_bvh}
-    - {label: cache_on, integrator: restir_3d, sampler: light_bvh, features: [viscache]}
+    - {label: cache_off, integrator: restir_3d}
+    - {label: cache_on, integrator: restir_3d, features: [viscache]}
   baseline: cache_off
   sweep: 
     viscache.ct: [2, 4, 8]

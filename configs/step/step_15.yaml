@@ -6,8 +6,8 @@ step:
   question: >-
     Firefly floor vs decay period; the runaway-oscillation diagnosis.
   variants:
-    - {label: cache_off, integrator: restir_3d, sampler: light_bvh}
-    - {label: cache_on, integrator: restir_3d, sampler: light_bvh, features: [viscache]}
+    - {label: cache_off, integrator: restir_3d}
+    - {label: cache_on, integrator: restir_3d, features: [viscache]}
   baseline: cache_off
   sweep: 
     viscache.decay_period: [16, 64, 256]

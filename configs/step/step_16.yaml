@@ -6,7 +6,7 @@ step:
   question: >-
     Is art5 bit-identical across the four corners on Bistro b=0?
   variants:
-    - {label: cache_on, integrator: restir_3d, sampler: light_bvh, features: [viscache]}
+    - {label: cache_on, integrator: restir_3d, features: [viscache]}
   baseline: cache_on
   sweep: 
     viscache.ct: [2, 8]

@@ -6,9 +6,9 @@ step:
   question: >-
     Does Wilson ct collapse the vt regimes; is prepass-off a universal x64 win?
   variants:
-    - {label: restir_3d, integrator: restir_3d, sampler: light_bvh}
-    - {label: restir_3d_wilson, integrator: restir_3d, sampler: light_bvh, features: [viscache], params: {viscache.wilson: true}}
-    - {label: restir_3d_prepass, integrator: restir_3d, sampler: light_bvh, params: {pool.prepass: true}}
+    - {label: restir_3d, integrator: restir_3d}
+    - {label: restir_3d_wilson, integrator: restir_3d, features: [viscache], params: {viscache.wilson: true}}
+    - {label: restir_3d_prepass, integrator: restir_3d, params: {pool.prepass: true}}
   baseline: restir_3d
   sweep: {}
   tables:

@@ -5,7 +5,9 @@ on/off and their shape, which passes run, bias-correction modes, spatial sample/
 Traced (a sweep never recompiles): the actual candidate counts (<= capacity), history cap, thresholds,
 spatial radius / samples / iterations / disocclusion boost, boiling-filter strength.
 
-Presets (restir_reference.md §2.0, §7; DESIGN.md §5):
+Every user-facing field is declared with ``knob`` (its ladder key, range, consumers and per-preset default:
+``restirjax/knobs.py``); ``PRESETS`` is generated from those declarations.  Presets (restir_reference.md
+§2.0, §7; DESIGN.md §5):
 
 | knob                     | rtxdi_falcor (the notebook's "RTXDI default") | rtxdi_library (RTXDI's own) |
 |--------------------------|-----------------------------------------------|-----------------------------|
@@ -24,91 +26,124 @@ Presets (restir_reference.md §2.0, §7; DESIGN.md §5):
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
 
+from ..knobs import Knob, KnobError, knob, knobs, preset, preset_values
 from ..lights.samplers import SAMPLERS
 from ..types import pytree_dataclass
 
 BIAS_TEMPORAL = ("off", "basic", "raytraced")
 BIAS_SPATIAL = ("off", "basic", "pairwise", "raytraced")
 POOL_INSERT = ("overwrite", "bitterli_ris")
+READ_CONVENTIONS = ("reader_eval", "conv_b_writer_pdf", "conv_a")
 MAX_SPATIAL_SAMPLES = 32  # RTXDI's cap (a 32-bit mask of accepted neighbours)
+MAX_SPATIAL_ITERATIONS = 16
 
 
 class RestirConfigError(ValueError):
     pass
 
 
+R2D, R3D, FALCOR, LIBRARY = "restir_2d", "restir_3d", "rtxdi_falcor", "rtxdi_library"
+POOLS = (R2D, R3D)
+RTXDI = (FALCOR, LIBRARY)
+ALL = (FALCOR, LIBRARY, R2D, R3D)
+MAX_CANDIDATES = 1000  # candidate streams per pixel and type: the RNG stream capacity (rng.py)
+
+
+def _prepass_on(st) -> bool:
+    return st.pool and st.prepass
+
+
+def _no_tiles(st) -> bool:
+    return not st.presampled_tiles
+
+
 @dataclasses.dataclass(frozen=True)
 class RestirStatic:
-    max_local: int = 24
-    max_infinite: int = 8
-    max_env: int = 8
-    max_brdf: int = 1
-    local_sampler: str = "pdf_mipmap"
-    presampled_tiles: bool = True
+    """Static ReSTIR structure.  Fields declared with ``knob`` are user-facing knobs (restirjax/knobs.py);
+    ``preset`` fields are capacities and fixed modes that differ per preset."""
+
+    # candidate-count capacities (raised by the traced counts that exceed them)
+    max_local: int = preset(24, rtxdi_library=8, restir_2d=8, restir_3d=8)
+    max_infinite: int = preset(8, rtxdi_library=1, restir_2d=4, restir_3d=4)
+    max_env: int = preset(8, rtxdi_library=1, restir_2d=4, restir_3d=4)
+    max_brdf: int = preset(1, restir_2d=0, restir_3d=0)
+    local_sampler: str = knob("pdf_mipmap", "main.sampler", "choice", choices=SAMPLERS, used_by=ALL,
+                              when=_no_tiles, when_doc="restir.presampled_tiles=false",
+                              presets={LIBRARY: "uniform", R2D: "light_bvh", R3D: "light_bvh"},
+                              doc="local-light sampler of the main pass's candidates")
+    presampled_tiles: bool = knob(True, "restir.presampled_tiles", "bool", used_by=ALL,
+                                  presets={LIBRARY: False, R2D: False, R3D: False},
+                                  doc="RTXDI's presampled light tiles (pdf mipmap) for local candidates")
     tile_count: int = 128
     tile_size: int = 1024
-    candidate_visibility: bool = True
+    candidate_visibility: bool = knob(True, "restir.candidate_visibility", "bool", used_by=ALL,
+                                      doc="one shadow ray to the initial winner")
     temporal: bool = True
     spatial: bool = True
-    bias_temporal: str = "basic"
-    bias_spatial: str = "basic"
-    max_spatial_samples: int = 8
-    max_spatial_iterations: int = 5
-    permutation_sampling: bool = False
+    bias_temporal: str = knob("basic", "restir.temporal.bias_correction", "choice", choices=BIAS_TEMPORAL,
+                              used_by=ALL, presets={LIBRARY: "raytraced"}, follows="restir.bias_correction",
+                              follow_map=(("pairwise", "basic"),),
+                              doc="temporal bias correction (unset: follows restir.bias_correction)")
+    bias_spatial: str = knob("basic", "restir.bias_correction", "choice", choices=BIAS_SPATIAL, used_by=ALL,
+                             doc="spatial bias correction (and the temporal one unless set)")
+    max_spatial_samples: int = preset(8, restir_2d=4, restir_3d=4)
+    max_spatial_iterations: int = preset(5, rtxdi_library=1, restir_2d=1, restir_3d=1)
+    permutation_sampling: bool = knob(False, "restir.temporal.permutation_sampling", "bool", used_by=ALL,
+                                      presets={LIBRARY: True}, doc="RTXDI's temporal permutation sampling")
     boiling_group: int = 8  # pixels per side of a boiling-filter tile
     # Cell pool (restir_2d: screen-tile cells).  pool = False: no pool (the RTXDI presets).
-    pool: bool = False
-    slots_per_cell: int = 128  # WS_CELL_POOL_N
+    pool: bool = preset(False, restir_2d=True, restir_3d=True)
+    slots_per_cell: int = knob(128, "pool.slots_per_cell", "int", 1, 4096, used_by=POOLS,
+                               doc="WS_CELL_POOL_N (static capacity)")
     pool_tile: int = 16  # screen-tile cell size in pixels (restir_2d)
     max_k_pool: int = 32  # capacity of pool.k_pool
-    bayer_n: int = 4  # N x N Bayer subframes coordinate the pool fill
-    cell_space: str = "screen"  # screen: tiles of pool_tile px (restir_2d); world: hash grid (restir_3d)
+    bayer_n: int = knob(4, "pool.bayer_n", "int", 1, 16, pow2=True, used_by=POOLS,
+                        doc="N x N Bayer subframes coordinate the pool fill")
+    cell_space: str = preset("screen", restir_3d="world")  # screen: tiles of pool_tile px; world: hash grid
     hash_capacity: int = 0  # world cells in the hash table (a power of two; 0: hashgrid.auto_capacity)
-    read_convention: str = "reader_eval"  # reader_eval | conv_b_writer_pdf | conv_a (restir/pool.py)
+    read_convention: str = knob("reader_eval", "pool.read_convention", "choice", choices=READ_CONVENTIONS,
+                                used_by=POOLS, doc="how a reader weights a slot (restir/pool.py)")
     # Pool fill.  prepass: before the main pass reads, this Bayer phase's writers also run K-RIS with
     # ``k_pre`` local candidates from ``prepass_sampler`` (shading-agnostic by default) and insert the
     # winners in a second set of slots (the notebook's wsCellPoolPrePass; off is canonical).
-    prepass: bool = False
-    prepass_sampler: str = "pdf_mipmap"
+    prepass: bool = knob(False, "pool.prepass", "bool", used_by=POOLS, doc="the pool pre-pass")
+    prepass_sampler: str = knob("pdf_mipmap", "pool.prepass_sampler", "choice", choices=SAMPLERS, used_by=POOLS,
+                                when=_prepass_on, when_doc="pool.prepass=true")
     max_k_pre: int = 64  # capacity of k_pre
     # Failed approaches kept as switches (the notebook's diagnoses): fresh = False is "pool-only" (the
     # pixel reservoir draws from the pool alone; fresh winners still fill it); insert = "bitterli_ris"
     # resamples the writer's winner into the slot's reservoir with the writer's target instead of
     # overwriting the slot.
-    fresh: bool = True
-    insert: str = "overwrite"
+    fresh: bool = knob(True, "pool.fresh", "bool", used_by=POOLS, doc="false: pool-only (no fresh K-RIS merged)")
+    insert: str = knob("overwrite", "pool.insert", "choice", choices=POOL_INSERT, used_by=POOLS,
+                       doc="bitterli_ris: RIS at insert with the writer's target")
 
     def __post_init__(self):
-        for k in ("max_local", "max_infinite", "max_env", "max_brdf"):
+        for f in dataclasses.fields(self):  # the declared knobs: their own type and range
+            for k in f.metadata.get("knobs", ()):
+                try:
+                    k.check(getattr(self, f.name))
+                except KnobError as e:
+                    raise RestirConfigError(str(e)) from None
+        for k in ("max_local", "max_infinite", "max_env", "max_brdf", "max_k_pre"):
             v = getattr(self, k)
-            if not isinstance(v, int) or not 0 <= v <= 1024:
-                raise RestirConfigError(f"restir.{k}={v!r} must be an integer in [0, 1024]")
-        if self.bias_temporal not in BIAS_TEMPORAL:
-            raise RestirConfigError(f"restir.bias_temporal={self.bias_temporal!r} is not one of {BIAS_TEMPORAL}")
-        if self.bias_spatial not in BIAS_SPATIAL:
-            raise RestirConfigError(f"restir.bias_spatial={self.bias_spatial!r} is not one of {BIAS_SPATIAL}")
+            if not isinstance(v, int) or not (0 if k != "max_k_pre" else 1) <= v <= MAX_CANDIDATES:
+                raise RestirConfigError(f"restir.{k}={v!r} must be an integer in [0, {MAX_CANDIDATES}]")
         if not 1 <= self.max_spatial_samples <= MAX_SPATIAL_SAMPLES:
             raise RestirConfigError(f"restir.max_spatial_samples={self.max_spatial_samples} outside [1, {MAX_SPATIAL_SAMPLES}]")
-        if not 1 <= self.max_spatial_iterations <= 16:
-            raise RestirConfigError(f"restir.max_spatial_iterations={self.max_spatial_iterations} outside [1, 16]")
-        if self.pool and not (1 <= self.slots_per_cell <= 4096 and 1 <= self.max_k_pool <= 4096 and self.pool_tile >= 1):
-            raise RestirConfigError("pool: slots_per_cell in [1, 4096], max_k_pool in [1, 4096], pool_tile >= 1")
-        if self.read_convention not in ("reader_eval", "conv_b_writer_pdf", "conv_a"):
-            raise RestirConfigError(f"pool.read_convention={self.read_convention!r} is not one of "
-                                    "('reader_eval', 'conv_b_writer_pdf', 'conv_a')")
-        if self.prepass_sampler not in SAMPLERS:
-            raise RestirConfigError(f"pool.prepass_sampler={self.prepass_sampler!r} is not one of {SAMPLERS}")
-        if not 1 <= self.max_k_pre <= 1024:
-            raise RestirConfigError(f"pool.max_k_pre={self.max_k_pre} outside [1, 1024]")
-        if self.insert not in POOL_INSERT:
-            raise RestirConfigError(f"pool.insert={self.insert!r} is not one of {POOL_INSERT}")
+        if not 1 <= self.max_spatial_iterations <= MAX_SPATIAL_ITERATIONS:
+            raise RestirConfigError(f"restir.max_spatial_iterations={self.max_spatial_iterations} outside "
+                                    f"[1, {MAX_SPATIAL_ITERATIONS}]")
+        if self.pool and not (1 <= self.max_k_pool <= 4096 and self.pool_tile >= 1):
+            raise RestirConfigError("pool: max_k_pool in [1, 4096], pool_tile >= 1")
         if self.cell_space not in ("screen", "world"):
             raise RestirConfigError(f"restir.cell_space={self.cell_space!r} is not one of ('screen', 'world')")
-        for k in ("tile_count", "tile_size", "bayer_n", "hash_capacity"):
+        for k in ("tile_count", "tile_size", "hash_capacity"):
             v = getattr(self, k)
             if k == "hash_capacity" and v == 0:
                 continue
@@ -118,96 +153,89 @@ class RestirStatic:
 
 @pytree_dataclass
 class RestirParams:
-    n_local: jax.Array  # () int32 local-light candidates (<= max_local)
-    n_infinite: jax.Array  # () int32
-    n_env: jax.Array  # () int32
-    n_brdf: jax.Array  # () int32
-    m_cap: jax.Array  # () float maxHistoryLength (temporal M clamp = m_cap * M_current)
-    normal_threshold: jax.Array  # () cos: neighbours with dot(n, n') below are rejected (0.5)
-    depth_threshold: jax.Array  # () relative depth difference allowed (0.1)
-    spatial_radius: jax.Array  # () pixels (30 Falcor, 32 RTXDI)
-    spatial_samples: jax.Array  # () int32 neighbours per spatial pass (<= max_spatial_samples)
-    spatial_iterations: jax.Array  # () int32 spatial passes (<= max_spatial_iterations)
-    disocclusion_boost: jax.Array  # () int32 neighbours when the centre's M < m_cap
-    boiling_strength: jax.Array  # () in [0, 1]; 0 = off
-    k_pool: jax.Array  # () int32 pool draws per pixel (<= max_k_pool, <= slots_per_cell)
-    footprint_px: jax.Array  # () world cell size in pixels at the shading point (restir_3d; 0 = no pool)
-    k_pre: jax.Array  # () int32 pre-pass local candidates per writer (<= max_k_pre; pool.prepass only)
+    """Traced ReSTIR knobs (jax scalars; a sweep never recompiles).  Declared with ``knob``: the ladder key,
+    range, consumers, per-preset default and the static capacity a count raises."""
+
+    n_local: jax.Array = knob(24, "restir.candidates.local", "int", 0, MAX_CANDIDATES, used_by=ALL,
+                              capacity="max_local", presets={LIBRARY: 8, R2D: 8, R3D: 8},
+                              doc="local-light candidates per pixel")
+    n_infinite: jax.Array = knob(8, "restir.candidates.infinite", "int", 0, MAX_CANDIDATES, used_by=ALL,
+                                 capacity="max_infinite", presets={LIBRARY: 1, R2D: 4, R3D: 4},
+                                 doc="sun candidates")
+    n_env: jax.Array = knob(8, "restir.candidates.env", "int", 0, MAX_CANDIDATES, used_by=ALL, capacity="max_env",
+                            presets={LIBRARY: 1, R2D: 4, R3D: 4}, doc="environment candidates")
+    n_brdf: jax.Array = knob(1, "restir.candidates.brdf", "int", 0, MAX_CANDIDATES, used_by=ALL,
+                             capacity="max_brdf", presets={R2D: 0, R3D: 0}, doc="BRDF-ray candidates")
+    m_cap: jax.Array = knobs(20.0,
+                             Knob("restir.m_cap", "int", 1, 10**6, used_by=RTXDI,
+                                  doc="maxHistoryLength (temporal M clamp = m_cap * M_current)"),
+                             Knob("pool.m_cap", "int", 1, 10**6, used_by=POOLS, presets=((R2D, 5), (R3D, 5)),
+                                  doc="wsMCap: the cell-pool variants' pixel-reservoir history cap"),
+                             presets={R2D: 5.0, R3D: 5.0})
+    normal_threshold: jax.Array = knob(0.5, "restir.normal_threshold", "float", -1.0, 1.0, used_by=ALL,
+                                       doc="neighbours with dot(n, n') below are rejected")
+    depth_threshold: jax.Array = knob(0.1, "restir.depth_threshold", "float", 0.0, 1e6, used_by=ALL,
+                                      doc="relative depth difference allowed (0 disables the test)")
+    spatial_radius: jax.Array = knob(30.0, "restir.spatial.radius", "float", 0.0, 1e4, used_by=ALL,
+                                     presets={LIBRARY: 32.0}, doc="pixels (30 Falcor, 32 RTXDI)")
+    spatial_samples: jax.Array = knob(1, "restir.spatial.samples", "int", 0, MAX_SPATIAL_SAMPLES, used_by=ALL,
+                                      capacity="max_spatial_samples", doc="neighbours per spatial pass")
+    spatial_iterations: jax.Array = knob(5, "restir.spatial.iterations", "int", 0, MAX_SPATIAL_ITERATIONS,
+                                         used_by=ALL, capacity="max_spatial_iterations",
+                                         presets={LIBRARY: 1, R2D: 1, R3D: 1}, doc="spatial passes")
+    disocclusion_boost: jax.Array = knob(1, "restir.spatial.disocclusion_boost", "int", 0, MAX_SPATIAL_SAMPLES,
+                                         used_by=ALL, capacity="max_spatial_samples", presets={LIBRARY: 8},
+                                         doc="neighbours when the centre's M < m_cap")
+    boiling_strength: jax.Array = knob(0.0, "restir.boiling_filter", "float", 0.0, 1.0, used_by=ALL,
+                                       presets={LIBRARY: 0.2}, doc="boiling-filter strength; 0 = off")
+    k_pool: jax.Array = knob(16, "pool.k_pool", "int", 0, 4096, used_by=POOLS, capacity="max_k_pool",
+                             hi_field="slots_per_cell", doc="wsCellPoolDrawK: pool draws per pixel")
+    footprint_px: jax.Array = knob(16.0, "pool.footprint_px", "float", 0.0, 1e4, used_by=(R3D,),
+                                   doc="world cell size in pixels at the shading point (0: no pool)")
+    k_pre: jax.Array = knob(32, "pool.k_pre", "int", 0, MAX_CANDIDATES, used_by=POOLS, capacity="max_k_pre",
+                            when=_prepass_on, when_doc="pool.prepass=true",
+                            doc="wsInitialCandidates: pre-pass local candidates per writer")
 
 
-def make_restir_params(n_local=24, n_infinite=8, n_env=8, n_brdf=1, m_cap=20.0, normal_threshold=0.5,
-                       depth_threshold=0.1, spatial_radius=30.0, spatial_samples=1, spatial_iterations=5,
-                       disocclusion_boost=1, boiling_strength=0.0, k_pool=16, footprint_px=16.0, k_pre=32) -> RestirParams:
-    i = lambda v: jnp.asarray(v, dtype=jnp.int32)  # noqa: E731
-    f = lambda v: jnp.asarray(v, dtype=jnp.float32)  # noqa: E731
-    return RestirParams(n_local=i(n_local), n_infinite=i(n_infinite), n_env=i(n_env), n_brdf=i(n_brdf),
-                        m_cap=f(m_cap), normal_threshold=f(normal_threshold), depth_threshold=f(depth_threshold),
-                        spatial_radius=f(spatial_radius), spatial_samples=i(spatial_samples),
-                        spatial_iterations=i(spatial_iterations), disocclusion_boost=i(disocclusion_boost),
-                        boiling_strength=f(boiling_strength), k_pool=i(k_pool), footprint_px=f(footprint_px),
-                        k_pre=i(k_pre))
+def make_restir_params(**knobs) -> RestirParams:
+    """Traced parameters from plain values; fields not given take ``RestirParams``' declared defaults."""
+    fields = {f.name: f for f in dataclasses.fields(RestirParams)}
+    unknown = set(knobs) - set(fields)
+    if unknown:
+        raise RestirConfigError(f"unknown restir knob(s) {sorted(unknown)}; known: {sorted(fields)}")
+    out = {}
+    for name, f in fields.items():
+        v = knobs.get(name, f.default)
+        out[name] = jnp.asarray(v, dtype=jnp.float32 if isinstance(f.default, float) else jnp.int32)
+    return RestirParams(**out)
 
 
 def check_params(st: RestirStatic, p: dict) -> None:
-    """Validate traced knob values (host side) against the static capacities; clear messages."""
-    caps = {"n_local": st.max_local, "n_infinite": st.max_infinite, "n_env": st.max_env, "n_brdf": st.max_brdf,
-            "spatial_samples": st.max_spatial_samples, "spatial_iterations": st.max_spatial_iterations,
-            "disocclusion_boost": MAX_SPATIAL_SAMPLES}
-    if st.pool:
-        caps["k_pool"] = min(st.max_k_pool, st.slots_per_cell)
-    if st.pool and st.prepass:
-        caps["k_pre"] = st.max_k_pre
-    for k, cap in caps.items():
-        if k in p and not (0 <= int(p[k]) <= cap):
-            raise RestirConfigError(f"restir.{k}={p[k]} outside [0, {cap}] (its static capacity)")
-    if "m_cap" in p and not (p["m_cap"] >= 1):
-        raise RestirConfigError(f"restir.m_cap={p['m_cap']} must be >= 1")
-    if "boiling_strength" in p and not (0 <= p["boiling_strength"] <= 1):
-        raise RestirConfigError(f"restir.boiling_strength={p['boiling_strength']} outside [0, 1]")
-    if "footprint_px" in p and not (0 <= p["footprint_px"] <= 1e4):
-        raise RestirConfigError(f"pool.footprint_px={p['footprint_px']} outside [0, 1e4] (0 disables the pool)")
-    if "spatial_radius" in p and not (p["spatial_radius"] >= 0):
-        raise RestirConfigError(f"restir.spatial_radius={p['spatial_radius']} must be >= 0")
-    if "normal_threshold" in p and not (-1 <= p["normal_threshold"] <= 1):
-        raise RestirConfigError(f"restir.normal_threshold={p['normal_threshold']} outside [-1, 1]")
-    if "depth_threshold" in p and not (p["depth_threshold"] >= 0):
-        raise RestirConfigError(f"restir.depth_threshold={p['depth_threshold']} must be >= 0")
+    """Validate traced knob values (host side) against their declared ranges and the static capacities."""
+    for f in dataclasses.fields(RestirParams):
+        if f.name not in p:
+            continue
+        v = p[f.name]
+        for k in f.metadata.get("knobs", ()):
+            lo, hi = k.lo, k.hi
+            if k.capacity:
+                hi = min(hi, getattr(st, k.capacity))
+            if k.hi_field and st.pool:
+                hi = min(hi, getattr(st, k.hi_field))
+            if k.when is not None and not k.when(st):
+                continue
+            if not (math.isfinite(float(v)) and lo <= v <= hi):
+                cap = " (its static capacity)" if k.capacity and hi == getattr(st, k.capacity) else ""
+                raise RestirConfigError(f"restir.{f.name}={v} outside [{lo:g}, {hi:g}]{cap}")
+            break
 
 
-_R2D = dict(n_local=8, n_infinite=4, n_env=4, n_brdf=0, m_cap=5.0, spatial_radius=30.0, spatial_samples=1,
-            spatial_iterations=1, disocclusion_boost=1, boiling_strength=0.0, k_pool=16)
+def _preset(name: str):
+    st = RestirStatic(**preset_values(RestirStatic, name))
+    pv = preset_values(RestirParams, name)
+    return st, pv
 
-PRESETS = {
-    # The notebook's "RTXDI's exact data structure": pixel reservoir + screen-space tile pool, its knobs
-    # named as the cell-pool variant's (pool.k_pool 16, pool.m_cap 5, slots 128, Bayer 4x4), fresh
-    # shading-conditional candidates from the light BVH, spatial reuse 1 x 1 at radius 30, Basic.
-    "restir_2d": (
-        RestirStatic(max_local=8, max_infinite=4, max_env=4, max_brdf=0, local_sampler="light_bvh",
-                     presampled_tiles=False, bias_temporal="basic", bias_spatial="basic", max_spatial_samples=4,
-                     max_spatial_iterations=1, pool=True, slots_per_cell=128, pool_tile=16, max_k_pool=32, bayer_n=4),
-        dict(_R2D),
-    ),
-    # World-space cell pool addressed by the multilevel hash grid, entry level from the pixel footprint
-    # (pool.footprint_px = 16: a cell spans one 16 px screen tile at the shading point).
-    "restir_3d": (
-        RestirStatic(max_local=8, max_infinite=4, max_env=4, max_brdf=0, local_sampler="light_bvh",
-                     presampled_tiles=False, bias_temporal="basic", bias_spatial="basic", max_spatial_samples=4,
-                     max_spatial_iterations=1, pool=True, slots_per_cell=128, max_k_pool=32, bayer_n=4,
-                     cell_space="world", hash_capacity=0),
-        dict(_R2D, footprint_px=16.0),
-    ),
-    "rtxdi_falcor": (
-        RestirStatic(max_local=24, max_infinite=8, max_env=8, max_brdf=1, local_sampler="pdf_mipmap",
-                     presampled_tiles=True, bias_temporal="basic", bias_spatial="basic", max_spatial_samples=8,
-                     max_spatial_iterations=5, permutation_sampling=False),
-        dict(n_local=24, n_infinite=8, n_env=8, n_brdf=1, m_cap=20.0, spatial_radius=30.0, spatial_samples=1,
-             spatial_iterations=5, disocclusion_boost=1, boiling_strength=0.0),
-    ),
-    "rtxdi_library": (
-        RestirStatic(max_local=8, max_infinite=1, max_env=1, max_brdf=1, local_sampler="uniform",
-                     presampled_tiles=False, bias_temporal="raytraced", bias_spatial="basic",
-                     max_spatial_samples=8, max_spatial_iterations=1, permutation_sampling=True),
-        dict(n_local=8, n_infinite=1, n_env=1, n_brdf=1, m_cap=20.0, spatial_radius=32.0, spatial_samples=1,
-             spatial_iterations=1, disocclusion_boost=8, boiling_strength=0.2),
-    ),
-}
+
+# The four ReSTIR presets, generated from the per-preset defaults declared on the fields above:
+# ``PRESETS[name] = (RestirStatic, {RestirParams field: value})``.
+PRESETS = {name: _preset(name) for name in ALL}

@@ -1,0 +1,312 @@
+"""The knob registry: every user-facing knob declared once, as field metadata on the renderer's config types.
+
+A *knob* is a value a user sets by name (``restir.spatial.radius=16`` on the ladder's command line).
+Its declaration sits on the field of the renderer's own config type that it sets:
+
+* ``RenderConfig`` (static, ``restirjax/render.py``): ``sampler``;
+* ``RestirStatic`` (static: changing it recompiles, ``restirjax/restir/config.py``): switches, modes,
+  capacities such as ``pool.slots_per_cell``;
+* ``RestirParams`` (traced: a sweep never recompiles): counts, caps, radii, strengths.
+
+The declaration (``knob(...)``) holds the name, the type, the range (with power-of-two and cross-knob
+bounds), which integrators consume it (and under which switch, e.g. ``pool.k_pre`` only with
+``pool.prepass``), its per-preset default, and the capacity field a traced count raises.  The
+ladder's schema, its validation, ``to_runtime``, the rows' effective values, table labels and the
+parity tables are generated from these declarations; adding a knob is one declaration.
+
+``configure(integrator, knobs, width, height, seed)`` is the one place a set of named knob values
+becomes ``(RenderConfig, Params)``; it also returns the *effective* value of every knob the integrator
+consumed, read back from the objects handed to the renderer (so a row can only record what rendered).
+Knobs whose consumer is not implemented yet are declared in ``PENDING`` (their steps list themselves
+as unavailable).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, Callable
+
+RTXDI_PRESETS = ("rtxdi_falcor", "rtxdi_library")
+POOL_VARIANTS = ("restir_2d", "restir_3d")
+RESTIR_VARIANTS = RTXDI_PRESETS + POOL_VARIANTS
+ALL_VARIANTS = ("vanilla",) + RESTIR_VARIANTS
+
+
+class KnobError(ValueError):
+    """A bad knob value or a knob the integrator does not consume; names the key and what is allowed."""
+
+    def __init__(self, key: str, value: Any, allowed: str):
+        self.key, self.value, self.allowed = key, value, allowed
+        super().__init__(f"{key}={value!r} is not allowed: {allowed}")
+
+
+@dataclass(frozen=True)
+class Knob:
+    """One knob's declaration (see the module docstring)."""
+
+    key: str  # the user-facing dotted name
+    kind: str  # int | float | bool | choice
+    lo: float = -math.inf
+    hi: float = math.inf
+    choices: tuple = ()
+    pow2: bool = False  # integers only: a power of two
+    used_by: tuple = ()  # integrators that consume it
+    when: Callable | None = None  # (resolved RestirStatic) -> bool: consumed only under this switch
+    when_doc: str = ""  # the switch, for messages ("pool.prepass=true")
+    hi_field: str = ""  # a field of the resolved static config that bounds the value (cross-knob rule)
+    capacity: str = ""  # a RestirStatic capacity field raised to hold the value (traced counts)
+    presets: tuple = ()  # ((integrator, default), ...): a preset's own value where it differs
+    follows: str = ""  # unset: derived from this other knob's value, when that one is set ...
+    follow_map: tuple = ()  # ... mapped through ((value, derived), ...) (identity otherwise)
+    doc: str = ""
+    # filled in by the registry: where the knob lives
+    owner: str = ""  # "render" | "static" | "params"
+    field: str = ""
+    traced: bool = False
+
+    def allowed(self) -> str:
+        if self.kind == "choice":
+            return f"one of {list(self.choices)}"
+        if self.kind == "bool":
+            return "true or false"
+        what = "an integer" if self.kind == "int" else "a number"
+        if self.pow2:
+            what = "a power of two"
+        return f"{what} in [{_num(self.lo)}, {_num(self.hi)}]"
+
+    def consumers(self) -> str:
+        """Who consumes it, for messages: ``restir_2d, restir_3d (with pool.prepass=true)``."""
+        s = ", ".join(self.used_by) if self.used_by else "no implemented integrator"
+        return s + (f" (with {self.when_doc})" if self.when_doc else "")
+
+    def check(self, value: Any, where: str = "") -> Any:
+        """The value as a plain Python value of the knob's type, or ``KnobError``."""
+        key = where + self.key
+        if self.kind == "choice":
+            if value not in self.choices:
+                raise KnobError(key, value, self.allowed())
+            return value
+        if self.kind == "bool":
+            if not isinstance(value, bool):
+                raise KnobError(key, value, self.allowed())
+            return value
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise KnobError(key, value, self.allowed())
+        if not math.isfinite(float(value)):
+            raise KnobError(key, value, self.allowed())
+        if self.kind == "int" and not float(value).is_integer():
+            raise KnobError(key, value, self.allowed())
+        if not (self.lo <= value <= self.hi):
+            raise KnobError(key, value, self.allowed())
+        if self.pow2 and (int(value) < 1 or int(value) & (int(value) - 1)):
+            raise KnobError(key, value, self.allowed())
+        return int(value) if self.kind == "int" else float(value)
+
+    def preset_value(self, integrator: str, default: Any) -> Any:
+        return dict(self.presets).get(integrator, default)
+
+
+def _num(x) -> str:
+    return f"{x:g}" if isinstance(x, float) else str(x)
+
+
+def knob(default: Any, key: str, kind: str, lo: float = -math.inf, hi: float = math.inf, *, presets=None, **kw):
+    """A dataclass field whose metadata declares the knob ``key`` (``presets``: {integrator: default})."""
+    k = Knob(key=key, kind=kind, lo=lo, hi=hi, presets=tuple(sorted((presets or {}).items())), **kw)
+    return dataclasses.field(default=default, metadata={"knobs": (k,), "presets": dict(presets or {})})
+
+
+def knobs(default: Any, *decls: Knob, presets=None):
+    """A field that several knobs set (e.g. ``m_cap``: ``restir.m_cap`` for RTXDI, ``pool.m_cap`` for the pools)."""
+    return dataclasses.field(default=default, metadata={"knobs": decls, "presets": dict(presets or {})})
+
+
+def preset(default: Any, **presets):
+    """A field that is not a knob but differs per preset (a static capacity, a preset's fixed mode)."""
+    return dataclasses.field(default=default, metadata={"presets": presets})
+
+
+def preset_values(cls, integrator: str) -> dict[str, Any]:
+    """Every field of ``cls`` at the preset ``integrator``'s value (the field default where it has none)."""
+    out = {}
+    for f in dataclasses.fields(cls):
+        out[f.name] = f.metadata.get("presets", {}).get(integrator, f.default)
+    return out
+
+
+# Declared knobs whose consumer is not implemented yet (the visibility cache, the path tracer): the
+# ladder accepts them in step files so such steps can list themselves as unavailable.
+PENDING: tuple[Knob, ...] = (
+    Knob("viscache.ct", "float", 0.0, 1e9, doc="trust count before a cell may skip shadow rays"),
+    Knob("viscache.vt", "float", 0.0, 1.0, doc="visibility-variance threshold"),
+    Knob("viscache.decay_period", "int", 1, 1 << 20, doc="frames"),
+    Knob("viscache.accel_decay_disagree", "float", 0.0, 1.0, doc="half-decay on disagreement"),
+    Knob("viscache.wilson", "bool", doc="two-tier Wilson-interval ct"),
+    Knob("pt.bounces", "int", 0, 64, doc="indirect bounces"),
+)
+
+
+def _collect() -> dict[str, Knob]:
+    from .render import RenderConfig
+    from .restir.config import RestirParams, RestirStatic
+
+    reg: dict[str, Knob] = {}
+    for owner, cls in (("render", RenderConfig), ("static", RestirStatic), ("params", RestirParams)):
+        for f in dataclasses.fields(cls):
+            for k in f.metadata.get("knobs", ()):
+                if k.key in reg:
+                    raise RuntimeError(f"knob {k.key} declared twice")
+                reg[k.key] = dataclasses.replace(k, owner=owner, field=f.name, traced=owner == "params")
+    for k in PENDING:
+        reg[k.key] = dataclasses.replace(k, owner="pending", traced=k.kind in ("int", "float"))
+    return reg
+
+
+_REGISTRY: dict[str, Knob] | None = None
+
+
+def registry() -> dict[str, Knob]:
+    """Every declared knob by key (declaration order: render, static, traced, pending)."""
+    global _REGISTRY
+    if _REGISTRY is None:
+        _REGISTRY = _collect()
+    return _REGISTRY
+
+
+def get(key: str) -> Knob:
+    k = registry().get(key)
+    if k is None:
+        raise KnobError(key, None, f"not a declared knob; known knobs: {', '.join(registry())}")
+    return k
+
+
+def consumes(k: Knob, integrator: str, st=None) -> bool:
+    """Whether ``integrator`` (with resolved static config ``st``) consumes knob ``k``."""
+    if integrator not in k.used_by:
+        return False
+    return k.when is None or st is None or bool(k.when(st))
+
+
+def used_by(integrator: str) -> list[Knob]:
+    """The knobs an integrator may consume (before its switches are known)."""
+    return [k for k in registry().values() if integrator in k.used_by]
+
+
+# ---------------------------------------------------------------------------------------------------
+# The one boundary: named knob values -> (RenderConfig, Params, effective values)
+
+
+@dataclass(frozen=True)
+class Configured:
+    cfg: Any  # RenderConfig (static)
+    params: Any  # Params (traced)
+    effective: dict  # knob key -> the value the renderer uses (only the knobs this integrator consumes)
+    unused: tuple  # keys given that this integrator (with its switches) does not consume
+
+
+def configure(integrator: str, knob_values: dict[str, Any], width: int, height: int, seed: int = 0,
+              strict: bool = True, where: str = "") -> Configured:
+    """``(RenderConfig, Params)`` of ``integrator`` with ``knob_values`` (dotted key -> value) on top of its
+    preset, and the effective value of every knob it consumes.
+
+    Every value is range-checked (``KnobError`` names the key and the range).  ``strict``: a knob the
+    integrator does not consume (or consumes only under a switch that is off) is an error naming the
+    integrators that do; otherwise such keys are returned in ``unused``.  Traced counts raise their
+    static capacity field when they exceed the preset's; cross-knob bounds are checked on the result.
+    """
+    from .render import VARIANTS, Params, RenderConfig, make_params
+    from .restir.config import PRESETS, RestirConfigError, RestirParams
+
+    if integrator not in VARIANTS:
+        raise KnobError(f"{where}integrator", integrator, f"one of {list(VARIANTS)}")
+    reg = registry()
+    vals = {}
+    for key, v in knob_values.items():
+        k = reg.get(key)
+        if k is None:
+            raise KnobError(where + key, v, f"not a declared knob; known knobs: {', '.join(reg)}")
+        if k.owner == "pending":
+            raise KnobError(where + key, v, f"{key} is consumed by {k.consumers()} (not implemented yet)")
+        vals[key] = k.check(v, where)
+    # derived knobs: unset ones that follow a set one
+    for k in reg.values():
+        if k.follows and k.key not in vals and k.follows in vals and integrator in k.used_by:
+            m = dict(k.follow_map)
+            vals[k.key] = m.get(vals[k.follows], vals[k.follows])
+    render_kw = {"variant": integrator, "width": int(width), "height": int(height)}
+    static_kw: dict[str, Any] = {}
+    param_kw: dict[str, Any] = {}
+    if integrator in PRESETS:
+        st0, p0 = PRESETS[integrator]
+        static_kw, param_kw = dataclasses.asdict(st0), dict(p0)
+    for key, v in vals.items():
+        k = reg[key]
+        if integrator not in k.used_by:
+            continue
+        {"render": render_kw, "static": static_kw, "params": param_kw}[k.owner][k.field] = v
+    # capacities follow the traced counts (a count above the preset's capacity raises it)
+    if integrator in PRESETS:
+        for k in reg.values():
+            if k.owner == "params" and k.capacity and integrator in k.used_by and k.field in param_kw:
+                static_kw[k.capacity] = max(int(static_kw[k.capacity]), int(param_kw[k.field]))
+    try:
+        st = type(PRESETS[integrator][0])(**static_kw) if integrator in PRESETS else None
+        rc = RenderConfig(restir=st, **render_kw)
+    except (RestirConfigError, ValueError) as e:
+        raise KnobError(where + "config", "", str(e)) from None
+    # consumption (switches are known now) and cross-knob bounds
+    unused = []
+    for key in knob_values:
+        k = reg[key]
+        if not consumes(k, integrator, st):
+            if strict:
+                why = (f"{integrator} consumes it only with {k.when_doc}" if integrator in k.used_by
+                       else f"{integrator} does not consume it")
+                raise KnobError(where + key, knob_values[key], f"{why}; it is consumed by {k.consumers()}")
+            unused.append(key)
+    for k in reg.values():
+        if k.hi_field and consumes(k, integrator, st):
+            src = param_kw if k.owner == "params" else static_kw
+            bound = getattr(st, k.hi_field)
+            if src.get(k.field) is not None and src[k.field] > bound:
+                hk = next((x.key for x in reg.values() if x.field == k.hi_field and x.owner == "static"), k.hi_field)
+                raise KnobError(where + k.key, src[k.field], f"an integer in [{_num(k.lo)}, {hk}={bound}]")
+    try:
+        params = make_params(int(seed), rc, **({kk: param_kw[kk] for kk in RestirParams.__dataclass_fields__}
+                                               if st is not None else {}))
+    except ValueError as e:
+        raise KnobError(where + "config", "", str(e)) from None
+    return Configured(cfg=rc, params=params, effective=effective_values(rc, params), unused=tuple(unused))
+
+
+def effective_values(rc, params) -> dict[str, Any]:
+    """Every knob ``rc.variant`` consumes, read back from the objects the renderer receives."""
+    import numpy as np
+
+    out = {}
+    st = rc.restir
+    for k in registry().values():
+        if k.owner == "pending" or not consumes(k, rc.variant, st):
+            continue
+        if k.owner == "render":
+            v = getattr(rc, k.field)
+        elif k.owner == "static":
+            v = getattr(st, k.field)
+        else:
+            a = np.asarray(getattr(params.restir, k.field))
+            # float32 leaves read back as the shortest decimal that round-trips (0.2, not 0.2000000029)
+            v = float(str(a.astype(np.float32))) if a.dtype.kind == "f" else a.item()
+        if k.kind == "int":
+            v = int(v)
+        elif k.kind == "float":
+            v = float(v)
+        elif k.kind == "bool":
+            v = bool(v)
+        out[k.key] = v
+    return out
+
+
+__all__ = ["Knob", "KnobError", "Configured", "configure", "effective_values", "registry", "get", "consumes",
+           "used_by", "knob", "knobs", "preset", "preset_values", "PENDING", "RTXDI_PRESETS", "POOL_VARIANTS",
+           "RESTIR_VARIANTS", "ALL_VARIANTS"]
