@@ -248,18 +248,12 @@ def plan_runs(cfg, scenes, variants) -> list[RunSpec]:
 
 
 def parity_meta(runs, baseline: str):
-    """(static, knobs) of the baseline and of the first other ReSTIR variant, for the parity table."""
-    def cfg_of(run):
-        rc, params = to_runtime(run)
-        if rc.restir is None or params.restir is None:
-            return None
-        knobs = {k: (float(v) if np.asarray(v).dtype.kind == "f" else int(v)) for k, v in vars(params.restir).items()}
-        return rc.restir, knobs
+    """Effective knob values of the baseline and of the first other ReSTIR variant, for the parity table."""
     base = next((r for r in runs if r.variant == baseline), None)
     ours = next((r for r in runs if r.variant != baseline and r.integrator != "vanilla"), None)
-    if base is None or ours is None or cfg_of(base) is None or cfg_of(ours) is None:
+    if base is None or ours is None or base.integrator == "vanilla":
         return None
-    return {"ours": ours.variant, "baseline_cfg": cfg_of(base), "ours_cfg": cfg_of(ours)}
+    return {"ours": ours.variant, "baseline_cfg": base.knob_dict(), "ours_cfg": ours.knob_dict()}
 
 
 def config_hash(run: RunSpec, scene, cfg, device: str = "") -> str:

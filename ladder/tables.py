@@ -397,31 +397,36 @@ def headline_spp(spps: Sequence[int]) -> int:
 # ---------------------------------------------------------------------------------------------------
 # Parameter parity (the notebook's F17P24 tables)
 
-PARITY_ROWS = (  # (RTXDI option name, how to read it from (static, knobs))
-    ("localLightCandidateCount", lambda st, k: f"{k.get('n_local')} fresh + {k.get('k_pool')} pool" if st.pool
-     else k.get("n_local")),
-    ("infiniteLightCandidateCount", lambda st, k: k.get("n_infinite")),
-    ("envLightCandidateCount", lambda st, k: k.get("n_env")),
-    ("brdfCandidateCount", lambda st, k: k.get("n_brdf")),
-    ("testCandidateVisibility", lambda st, k: str(st.candidate_visibility).lower()),
-    ("biasCorrection", lambda st, k: st.bias_spatial.capitalize() if st.bias_spatial == st.bias_temporal
-     else f"temporal {st.bias_temporal.capitalize()}, spatial {st.bias_spatial.capitalize()}"),
-    ("samplingRadius", lambda st, k: f"{k.get('spatial_radius'):g}"),
-    ("spatialSampleCount", lambda st, k: k.get("spatial_samples")),
-    ("spatialIterations", lambda st, k: k.get("spatial_iterations")),
-    ("maxHistoryLength", lambda st, k: f"{k.get('m_cap'):g}"),
-    ("boilingFilterStrength", lambda st, k: f"{k.get('boiling_strength'):g}"),
-    ("presampledTileCount × Size", lambda st, k: f"{st.tile_count} × {st.tile_size}" if st.presampled_tiles
-     else (f"N/A (cell pool: {st.slots_per_cell} slots, k_pool {k.get('k_pool')})" if st.pool else "N/A")),
-)
+def parity_rows() -> list[str]:
+    """The RTXDI option names of the declared knobs (``Knob.rtxdi``), in declaration order, once each."""
+    from restirjax.knobs import registry
+
+    out = []
+    for k in registry().values():
+        if k.rtxdi and k.rtxdi not in out:
+            out.append(k.rtxdi)
+    return out
 
 
-def parity_table(rtxdi: tuple, ours: tuple, rtxdi_name: str = "RTXDI default", ours_name: str = "ours") -> str:
-    """Knob / RTXDI default / ours, with ✓ where they agree.  ``rtxdi``, ``ours``: (static, knobs)."""
+def _parity_value(eff: dict, name: str) -> str:
+    from restirjax.knobs import registry
+
+    for k in registry().values():
+        if k.rtxdi == name and k.key in eff:
+            v = eff[k.key]
+            if isinstance(v, bool):
+                return str(v).lower()
+            return _knob_value(v)
+    return "—"  # the variant does not consume any knob of that name
+
+
+def parity_table(rtxdi: dict, ours: dict, rtxdi_name: str = "RTXDI default", ours_name: str = "ours") -> str:
+    """Knob / RTXDI default / ours, with ✓ where they agree.  ``rtxdi``, ``ours``: the effective knob values
+    of one run of each (``RunSpec.knob_dict()``); one row per RTXDI option the declared knobs name."""
     rows = []
-    for name, get in PARITY_ROWS:
-        a, b = get(*rtxdi), get(*ours)
-        rows.append([name, str(a), f"{b} ✓" if str(a) == str(b) else str(b)])
+    for name in parity_rows():
+        a, b = _parity_value(rtxdi, name), _parity_value(ours, name)
+        rows.append([name, a, f"{b} ✓" if a == b else b])
     return md_table(["Knob", rtxdi_name, ours_name], rows)
 
 

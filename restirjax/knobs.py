@@ -60,6 +60,7 @@ class Knob:
     follows: str = ""  # unset: derived from this other knob's value, when that one is set ...
     follow_map: tuple = ()  # ... mapped through ((value, derived), ...) (identity otherwise)
     doc: str = ""
+    rtxdi: str = ""  # the RTXDI / Falcor option it corresponds to (the parameter-parity table's row)
     # filled in by the registry: where the knob lives
     owner: str = ""  # "render" | "static" | "params"
     field: str = ""

@@ -23,7 +23,7 @@ REQUIRED_COLUMNS = [
     "height", "warmup", "err_pct", "art5", "rmse", "relmse", "psnr", "flip", "ms_per_frame", "mrays_per_s",
     "shaded", "shadow_rays", "vis_queries", "rays", "rays_traced_pct", "shadow_rays_per_px", "rays_per_px",
     "nonfinite", "status", "config_hash", "device", "device_kind", "jax_version", "numpy_version",
-    "restirjax_version", "git_commit", "viscache.vt", "pool.k_pool",
+    "restirjax_version", "git_commit", "accel_backend",
 ]
 
 
@@ -139,8 +139,8 @@ def test_kill_then_resume_renders_only_missing(killed_sweep):
     assert not (results / "step_00" / "killed" / "metrics.parquet").exists()
 
 
-def _sweep_dir(results, name):
-    return results / "step_00" / f"multirun_{name}"
+def _sweep_dir(results, name, step="00"):
+    return results / f"step_{step}" / f"multirun_{name}"
 
 
 @pytest.mark.parametrize("launcher", ["joblib", "submitit_local"])
@@ -173,26 +173,28 @@ def test_multirun_ray_local(tmp_path, jax_cache):
 
 def test_traced_knob_sweep_compiles_frame_once(tmp_path, monkeypatch):
     """A 3-job in-process multirun (basic launcher) over the seed compiles ``frame`` once; a further
-    sweep over a declared traced knob (viscache.vt) compiles nothing (``frame._cache_size()``)."""
+    sweep over a traced knob of the variant (restir.spatial.radius) compiles nothing, and each job's rows
+    record the radius it rendered with."""
     from ladder.__main__ import main
     from restirjax.render import frame
 
     monkeypatch.setenv("RESTIRJAX_RESULTS", str(tmp_path))
     monkeypatch.chdir(ROOT)
-    common = ["step=00", "scene=cornell_1al", "res=24", "spp=2", "seeds=1", "warmup=1", "reference.spp=16",
-              f"results_dir={tmp_path}", "progress=false", "flip=false", "jax_cache=false"]
+    common = ["step=11", "variant=bias_basic", "scene=cornell_1al", "res=16", "spp=2", "seeds=1", "warmup=1",
+              "reference.spp=16", f"results_dir={tmp_path}", "progress=false", "flip=false", "jax_cache=false"]
     n0 = frame._cache_size()
     main(["-m", *common, "seed0=0,1,2", "name=seeds"])
     n1 = frame._cache_size()
-    main(["-m", *common, "viscache.vt=0.05,0.5,0.95", "name=vt"])
+    main(["-m", *common, "restir.spatial.radius=4,8,16", "name=radius"])
     n2 = frame._cache_size()
     info = f"frame cache sizes {n0} -> {n1} -> {n2}"
     print(info)
     assert n1 - n0 == 1, f"a 3-job seed sweep must compile frame once: {info}"
     assert n2 == n1, f"a traced-knob sweep must not recompile: {info}"
-    for name, col, vals in (("seeds", "seed", [0, 1, 2]), ("vt", "viscache.vt", [0.05, 0.5, 0.95])):
-        agg = pd.read_parquet(_sweep_dir(tmp_path, name) / "aggregate.parquet")
-        assert sorted(agg[col]) == vals
+    for name, col, vals in (("seeds", "seed", [0, 0, 1, 1, 2, 2]),
+                            ("radius", "restir.spatial.radius", [4.0, 4.0, 8.0, 8.0, 16.0, 16.0])):
+        agg = pd.read_parquet(_sweep_dir(tmp_path, name, "11") / "aggregate.parquet")
+        assert sorted(agg[col]) == vals  # two runs per job: step 11 sweeps the boiling filter 0 / 0.2
 
 
 def test_notebooks_execute_on_sweep_results(killed_sweep, tmp_path):

@@ -130,16 +130,20 @@ def test_tables_md_lists_skipped_variants_and_failures():
 
 
 def test_parity_table_marks_agreement():
-    from restirjax.restir.config import PRESETS
-    a = PRESETS["rtxdi_falcor"]
-    b = PRESETS["restir_2d"]
+    from restirjax.knobs import configure
+
+    a = configure("rtxdi_falcor", {}, 16, 16).effective
+    b = configure("restir_2d", {}, 16, 16).effective
     t = tables.parity_table(a, b, "RTXDI default", "ours").splitlines()
     assert t[0] == "| Knob | RTXDI default | ours |"
     rows = {r.split(" | ")[0].strip("| "): r for r in t[2:]}
-    assert rows["localLightCandidateCount"] == "| localLightCandidateCount | 24 | 8 fresh + 16 pool |"
+    assert rows["localLightCandidateCount"] == "| localLightCandidateCount | 24 | 8 |"
+    assert rows["(cell pool) draws per pixel"] == "| (cell pool) draws per pixel | — | 16 |"
     assert rows["samplingRadius"] == "| samplingRadius | 30 | 30 ✓ |"
     assert rows["spatialIterations"] == "| spatialIterations | 5 | 1 |"
-    assert len(t) == 2 + len(tables.PARITY_ROWS)
+    assert rows["maxHistoryLength"] == "| maxHistoryLength | 20 | 5 |"
+    assert rows["localLightSampling"] == "| localLightSampling | — | light_bvh |"  # falcor: presampled tiles
+    assert len(t) == 2 + len(tables.parity_rows())
 
 
 def test_knob_names_disambiguate_colliding_keys():

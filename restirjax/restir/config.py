@@ -73,33 +73,37 @@ class RestirStatic:
     max_env: int = preset(8, rtxdi_library=1, restir_2d=4, restir_3d=4)
     max_brdf: int = preset(1, restir_2d=0, restir_3d=0)
     local_sampler: str = knob("pdf_mipmap", "main.sampler", "choice", choices=SAMPLERS, used_by=ALL,
-                              when=_no_tiles, when_doc="restir.presampled_tiles=false",
+                              when=_no_tiles, when_doc="restir.presampled_tiles=false", rtxdi="localLightSampling",
                               presets={LIBRARY: "uniform", R2D: "light_bvh", R3D: "light_bvh"},
                               doc="local-light sampler of the main pass's candidates")
     presampled_tiles: bool = knob(True, "restir.presampled_tiles", "bool", used_by=ALL,
                                   presets={LIBRARY: False, R2D: False, R3D: False},
-                                  doc="RTXDI's presampled light tiles (pdf mipmap) for local candidates")
+
+                                  rtxdi="presampledTiles (128 × 1024)", doc="RTXDI's presampled light tiles (pdf mipmap) for local candidates")
     tile_count: int = 128
     tile_size: int = 1024
     candidate_visibility: bool = knob(True, "restir.candidate_visibility", "bool", used_by=ALL,
-                                      doc="one shadow ray to the initial winner")
+                                      rtxdi="testCandidateVisibility", doc="one shadow ray to the initial winner")
     temporal: bool = True
     spatial: bool = True
     bias_temporal: str = knob("basic", "restir.temporal.bias_correction", "choice", choices=BIAS_TEMPORAL,
                               used_by=ALL, presets={LIBRARY: "raytraced"}, follows="restir.bias_correction",
                               follow_map=(("pairwise", "basic"),),
-                              doc="temporal bias correction (unset: follows restir.bias_correction)")
+
+                              rtxdi="temporalBiasCorrection", doc="temporal bias correction (unset: follows restir.bias_correction)")
     bias_spatial: str = knob("basic", "restir.bias_correction", "choice", choices=BIAS_SPATIAL, used_by=ALL,
-                             doc="spatial bias correction (and the temporal one unless set)")
+
+                             rtxdi="spatialBiasCorrection", doc="spatial bias correction (and the temporal one unless set)")
     max_spatial_samples: int = preset(8, restir_2d=4, restir_3d=4)
     max_spatial_iterations: int = preset(5, rtxdi_library=1, restir_2d=1, restir_3d=1)
     permutation_sampling: bool = knob(False, "restir.temporal.permutation_sampling", "bool", used_by=ALL,
-                                      presets={LIBRARY: True}, doc="RTXDI's temporal permutation sampling")
+                                      presets={LIBRARY: True},
+                                      rtxdi="enablePermutationSampling", doc="RTXDI's temporal permutation sampling")
     boiling_group: int = 8  # pixels per side of a boiling-filter tile
     # Cell pool (restir_2d: screen-tile cells).  pool = False: no pool (the RTXDI presets).
     pool: bool = preset(False, restir_2d=True, restir_3d=True)
     slots_per_cell: int = knob(128, "pool.slots_per_cell", "int", 1, 4096, used_by=POOLS,
-                               doc="WS_CELL_POOL_N (static capacity)")
+                               rtxdi="(cell pool) slots per cell", doc="WS_CELL_POOL_N (static capacity)")
     pool_tile: int = 16  # screen-tile cell size in pixels (restir_2d)
     max_k_pool: int = 32  # capacity of pool.k_pool
     bayer_n: int = knob(4, "pool.bayer_n", "int", 1, 16, pow2=True, used_by=POOLS,
@@ -158,38 +162,48 @@ class RestirParams:
 
     n_local: jax.Array = knob(24, "restir.candidates.local", "int", 0, MAX_CANDIDATES, used_by=ALL,
                               capacity="max_local", presets={LIBRARY: 8, R2D: 8, R3D: 8},
-                              doc="local-light candidates per pixel")
+                              rtxdi="localLightCandidateCount", doc="local-light candidates per pixel")
     n_infinite: jax.Array = knob(8, "restir.candidates.infinite", "int", 0, MAX_CANDIDATES, used_by=ALL,
                                  capacity="max_infinite", presets={LIBRARY: 1, R2D: 4, R3D: 4},
-                                 doc="sun candidates")
+                                 rtxdi="infiniteLightCandidateCount", doc="sun candidates")
     n_env: jax.Array = knob(8, "restir.candidates.env", "int", 0, MAX_CANDIDATES, used_by=ALL, capacity="max_env",
-                            presets={LIBRARY: 1, R2D: 4, R3D: 4}, doc="environment candidates")
+                            presets={LIBRARY: 1, R2D: 4, R3D: 4},
+                            rtxdi="envLightCandidateCount", doc="environment candidates")
     n_brdf: jax.Array = knob(1, "restir.candidates.brdf", "int", 0, MAX_CANDIDATES, used_by=ALL,
-                             capacity="max_brdf", presets={R2D: 0, R3D: 0}, doc="BRDF-ray candidates")
+                             capacity="max_brdf", presets={R2D: 0, R3D: 0},
+                             rtxdi="brdfCandidateCount", doc="BRDF-ray candidates")
     m_cap: jax.Array = knobs(20.0,
                              Knob("restir.m_cap", "int", 1, 10**6, used_by=RTXDI,
-                                  doc="maxHistoryLength (temporal M clamp = m_cap * M_current)"),
+
+                                  rtxdi="maxHistoryLength", doc="maxHistoryLength (temporal M clamp = m_cap * M_current)"),
                              Knob("pool.m_cap", "int", 1, 10**6, used_by=POOLS, presets=((R2D, 5), (R3D, 5)),
-                                  doc="wsMCap: the cell-pool variants' pixel-reservoir history cap"),
+
+                                  rtxdi="maxHistoryLength", doc="wsMCap: the cell-pool variants' pixel-reservoir history cap"),
                              presets={R2D: 5.0, R3D: 5.0})
     normal_threshold: jax.Array = knob(0.5, "restir.normal_threshold", "float", -1.0, 1.0, used_by=ALL,
                                        doc="neighbours with dot(n, n') below are rejected")
     depth_threshold: jax.Array = knob(0.1, "restir.depth_threshold", "float", 0.0, 1e6, used_by=ALL,
                                       doc="relative depth difference allowed (0 disables the test)")
     spatial_radius: jax.Array = knob(30.0, "restir.spatial.radius", "float", 0.0, 1e4, used_by=ALL,
-                                     presets={LIBRARY: 32.0}, doc="pixels (30 Falcor, 32 RTXDI)")
+                                     presets={LIBRARY: 32.0},
+                                     rtxdi="samplingRadius", doc="pixels (30 Falcor, 32 RTXDI)")
     spatial_samples: jax.Array = knob(1, "restir.spatial.samples", "int", 0, MAX_SPATIAL_SAMPLES, used_by=ALL,
-                                      capacity="max_spatial_samples", doc="neighbours per spatial pass")
+                                      capacity="max_spatial_samples",
+                                      rtxdi="spatialSampleCount", doc="neighbours per spatial pass")
     spatial_iterations: jax.Array = knob(5, "restir.spatial.iterations", "int", 0, MAX_SPATIAL_ITERATIONS,
                                          used_by=ALL, capacity="max_spatial_iterations",
-                                         presets={LIBRARY: 1, R2D: 1, R3D: 1}, doc="spatial passes")
+                                         presets={LIBRARY: 1, R2D: 1, R3D: 1},
+                                         rtxdi="spatialIterations", doc="spatial passes")
     disocclusion_boost: jax.Array = knob(1, "restir.spatial.disocclusion_boost", "int", 0, MAX_SPATIAL_SAMPLES,
                                          used_by=ALL, capacity="max_spatial_samples", presets={LIBRARY: 8},
-                                         doc="neighbours when the centre's M < m_cap")
+
+                                         rtxdi="disocclusionBoostSamples", doc="neighbours when the centre's M < m_cap")
     boiling_strength: jax.Array = knob(0.0, "restir.boiling_filter", "float", 0.0, 1.0, used_by=ALL,
-                                       presets={LIBRARY: 0.2}, doc="boiling-filter strength; 0 = off")
+                                       presets={LIBRARY: 0.2},
+                                       rtxdi="boilingFilterStrength", doc="boiling-filter strength; 0 = off")
     k_pool: jax.Array = knob(16, "pool.k_pool", "int", 0, 4096, used_by=POOLS, capacity="max_k_pool",
-                             hi_field="slots_per_cell", doc="wsCellPoolDrawK: pool draws per pixel")
+                             hi_field="slots_per_cell",
+                             rtxdi="(cell pool) draws per pixel", doc="wsCellPoolDrawK: pool draws per pixel")
     footprint_px: jax.Array = knob(16.0, "pool.footprint_px", "float", 0.0, 1e4, used_by=(R3D,),
                                    doc="world cell size in pixels at the shading point (0: no pool)")
     k_pre: jax.Array = knob(32, "pool.k_pre", "int", 0, MAX_CANDIDATES, used_by=POOLS, capacity="max_k_pre",
