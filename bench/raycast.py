@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from restirjax.accel import build_accel, closest_hit, occluded
+from restirjax.accel import AccelOptions, build_accel, closest_hit, get_backend, occluded, resolve_embree_threads
 from restirjax.accel import embree as embree_mod
 from restirjax.scene.scene import CameraSpec, Material, make_scene
 
@@ -134,15 +134,17 @@ def main(argv=None):
     ap.add_argument("--n-rays-bvh", type=int, default=None, help="ray count for the JAX BVH (default: n-rays)")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--compact", default=None, metavar="MIN_BATCH,FACTOR,MIN_LANES",
-                    help="JAX BVH ray compaction (restirjax.accel.bvh; 0 as MIN_BATCH turns it off)")
+                    help="JAX BVH ray compaction (AccelOptions.bvh_compact*; 0 as MIN_BATCH turns it off)")
+    ap.add_argument("--embree-threads", type=int, default=0, help="Embree query threads (0: min(2, cores))")
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
+    opts = AccelOptions(embree_threads=a.embree_threads)
     if a.compact:
-        from restirjax.accel import bvh
-
         mb, fac, ml = (int(x) for x in a.compact.split(","))
-        bvh.COMPACT_MIN_BATCH, bvh.COMPACT_FACTOR, bvh.COMPACT_MIN_LANES = (mb or 1 << 62), fac, ml
+        opts = AccelOptions(bvh_compact=mb > 0, embree_threads=a.embree_threads, bvh_compact_min_batch=max(mb, 1),
+                            bvh_compact_factor=fac, bvh_compact_min_lanes=ml)
         print(f"bvh compaction: min batch {mb or 'off'}, factor {fac}, min lanes {ml}", flush=True)
+    threads = resolve_embree_threads(opts.embree_threads)
 
     lines = [f"device: `{jax.devices()[0].device_kind}` ({jax.default_backend()}), jax {jax.__version__}, "
              f"{os.cpu_count()} CPU cores; rays per batch: {a.n_rays}"
@@ -150,7 +152,7 @@ def main(argv=None):
              + "; Mrays/s, median of repeats; build s: BVH from the disk cache when present", "",
              "| scene | tris | backend | build s | primary closest | primary occluded | random closest | random occluded |",
              "|---|---:|---|---:|---:|---:|---:|---:|"]
-    direct = ["", "Embree inside jit (pure_callback, 2 threads) vs embreex called directly (one serial `run`), Mrays/s:", "",
+    direct = ["", f"Embree inside jit (pure_callback, {threads} threads) vs embreex called directly (one serial `run`), Mrays/s:", "",
               "| scene | rays | query | direct | in jit | jit / direct |", "|---|---|---|---:|---:|---:|"]
     for sname in a.scenes:
         t = time.perf_counter()
@@ -160,10 +162,11 @@ def main(argv=None):
             if b == "brute" and scene.features.n_tris > BRUTE_MAX_TRIS:
                 lines.append(f"| {scene.label} | {scene.features.n_tris} | brute | – | – | – | – | – |")
                 continue
-            if b == "embree" and not embree_mod.HAVE_EMBREE:
+            if not get_backend(b).available():
+                print(f"[{sname}] skipped: {get_backend(b).why_unavailable()}", file=sys.stderr)
                 continue
             t = time.perf_counter()
-            acc = build_accel(scene, backend=b)
+            acc = build_accel(scene, backend=b, options=opts)
             jax.block_until_ready(acc)
             tb = time.perf_counter() - t
             n = a.n_rays_bvh if (b == "bvh" and a.n_rays_bvh) else a.n_rays

@@ -9,9 +9,10 @@ on), ``+pool_only``, ``+bitterli`` (RIS at insert); ``vanilla`` gives the frame 
 column is the cell pool's and hash table's device memory.
 
 Whole frames come from ``render`` (the one jitted ``frame``, median device-synchronised ms after
-warm-up).  Stages are jitted one by one at the warmed-up state and timed the same way: G-buffer,
-initial RIS (+ pool merge for restir_2d, + candidate visibility), temporal (+ boiling filter),
-spatial, final shading.  Separate stage calls lose cross-stage fusion, so their sum can exceed the
+warm-up).  Stages are ``render.passes(cfg)`` — the same stages ``frame`` runs, in its order — each
+jitted on its own at the warmed-up state and timed the same way: G-buffer, initial RIS (+ the cell
+pool, + candidate visibility; vanilla: its NEE stage), temporal (+ boiling filter), spatial, final
+shading.  Separate stage calls lose cross-stage fusion, so their sum can exceed the
 fused frame; the split says where the time goes.
 """
 from __future__ import annotations
@@ -39,48 +40,18 @@ def _t(fn, *a, repeats=5):
 
 
 def stage_times(scene, accel, cfg, state, params, frame_idx, repeats):
-    """ms of each stage of ``restirjax.integrators.rtxdi.frame_rtxdi``, each stage jitted on its own."""
-    from restirjax.integrators import rtxdi
-    from restirjax.integrators.gbuffer import camera_at, primary
-    from restirjax.restir.bridge import surface_of
-    from restirjax.restir.reuse import spatial
+    """ms of each stage of ``render.passes(cfg)``, each stage jitted on its own with the one stage
+    signature, fed the previous stage's output (the fused frame runs the same stages in the same order)."""
+    from restirjax.pipeline import FrameIn, FrameVars
+    from restirjax.render import passes
 
-    st, H, W = cfg.restir, cfg.height, cfg.width
-    f = jnp.uint32(frame_idx)
-
-    @jax.jit
-    def g_stage(scene, accel, params, f):
-        return primary(scene, accel, H, W, params.seed, f, camera_at(scene, f, params.camera_orbit))
-
-    g = g_stage(scene, accel, params, f)
-    s = surface_of(g)
-
-    @jax.jit
-    def init_stage(scene, accel, state, params, s, f):
-        cam = camera_at(scene, f, params.camera_orbit)
-        return rtxdi.initial_stage(st, scene, accel, state, params.restir, s, f, H, W, params.seed, cam)[0]
-
-    r = init_stage(scene, accel, state, params, s, f)
-
-    @jax.jit
-    def temporal_stage(scene, accel, state, params, r, s, f):
-        return rtxdi.temporal_stage(st, scene, accel, state, params, params.restir, r, s, f, H, W)[0]
-
-    @jax.jit
-    def spatial_stage(scene, accel, params, r, s, f):
-        return spatial(scene, accel, st, params.restir, r, s, W, H, params.seed, f)[0]
-
-    @jax.jit
-    def shade_stage(scene, accel, r, s, Le):
-        return rtxdi.shade(scene, accel, s, r, Le)[0]
-
-    out = {"gbuffer": _t(g_stage, scene, accel, params, f, repeats=repeats),
-           "initial": _t(init_stage, scene, accel, state, params, s, f, repeats=repeats)}
-    if st.temporal:
-        out["temporal"] = _t(temporal_stage, scene, accel, state, params, r, s, f, repeats=repeats)
-    if st.spatial:
-        out["spatial"] = _t(spatial_stage, scene, accel, params, r, s, f, repeats=repeats)
-    out["shade"] = _t(shade_stage, scene, accel, r, s, g.Le, repeats=repeats)
+    fin = FrameIn(scene=scene, accel=accel, state=state, params=params, frame=jnp.uint32(frame_idx))
+    v = FrameVars.start(state)
+    out = {}
+    for name, stage in passes(cfg):
+        fn = jax.jit(lambda fin, v, stage=stage: stage(cfg, fin, v))
+        out[name] = _t(fn, fin, v, repeats=repeats)
+        v = fn(fin, v)
     return out
 
 
@@ -106,7 +77,7 @@ def variant_config(spec: str, w: int, h: int):
 
 
 def pool_mb(state) -> float:
-    leaves = jax.tree.leaves({k: state[k] for k in ("pool", "keys") if k in state})
+    leaves = jax.tree.leaves((state.pool, state.keys))
     return sum(x.size * x.dtype.itemsize for x in leaves) / 2**20
 
 
@@ -137,12 +108,13 @@ def main(argv=None) -> int:
             params = make_params(0, cfg)
             r = render(scene, cfg, a.frames, seed=0, warmup=a.warmup, accel=accel, params=params)
             st, mb = {}, 0.0
-            if cfg.restir is not None:
-                state = init_state(cfg, scene)
-                for i in range(a.warmup):
-                    state, _, _ = frame(cfg, scene, accel, state, params, jnp.uint32(i))
-                st = stage_times(scene, accel, cfg, state, params, a.warmup, a.repeats)
-                mb = pool_mb(state)
+            state = init_state(cfg, scene)
+            for i in range(a.warmup):
+                state, _, _ = frame(cfg, scene, accel, state, params, jnp.uint32(i))
+            st = stage_times(scene, accel, cfg, state, params, a.warmup, a.repeats)
+            mb = pool_mb(state)
+            if "nee" in st:  # vanilla's one shading stage sits in the initial column
+                st["initial"] = st.pop("nee")
             cell = lambda k: f"{st[k]:.2f}" if k in st else "—"  # noqa: E731
             row = (f"| {scene.label} | {v} | {r.ms_per_frame:.2f} | {cell('gbuffer')} | {cell('initial')} | "
                    f"{cell('temporal')} | {cell('spatial')} | {cell('shade')} | {r.compile_s:.1f} | "

@@ -31,10 +31,19 @@ def app(cfg: DictConfig):
     state["job_started"] = True
     hc = HydraConfig.get()
     multirun = hc.mode is not None and hc.mode.name == "MULTIRUN"
+    from restirjax.reference import InvalidReference
+
     from .runner import run_step
 
     try:
         summary = run_step(cfg, hc.runtime.output_dir)
+    except InvalidReference as e:  # a broken scene: its reference is black, constant or non-finite
+        print(f"ladder: reference rejected: {e}", file=sys.stderr)
+        if multirun:
+            log.error("%s", e)
+            state["failed"] += 1
+            return float("nan")
+        sys.exit(EXIT_FAILED_RUNS)
     except LadderConfigError as e:
         print(f"ladder: config error: {e}", file=sys.stderr)
         sys.exit(EXIT_CONFIG)

@@ -58,7 +58,7 @@ def render_main(argv) -> int:
 
     from .io import write_exr, write_png
     from .metrics import compute_metrics
-    from .reference import ensure_reference
+    from .reference import InvalidReference, ensure_reference
     from .render import ConfigError, RenderConfig, render
     from .scene import SceneError, load_scene
 
@@ -73,8 +73,11 @@ def render_main(argv) -> int:
           f"accel={accel.kind}, {width}x{height}, variant={cfg.variant}, sampler={cfg.sampler}")
     t0 = time.perf_counter()
     with tqdm(total=ref_spp, desc="reference", unit="spp", leave=False, file=sys.stderr) as bar:
-        ref, _, ref_path = ensure_reference(scene, width, height, spp=ref_spp, sampler=kv["reference_sampler"],
-                                            results_dir=kv["results"], progress=bar, accel=accel)
+        try:
+            ref, _, ref_path = ensure_reference(scene, width, height, spp=ref_spp, sampler=kv["reference_sampler"],
+                                                results_dir=kv["results"], progress=bar, accel=accel)
+        except InvalidReference as e:
+            raise SystemExit(f"error: {e}") from None
     print(f"reference: {ref_path} ({time.perf_counter() - t0:.1f} s)")
     with tqdm(total=spp, desc="render", unit="spp", leave=False, file=sys.stderr) as bar:
         r = render(scene, cfg, spp, seed=seed, warmup=warmup, accel=accel, progress=bar)

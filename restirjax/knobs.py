@@ -56,6 +56,7 @@ class Knob:
     when_doc: str = ""  # the switch, for messages ("pool.prepass=true")
     hi_field: str = ""  # a field of the resolved static config that bounds the value (cross-knob rule)
     capacity: str = ""  # a RestirStatic capacity field raised to hold the value (traced counts)
+    clipped: bool = False  # the renderer clips a value above its capacity (direct API); configure raises it
     presets: tuple = ()  # ((integrator, default), ...): a preset's own value where it differs
     follows: str = ""  # unset: derived from this other knob's value, when that one is set ...
     follow_map: tuple = ()  # ... mapped through ((value, derived), ...) (identity otherwise)

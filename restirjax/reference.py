@@ -2,16 +2,25 @@
 
 A reference is stored as ``results/references/<scene>/<key>.exr`` (the mean) with ``<key>.var.exr``
 (per-pixel variance of one frame, for Z-tests) and ``<key>.json`` (its settings).  The key hashes the
-scene content, the resolution, the settings and the source of every module the estimator runs, so a
-change to any of them renders a fresh reference instead of reusing a stale one.
+scene content, the resolution, the settings and the code of every package module the reference path
+can run (``code_files()``: all of ``restirjax`` but the ReSTIR-only, metrics and CLI modules in
+``REFERENCE_EXCLUDE``, so a new module is covered by default), so a change to any of them renders a
+fresh reference instead of reusing a stale one.  Code is hashed as its abstract syntax tree with
+docstrings removed: comments, docstrings and formatting do not change a key, code does.
+
+A reference with NaN/Inf values (in the rendered mean, dropped from its frames, or in a cached file
+read back) or one that is entirely black or constant (a broken scene would otherwise score as
+perfect against it) raises :class:`InvalidReference`; such a render is never written to the cache.
 """
 from __future__ import annotations
 
+import ast
 import functools
 import hashlib
 import json
 import os
 from pathlib import Path
+from typing import Iterable
 
 import jax.numpy as jnp
 import numpy as np
@@ -24,24 +33,83 @@ from .render import RenderConfig, accumulate, init_state, make_params
 # Reference seeds are disjoint from the small seeds that experiment runs use.
 REFERENCE_SEED = 0x5EED0000
 DEFAULT_SPP = 4096
-_CODE_FILES = ("render.py", "rng.py", "sampling.py", "bsdf.py", "integrators/gbuffer.py",
-               "integrators/vanilla.py", "lights/lights.py", "lights/samplers.py", "lights/light_bvh.py",
-               "lights/pdf_mipmap.py")
+PACKAGE_ROOT = Path(__file__).resolve().parent
+# Modules (paths relative to the package; a trailing "/" names a folder) that a reference render never
+# runs: the ReSTIR integrators and their building blocks, image metrics and the command line.  Every
+# other module, including ones added later, is part of the reference key; tests/test_reference.py
+# traces a fresh reference render and checks that it runs no module outside ``code_files()``.
+REFERENCE_EXCLUDE = ("restir/", "integrators/rtxdi.py", "metrics/", "__main__.py")
+
+
+class InvalidReference(ValueError):
+    """A reference image that must not be used or cached: NaN/Inf pixels, or all black / constant."""
+
+
+# ---------------------------------------------------------------------------------------------------
+# Code version
+
+
+def _strip_docstrings(tree: ast.AST) -> ast.AST:
+    """Drop every statement that is a bare string constant: docstrings (module, class, function) and
+    string "comments" between statements.  Such a statement does nothing but set a ``__doc__``."""
+    for node in ast.walk(tree):
+        for field in ("body", "orelse", "finalbody"):
+            body = getattr(node, field, None)
+            if isinstance(body, list):
+                setattr(node, field, [s for s in body if not (isinstance(s, ast.Expr) and isinstance(
+                    s.value, ast.Constant) and isinstance(s.value.value, str))])
+    return tree
+
+
+def _canon(node) -> str:
+    """``ast.dump`` without positions, written out here so that it does not depend on the Python
+    version's ``dump`` defaults: empty and absent fields are left out (3.13's ``show_empty=False``)."""
+    if isinstance(node, ast.AST):
+        fields = ((f, getattr(node, f, None)) for f in node._fields)
+        return f"{type(node).__name__}({','.join(f'{f}={_canon(v)}' for f, v in fields if v is not None and v != [])})"
+    if isinstance(node, list):
+        return f"[{','.join(_canon(x) for x in node)}]"
+    return repr(node)
+
+
+@functools.lru_cache(maxsize=256)
+def normalized_source(src: str | bytes) -> str:
+    """What the code version hashes of one module: its AST without docstrings or positions (comments
+    and formatting are not in it).  Source that does not parse is used as it is."""
+    try:
+        return _canon(_strip_docstrings(ast.parse(src)))
+    except (SyntaxError, ValueError):
+        return "unparsed:" + (src.decode("utf-8", "replace") if isinstance(src, bytes) else src)
+
+
+def hash_sources(root: str | os.PathLike, files: Iterable[str]) -> str:
+    """Hash of the named modules (paths relative to ``root``): each file's path and normalized source."""
+    h = hashlib.sha256()
+    root = Path(root)
+    for f in sorted(files):
+        h.update(f.encode() + b"\0")
+        h.update(normalized_source((root / f).read_bytes()).encode() + b"\0")
+    return h.hexdigest()[:12]
+
+
+def _excluded(rel: str) -> bool:
+    return any(rel.startswith(e) if e.endswith("/") else rel == e for e in REFERENCE_EXCLUDE)
+
+
+def code_files(everything: bool = False, root: str | os.PathLike | None = None) -> tuple[str, ...]:
+    """Package modules (relative paths) in the code version: every ``.py`` file of the package, less
+    ``REFERENCE_EXCLUDE`` unless ``everything``."""
+    root = Path(root) if root is not None else PACKAGE_ROOT
+    files = sorted(p.relative_to(root).as_posix() for p in root.rglob("*.py"))
+    return tuple(f for f in files if everything or not _excluded(f))
 
 
 @functools.lru_cache(maxsize=2)
 def code_version(everything: bool = False) -> str:
-    """Hash of the estimator's source: the reference path's modules, or (``everything``) every module
-    of the package (the ladder keys its runs on this, so a changed estimator never reuses old runs).
-    Read once per process."""
-    h = hashlib.sha256()
-    root = Path(__file__).parent
-    files = sorted(p.relative_to(root).as_posix() for p in root.rglob("*.py")) if everything else _CODE_FILES
-    for f in files:
-        if everything:
-            h.update(f.encode())
-        h.update((root / f).read_bytes())
-    return h.hexdigest()[:12]
+    """Hash of the estimator's code: the modules a reference render can run, or (``everything``) every
+    module of the package (the ladder keys its runs on this, so a changed estimator never reuses old
+    runs).  Docstring, comment and formatting edits keep it.  Read once per process."""
+    return hash_sources(PACKAGE_ROOT, code_files(everything))
 
 
 def reference_key(scene, width: int, height: int, spp: int, sampler: str = "power") -> str:
@@ -55,16 +123,62 @@ def reference_dir(results_dir: str | os.PathLike | None = None) -> Path:
     return base / "references"
 
 
+# ---------------------------------------------------------------------------------------------------
+# Validation
+
+
+def check_reference(mean, var, what: str, *, dropped: int = 0, cached: bool = False) -> None:
+    """Raise :class:`InvalidReference` unless ``mean`` / ``var`` (H, W, 3) make a usable reference:
+    every value finite, ``dropped`` (non-finite pixel samples left out of the frames) zero, and the
+    mean neither all zeros nor (over more than one pixel) constant.  ``what`` names the reference."""
+    mean, var = np.asarray(mean), np.asarray(var)
+    tail = ("delete the file to render it afresh" if cached else "nothing was cached")
+    bad = int(np.count_nonzero(~np.all(np.isfinite(mean), axis=-1) | ~np.all(np.isfinite(var), axis=-1)))
+    if bad or dropped:
+        parts = [f"{bad} non-finite (NaN/Inf) pixel(s) of {mean.shape[0] * mean.shape[1]}"]
+        if dropped:
+            parts.append(f"{dropped} non-finite pixel sample(s) dropped from its frames")
+        raise InvalidReference(f"{what} has {' and '.join(parts)}; {tail}")
+    if not np.any(mean):
+        raise InvalidReference(f"{what} is entirely black (all zeros): a broken scene would score as "
+                               f"perfect against it; {tail}")
+    flat = mean.reshape(-1, mean.shape[-1])
+    if len(flat) > 1 and np.all(flat == flat[0]):
+        raise InvalidReference(f"{what} is constant (every pixel {tuple(float(c) for c in flat[0])}): a broken "
+                               f"scene would score as perfect against it; {tail}")
+
+
+def _read_cached(scene, width, height, path, vpath, meta):
+    mean, var = read_exr(path), read_exr(vpath)
+    if mean.shape != (height, width, 3) or var.shape != (height, width, 3):
+        raise InvalidReference(f"cached reference {path} for scene {scene.name!r} is {mean.shape[1]}x{mean.shape[0]} "
+                               f"(variance {var.shape[1]}x{var.shape[0]}), not {width}x{height}; delete the file "
+                               "to render it afresh")
+    dropped = 0
+    try:
+        dropped = int(json.loads(meta.read_text()).get("nonfinite", 0))
+    except (OSError, ValueError, TypeError, AttributeError):
+        pass  # settings file missing or unreadable: it is informational only
+    check_reference(mean, var, f"cached reference {path} (scene {scene.name!r}, {width}x{height})",
+                    dropped=dropped, cached=True)
+    return mean, var, path
+
+
 def ensure_reference(scene, width: int, height: int, *, spp: int = DEFAULT_SPP, sampler: str = "power",
                      results_dir=None, chunk: int = 64, progress=None, accel=None):
-    """Return ``(mean (H,W,3), var (H,W,3), path)``, rendering and caching the reference if missing."""
+    """Return ``(mean (H,W,3), var (H,W,3), path)``, rendering and caching the reference if missing.
+
+    Raises :class:`InvalidReference` (and caches nothing) when the rendered reference has NaN/Inf
+    pixels, dropped non-finite samples, or is all black or constant; a cached file that fails the same
+    checks when read back raises it too, naming the file.
+    """
     if spp <= 0:
         raise ValueError(f"reference spp={spp} must be > 0")
     key = reference_key(scene, width, height, spp, sampler)
     d = reference_dir(results_dir) / scene.name
     path, vpath, meta = d / f"{key}.exr", d / f"{key}.var.exr", d / f"{key}.json"
     if path.exists() and vpath.exists():
-        return read_exr(path), read_exr(vpath), path
+        return _read_cached(scene, width, height, path, vpath, meta)
     cfg = RenderConfig(variant="vanilla", sampler=sampler, width=width, height=height)
     scene = prepare_scene(scene, sampler)
     accel = accel if accel is not None else build_accel(scene)
@@ -83,15 +197,19 @@ def ensure_reference(scene, width: int, height: int, *, spp: int = DEFAULT_SPP, 
         done += n
         if progress is not None:
             progress.update(n)
-    mean = s1 / spp
-    var = np.maximum(s2 / spp - mean * mean, 0.0) * spp / max(spp - 1, 1)
-    write_exr(vpath, var.astype(np.float32))
-    write_exr(path, mean.astype(np.float32))
+    with np.errstate(invalid="ignore", over="ignore"):  # NaN/Inf are counted and rejected just below
+        mean = s1 / spp
+        var = np.maximum(s2 / spp - mean * mean, 0.0) * spp / max(spp - 1, 1)
+    mean32, var32 = mean.astype(np.float32), var.astype(np.float32)
+    check_reference(mean32, var32, f"reference for scene {scene.name!r} at {width}x{height} ({spp} spp, "
+                    f"sampler {sampler})", dropped=nonfinite)
     d.mkdir(parents=True, exist_ok=True)
+    write_exr(vpath, var32)
+    write_exr(path, mean32)
     tmp = meta.with_suffix(".json.tmp")
     tmp.write_text(json.dumps({"scene": scene.name, "label": scene.label, "content_hash": scene.content_hash,
                                "width": width, "height": height, "spp": spp, "sampler": sampler,
                                "seed": REFERENCE_SEED, "code_version": code_version(),
                                "nonfinite": nonfinite}, indent=1))
     os.replace(tmp, meta)
-    return mean.astype(np.float32), var.astype(np.float32), path
+    return mean32, var32, path

@@ -17,10 +17,11 @@ import numpy as np
 
 from .accel import Accel, build_accel
 from .integrators import rtxdi
-from .integrators.gbuffer import camera_at, primary
-from .integrators.vanilla import shade_vanilla
+from .integrators.gbuffer import gbuffer_pass
+from .integrators.vanilla import nee_pass
 from .knobs import knob
 from .lights.samplers import SAMPLERS, prepare_scene
+from .pipeline import Counters, FrameIn, FrameState, FrameVars, Screen, run_stages
 from .restir.config import PRESETS, RestirConfigError, RestirParams, RestirStatic, check_params, make_restir_params
 from .types import pytree_dataclass
 
@@ -63,6 +64,10 @@ class RenderConfig:
     @property
     def n_pixels(self) -> int:
         return self.width * self.height
+
+    @property
+    def screen(self) -> Screen:
+        return Screen(self.width, self.height)
 
     @property
     def samplers_needed(self) -> tuple[str, ...]:
@@ -109,7 +114,7 @@ def make_params(seed: int = 0, cfg: RenderConfig | None = None, camera_orbit: fl
 
 @pytree_dataclass
 class FrameStats:
-    """Per-frame counters (int32 scalars)."""
+    """Per-frame counters (int32 scalars) as ``render`` accumulates them."""
 
     shaded: jax.Array  # pixels whose camera ray hit geometry
     shadow_rays: jax.Array  # shadow rays actually traced
@@ -118,12 +123,24 @@ class FrameStats:
     nonfinite: jax.Array  # NaN/Inf pixel values in this frame's radiance
     pool_collisions: jax.Array  # restir_3d pool writers dropped because another cell owns their bucket
 
+    @staticmethod
+    def zeros() -> "FrameStats":
+        return FrameStats(*(jnp.int32(0),) * 6)
 
-def init_state(cfg: RenderConfig, scene) -> dict:
-    """Persistent per-frame state (vanilla: none; ReSTIR: last reservoirs and surfaces)."""
+
+def passes(cfg: RenderConfig) -> tuple:
+    """The frame's stages in order, ``((name, stage), ...)``: the one place each integrator's pass order
+    is written (``frame`` runs it; ``bench.restir`` times it stage by stage)."""
+    if cfg.restir is None:
+        return (("gbuffer", gbuffer_pass), ("nee", nee_pass))
+    return (("gbuffer", gbuffer_pass),) + rtxdi.passes(cfg.restir)
+
+
+def init_state(cfg: RenderConfig, scene) -> FrameState:
+    """Persistent per-frame state (vanilla: none; ReSTIR: last reservoirs and surfaces, the cell pool)."""
     if cfg.restir is not None:
-        return rtxdi.init_state(cfg.restir, scene, cfg.height, cfg.width)
-    return {}
+        return rtxdi.init_state(cfg.restir, scene, cfg.screen)
+    return FrameState()
 
 
 def prepare(scene, cfg: RenderConfig):
@@ -133,22 +150,18 @@ def prepare(scene, cfg: RenderConfig):
     return scene
 
 
+def frame_stats(cfg: RenderConfig, c: Counters, L) -> FrameStats:
+    """The frame's stats from its stages' counters (every ray: camera + shadow + BSDF)."""
+    return FrameStats(shaded=c.shaded, shadow_rays=c.shadow_rays, vis_queries=c.vis_queries,
+                      rays=(cfg.n_pixels + c.shadow_rays + c.bsdf_rays).astype(jnp.int32),
+                      nonfinite=jnp.sum(jnp.any(~jnp.isfinite(L), axis=-1)).astype(jnp.int32),
+                      pool_collisions=c.pool_collisions)
+
+
 def _frame(cfg: RenderConfig, scene, accel, state, params, frame_index):
-    if cfg.restir is not None:
-        state, L, c = rtxdi.frame_rtxdi(cfg.restir, scene, accel, state, params, params.restir, frame_index,
-                                        cfg.height, cfg.width)
-    else:
-        cam = camera_at(scene, frame_index, params.camera_orbit)
-        g = primary(scene, accel, cfg.height, cfg.width, params.seed, frame_index, cam)
-        L, c = shade_vanilla(scene, accel, g, cfg.sampler, params.seed, frame_index)
-    bad = ~jnp.isfinite(L)
-    stats = FrameStats(
-        shaded=c["shaded"].astype(jnp.int32), shadow_rays=c["shadow_rays"].astype(jnp.int32),
-        vis_queries=c["vis_queries"].astype(jnp.int32),
-        rays=(cfg.n_pixels + c["shadow_rays"] + c["bsdf_rays"]).astype(jnp.int32),
-        nonfinite=jnp.sum(jnp.any(bad, axis=-1)).astype(jnp.int32),
-        pool_collisions=jnp.asarray(c.get("pool_collisions", 0), jnp.int32))
-    return state, L.reshape(cfg.height, cfg.width, 3), stats
+    fin = FrameIn(scene=scene, accel=accel, state=state, params=params, frame=frame_index)
+    v = run_stages(passes(cfg), cfg, fin, FrameVars.start(state))
+    return v.next, v.L.reshape(cfg.height, cfg.width, 3), frame_stats(cfg, v.counters, v.L)
 
 
 # Module-level jitted entry points: their caches persist across calls and Hydra jobs in one process.
@@ -166,7 +179,7 @@ def _accumulate(cfg: RenderConfig, scene, accel, state, params, frame0, n_frames
         L = jnp.where(jnp.isfinite(L), L, 0.0)  # counted in s.nonfinite, never averaged in silently
         tot = jax.tree.map(lambda a, b: a + b, tot, s)
         return st, acc + L, acc2 + L * L, tot
-    zero = FrameStats(*(jnp.int32(0),) * 6)
+    zero = FrameStats.zeros()
     acc0 = jnp.zeros((cfg.height, cfg.width, 3), jnp.float32)
     return jax.lax.fori_loop(0, n_frames, body, (state, acc0, acc0, zero))
 
@@ -226,7 +239,7 @@ def render(scene, cfg: RenderConfig, spp: int, *, seed: int = 0, warmup: int = 0
         state, L, s = frame(cfg, scene, accel, state, params, jnp.uint32(i))
     jax.block_until_ready((state, L))  # the first timed frame must not pay for the warm-up frames
     acc = jnp.zeros((cfg.height, cfg.width, 3), jnp.float32)
-    total = FrameStats(*(jnp.int32(0),) * 6)
+    total = FrameStats.zeros()
     times = []
     for i in range(spp):
         t1 = time.perf_counter()

@@ -1,12 +1,38 @@
-"""Deterministic random numbers: one key per (seed, frame, stage), uniforms as explicit arrays.
+"""Deterministic random numbers: named streams with declared index ranges, keyed by (seed, frame, stage).
 
-Each stage draws a fixed, documented number of uniforms per pixel, so changing one stage never shifts
-another stage's random numbers.  Same seed + frame + stage -> the same numbers, bit for bit.
+Every random number the renderer draws comes from a **stream** declared once below: a ``Stream(name,
+stage, offset, capacity)``.  Draw ``i`` of a stream uses the key
+
+* ``stage_key(seed, frame, stage)`` itself for a *direct* stream (``offset=None``, one draw), or
+* ``fold_in(stage_key(seed, frame, stage), offset + i)`` for ``0 <= i < capacity``.
+
+The index ranges ``[offset, offset + capacity)`` of the streams of one stage are pairwise disjoint
+(checked when this module is imported, ``check_disjoint``), so no two draws ever share a key: changing
+one stream never shifts another's numbers, and the same seed + frame gives the same numbers bit for
+bit.  ``key(stream, seed, frame, i, bound=...)`` is the one way to get a key; it refuses (at trace time,
+on the host) a static index outside the capacity, and for a traced index (a loop counter) it needs the
+loop's static ``bound`` (the index is then in ``[0, bound)``) and refuses a bound above the capacity.
+Other modules never derive keys themselves (no ``fold_in`` / ``split`` / ``jax.random.key`` outside
+this module); they only draw from keys that ``key`` returns.
+
+``record_streams()`` is a context manager that logs every (stream, index range) requested while a
+function is traced (``jax.eval_shape`` / ``jax.make_jaxpr``): tests/test_rng.py uses it to show that
+one frame of every variant draws only declared streams and only distinct keys.
+
+Capacities the configuration caps its knobs at (``restir/config.py``): ``RESTIR_LOCAL.capacity``,
+``RESTIR_ENV.capacity``, ``RESTIR_BRDF.capacity``, ``RESTIR_INFINITE.capacity`` (candidate counts),
+``PREPASS_LOCAL.capacity`` (``k_pre``), ``RESTIR_SPATIAL_PASS.capacity`` (spatial iterations); all
+candidate streams have ``CANDIDATE_CAPACITY`` = 1000 draws.
 """
 from __future__ import annotations
 
+import contextlib
+import dataclasses
+from typing import Iterable, NamedTuple
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 # Stage ids (never renumber: they are part of every cached reference's key).
 CAMERA = 0  # 2 per pixel: sub-pixel jitter (box filter)
@@ -20,12 +46,235 @@ RESTIR_POOL = 8  # pool reads: slot choice + selection, 2 x k_max per pixel
 RESTIR_PREPASS = 9  # pool pre-pass: candidate streams as RESTIR_INITIAL, at the Bayer phase's writers
 RESTIR_POOL_INSERT = 10  # Bitterli RIS at insert: 2 selections per writer
 
+STAGES = {"CAMERA": CAMERA, "NEE": NEE, "BSDF": BSDF, "RESTIR_TILES": RESTIR_TILES, "RESTIR_INITIAL": RESTIR_INITIAL,
+          "RESTIR_TEMPORAL": RESTIR_TEMPORAL, "RESTIR_SPATIAL": RESTIR_SPATIAL, "RESTIR_POOL": RESTIR_POOL,
+          "RESTIR_PREPASS": RESTIR_PREPASS, "RESTIR_POOL_INSERT": RESTIR_POOL_INSERT}
 
-def stage_key(seed, frame, stage: int):
+_FOLD_MAX = 2**32  # fold_in data is a uint32
+
+
+class StreamError(ValueError):
+    """A stream declaration overlaps another, or a draw index / loop bound exceeds its capacity."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Stream:
+    """One declared random stream: draws ``i < capacity`` at ``fold_in(stage key, offset + i)``.
+
+    ``offset=None``: a direct stream, whose one draw is the stage key itself (capacity 1).
+    ``draws``: what each key draws (documentation).
+    """
+
+    name: str
+    stage: int
+    offset: int | None
+    capacity: int = 1
+    draws: str = ""
+
+    def __post_init__(self):
+        if self.offset is None:
+            if self.capacity != 1:
+                raise StreamError(f"rng stream {self.name}: a direct stream (offset=None) has capacity 1")
+        elif not (0 <= self.offset and self.capacity >= 1 and self.offset + self.capacity <= _FOLD_MAX):
+            raise StreamError(f"rng stream {self.name}: offset {self.offset} / capacity {self.capacity} outside "
+                              f"the uint32 fold_in range")
+
+    @property
+    def direct(self) -> bool:
+        return self.offset is None
+
+    @property
+    def indices(self) -> range | None:
+        """The fold_in data range it owns (None for a direct stream: the stage key itself)."""
+        return None if self.offset is None else range(self.offset, self.offset + self.capacity)
+
+
+STREAMS: dict[str, Stream] = {}
+
+
+def declare(name: str, stage: int, offset: int | None, capacity: int = 1, draws: str = "") -> Stream:
+    """Declare (once) and register a stream; an overlap with a declared stream of its stage raises."""
+    if name in STREAMS:
+        raise StreamError(f"rng stream {name!r} is declared twice")
+    s = Stream(name, stage, offset, capacity, draws)
+    check_disjoint(list(STREAMS.values()) + [s])
+    STREAMS[name] = s
+    return s
+
+
+def overlaps(streams: Iterable[Stream]) -> list[tuple[Stream, Stream]]:
+    """Pairs of streams of one stage whose keys could coincide: overlapping ``[offset, offset +
+    capacity)`` ranges, or two direct streams (both the stage key itself)."""
+    by_stage: dict[int, list[Stream]] = {}
+    for s in streams:
+        by_stage.setdefault(s.stage, []).append(s)
+    out = []
+    for ss in by_stage.values():
+        for a_i, a in enumerate(ss):
+            for b in ss[a_i + 1:]:
+                if a.direct or b.direct:
+                    if a.direct and b.direct:
+                        out.append((a, b))
+                elif a.offset < b.offset + b.capacity and b.offset < a.offset + a.capacity:
+                    out.append((a, b))
+    return out
+
+
+def check_disjoint(streams: Iterable[Stream]) -> None:
+    """Raise ``StreamError`` naming every pair of ``streams`` that could share a key."""
+    bad = overlaps(streams)
+    if bad:
+        raise StreamError("overlapping rng streams: " + "; ".join(
+            f"{a.name} {a.indices or 'direct'} and {b.name} {b.indices or 'direct'} (stage {a.stage})" for a, b in bad))
+
+
+# ---- The declared streams (the only ones the renderer draws) -------------------------------------
+CANDIDATE_CAPACITY = 1000  # draws per candidate stream (the knob ranges are capped at it)
+
+CAMERA_JITTER = declare("camera.jitter", CAMERA, None, draws="(N, 2): sub-pixel jitter")
+NEE_SAMPLE = declare("vanilla.nee", NEE, None, draws="(N, 3): light selection, uv on the light")
+BSDF_SAMPLE = declare("vanilla.bsdf", BSDF, None, draws="(N, 3): BSDF direction, lobe choice")
+RESTIR_TILE_FILL = declare("restir.tiles.fill", RESTIR_TILES, None, draws="(tile_count * tile_size,): tile lights")
+
+
+class CandidateStreams(NamedTuple):
+    """The streams of one initial-sampling pass (``restir/initial.py``)."""
+
+    local: Stream  # (N, 4) per local candidate: light/slot choice, uv, selection
+    env: Stream  # (N, 3) per environment candidate: uv, selection
+    brdf: Stream  # (N, 4) per BRDF candidate: direction (3), selection
+    infinite: Stream  # (N, 3) per sun candidate: uv, selection
+    merge: Stream  # (N,) merge of the local/env/BRDF and sun reservoirs
+    tile_choice: Stream  # (screen tiles,) the presampled light tile of each 16x16 block
+
+
+def _candidate_streams(prefix: str, stage: int) -> CandidateStreams:
+    c = CANDIDATE_CAPACITY
+    return CandidateStreams(
+        local=declare(f"{prefix}.local", stage, 0, c, "(N, 4): light choice, uv, selection"),
+        env=declare(f"{prefix}.env", stage, 1000, c, "(N, 3): uv, selection"),
+        brdf=declare(f"{prefix}.brdf", stage, 2000, c, "(N, 4): direction, selection"),
+        infinite=declare(f"{prefix}.infinite", stage, 3000, c, "(N, 3): uv, selection"),
+        merge=declare(f"{prefix}.merge", stage, 4000, 1, "(N,): merge with the sun partition"),
+        tile_choice=declare(f"{prefix}.tile_choice", stage, 9999, 1, "(screen tiles,): tile per 16x16 block"),
+    )
+
+
+INITIAL_STREAMS = _candidate_streams("restir.initial", RESTIR_INITIAL)
+PREPASS_STREAMS = _candidate_streams("restir.prepass", RESTIR_PREPASS)  # tile_choice: unused (no tiles)
+CANDIDATE_STREAMS = {RESTIR_INITIAL: INITIAL_STREAMS, RESTIR_PREPASS: PREPASS_STREAMS}
+RESTIR_LOCAL, RESTIR_ENV, RESTIR_BRDF, RESTIR_INFINITE, RESTIR_MERGE, RESTIR_TILE_CHOICE = INITIAL_STREAMS
+PREPASS_LOCAL, PREPASS_ENV, PREPASS_BRDF, PREPASS_INFINITE, PREPASS_MERGE, PREPASS_TILE_CHOICE = PREPASS_STREAMS
+
+RESTIR_TEMPORAL_TRIES = declare("restir.temporal.tries", RESTIR_TEMPORAL, None, draws="(9, N, 2): try offsets")
+RESTIR_TEMPORAL_SELECT = declare("restir.temporal.select", RESTIR_TEMPORAL, 1, 1, "(N,): temporal selection")
+RESTIR_SPATIAL_PASS = declare("restir.spatial.pass", RESTIR_SPATIAL, 0, 16,
+                              "(kmax + 2, N) per spatial iteration: start offset, centre and neighbour selections")
+RESTIR_POOL_READ = declare("restir.pool.read", RESTIR_POOL, None, draws="(2, k_max, N): slot choice, selection")
+RESTIR_POOL_RIS = declare("restir.pool.insert_ris", RESTIR_POOL_INSERT, None, draws="(2, N): RIS at insert")
+
+
+# ---- Keys ----------------------------------------------------------------------------------------
+class StreamLog:
+    """What ``record_streams`` saw: ``uses`` [(stream, static index or None, bound or None)] and
+    ``raw`` (stage ids requested through ``stage_key`` directly, i.e. outside any declared stream)."""
+
+    def __init__(self):
+        self.uses: list[tuple[Stream, int | None, int | None]] = []
+        self.raw: list[int] = []
+
+    def streams(self) -> set[str]:
+        return {s.name for s, _, _ in self.uses}
+
+    def draws(self) -> set[tuple[str, int]]:
+        """Every (stream name, draw index) the traced code may request (traced indices: ``range(bound)``)."""
+        out = set()
+        for s, i, bound in self.uses:
+            for j in ([i] if i is not None else range(bound)):
+                out.add((s.name, j))
+        return out
+
+
+_RECORDERS: list[StreamLog] = []
+
+
+@contextlib.contextmanager
+def record_streams():
+    """Log every stream key requested while the body runs (trace a function inside it)."""
+    log = StreamLog()
+    _RECORDERS.append(log)
+    try:
+        yield log
+    finally:
+        _RECORDERS.remove(log)
+
+
+def _stage_key(seed, frame, stage: int):
     k = jax.random.key(jnp.asarray(seed, jnp.uint32))
     return jax.random.fold_in(jax.random.fold_in(k, jnp.asarray(frame, jnp.uint32)), stage)
 
 
+def stage_key(seed, frame, stage: int):
+    """The raw key of (seed, frame, stage).  Renderer code draws through ``key(stream, ...)`` instead;
+    a direct call is logged as undeclared by ``record_streams``."""
+    for log in _RECORDERS:
+        log.raw.append(int(stage))
+    return _stage_key(seed, frame, stage)
+
+
+def _is_static(i) -> bool:
+    return isinstance(i, (int, np.integer)) and not isinstance(i, bool)
+
+
+def key(stream: Stream, seed, frame, i=0, *, bound: int | None = None):
+    """The key of draw ``i`` of ``stream`` at (seed, frame).
+
+    ``i``: a Python int (checked: ``0 <= i < stream.capacity``), or a traced int32 (a loop counter),
+    which needs the loop's static ``bound``: the caller guarantees ``0 <= i < bound``, and
+    ``bound <= stream.capacity`` is checked here.  Raises ``StreamError`` at trace time otherwise.
+    """
+    if stream.name not in STREAMS or STREAMS[stream.name] != stream:
+        raise StreamError(f"rng stream {stream.name!r} is not declared in restirjax.rng")
+    if _is_static(i):
+        i = int(i)
+        if not 0 <= i < stream.capacity:
+            raise StreamError(f"rng stream {stream.name}: draw {i} outside its declared capacity {stream.capacity}")
+        if bound is not None and not i < bound:
+            raise StreamError(f"rng stream {stream.name}: draw {i} outside its bound {bound}")
+        rec_i, rec_bound = i, None
+    else:
+        if bound is None:
+            raise StreamError(f"rng stream {stream.name}: a traced draw index needs a static bound")
+        if not _is_static(bound):
+            raise StreamError(f"rng stream {stream.name}: bound {bound!r} must be a static int")
+        if not 0 <= int(bound) <= stream.capacity:
+            raise StreamError(f"rng stream {stream.name}: {int(bound)} draws exceed its declared capacity "
+                              f"{stream.capacity}")
+        rec_i, rec_bound = None, int(bound)
+    for log in _RECORDERS:
+        log.uses.append((stream, rec_i, rec_bound))
+    k = _stage_key(seed, frame, stream.stage)
+    if stream.direct:
+        if rec_i != 0:
+            raise StreamError(f"rng stream {stream.name} is direct: its only draw is 0")
+        return k
+    return jax.random.fold_in(k, i if stream.offset == 0 else stream.offset + i)
+
+
+def uniform(stream: Stream, seed, frame, shape, i=0, *, bound: int | None = None) -> jax.Array:
+    """Uniform float32 in [0, 1) of ``shape`` from draw ``i`` of ``stream`` (see ``key``)."""
+    return jax.random.uniform(key(stream, seed, frame, i, bound=bound), shape, dtype=jnp.float32)
+
+
 def uniforms(seed, frame, stage: int, shape) -> jax.Array:
-    """Uniform float32 in [0, 1) of the given shape for (seed, frame, stage)."""
-    return jax.random.uniform(stage_key(seed, frame, stage), shape, dtype=jnp.float32)
+    """Uniform float32 in [0, 1) of ``shape`` from the direct stream of ``stage`` (compatibility: prefer
+    ``uniform(stream, ...)``)."""
+    direct = [s for s in STREAMS.values() if s.stage == stage and s.direct]
+    if not direct:
+        raise StreamError(f"rng stage {stage} has no declared direct stream")
+    return uniform(direct[0], seed, frame, shape)
+
+
+__all__ = ["CANDIDATE_CAPACITY", "CANDIDATE_STREAMS", "CandidateStreams", "STREAMS", "Stream", "StreamError",
+           "StreamLog", "check_disjoint", "declare", "key", "overlaps", "record_streams", "stage_key", "uniform",
+           "uniforms"] + [n for n, v in list(globals().items()) if isinstance(v, Stream)] + list(STAGES)

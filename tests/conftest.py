@@ -1,4 +1,38 @@
+"""Shared test settings: the statistical tests' false-alarm rate, and where tests write.
+
+Statistical tests
+-----------------
+Every statistical test of the suite (Z-, t- and chi-square tests of an estimator against an
+independent truth) rejects its null hypothesis at ``ALPHA``: the probability that it fails although
+the code is right.  A test that makes several comparisons corrects them (Sidak) to ``ALPHA`` for
+the family, or counts each comparison on its own.  Tests import it: ``from conftest import ALPHA``.
+A test marked ``@pytest.mark.stat(n)`` makes ``n`` such tests (each at ``ALPHA``); the summary line
+at the end of a run adds them up over the tests that ran.  Seeds are fixed, so a run repeats the
+same outcome; the rate is that of a seed change or of a code change that reshuffles random streams.
+
+Suite-level false-alarm rate, union bound (number of statistical tests x ALPHA), at ALPHA = 0.01
+(counted from the ``stat`` marks; the run's summary line recounts what actually ran):
+
+    test_bsdf 2, test_envmap 3, test_vanilla 8, test_samplers 8, test_reference 1, test_restir 36
+    full suite:  58 tests x 0.01 <= 0.58;   quick lane (-m "not slow"):  18 x 0.01 <= 0.18.
+
+0.01 is the rate the tests were written for; a smaller ALPHA would lower the suite-level rate but
+widen every acceptance band (less power to see a real bias) and make the power tests below harder
+to pass.
+
+Not counted: the power tests, which must *reject* (the bias of ``off`` mode, the writer-pdf sign,
+restir_3d beating restir_2d on cornell_32pl) or show equivalence (the TOST of test_pool_equivalence):
+their false failure is a miss, whose probability is one minus their power, not ``ALPHA``.
+
+Where tests write
+-----------------
+References (``$RESTIRJAX_RESULTS``), BVH caches (``$RESTIRJAX_CACHE``) and ladder results go to a
+temporary folder of the session (pytest's basetemp, shared by the xdist workers) unless the variables
+are already set, so a test run writes nothing into the checkout or the user's ~/.cache.  Tests that
+write results take ``tmp_path`` (e.g. the ``results_dir`` fixture) on top of this.
+"""
 import os
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -6,8 +40,58 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 SHARED_ASSETS = ROOT.parent / "shared" / "assets"
 
-# Tests write references and caches into a throwaway folder, never into the user's results/.
+ALPHA = 0.01  # per-test false-alarm rate of every statistical test (see above)
+
 os.environ.setdefault("RESTIRJAX_ASSETS", str(SHARED_ASSETS))
+
+
+def _session_tmp(config) -> Path:
+    """The session's temporary folder: one for the controller and all xdist workers."""
+    worker = getattr(config, "workerinput", None)
+    if worker is not None and worker.get("restirjax_tmp"):
+        return Path(worker["restirjax_tmp"])
+    base = config._tmp_path_factory.getbasetemp() if hasattr(config, "_tmp_path_factory") else None
+    return Path(base) if base is not None else Path(tempfile.mkdtemp(prefix="restirjax-tests-"))
+
+
+_STAT_TESTS = [0]  # statistical tests run (this process; on the xdist controller: all workers')
+
+
+@pytest.hookimpl(trylast=True)  # after the tmp_path plugin has set up the session's basetemp
+def pytest_configure(config):
+    config.addinivalue_line("markers", "stat(n): the test makes n statistical tests, each at false-alarm rate ALPHA")
+    tmp = _session_tmp(config)
+    config._restirjax_tmp = tmp
+    os.environ.setdefault("RESTIRJAX_RESULTS", str(tmp / "results"))
+    os.environ.setdefault("RESTIRJAX_CACHE", str(tmp / "cache"))
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_configure_node(node):  # xdist controller: the workers share the controller's folder
+    node.workerinput["restirjax_tmp"] = str(node.config._restirjax_tmp)
+
+
+def pytest_report_header(config):
+    return [f"statistical tests: ALPHA = {ALPHA} each (tests/conftest.py); writes under "
+            f"RESTIRJAX_RESULTS={os.environ['RESTIRJAX_RESULTS']}, RESTIRJAX_CACHE={os.environ['RESTIRJAX_CACHE']}"]
+
+
+def pytest_runtest_setup(item):
+    m = item.get_closest_marker("stat")
+    if m is not None:
+        item.user_properties.append(("stat_tests", int(m.args[0]) if m.args else 1))
+
+
+def pytest_runtest_logreport(report):
+    if report.when == "call" and report.outcome != "skipped":
+        _STAT_TESTS[0] += sum(v for k, v in report.user_properties if k == "stat_tests")
+
+
+def pytest_terminal_summary(terminalreporter):
+    n = _STAT_TESTS[0]
+    if n:
+        terminalreporter.write_line(f"statistical tests run: {n} at ALPHA = {ALPHA} each; suite-level false-alarm "
+                                    f"rate <= {n * ALPHA:.2f} (union bound)")
 
 
 @pytest.fixture(scope="session")

@@ -11,11 +11,13 @@ import numpy as np
 import pytest
 import trimesh
 
-from restirjax.accel import Accel, Hit, build_accel, build_accel_from_tris, closest_hit, occluded
+from restirjax.accel import (BACKEND_REGISTRY, BACKENDS, Accel, AccelBackend, AccelFallbackWarning, AccelOptions,
+                             AccelUnavailableError, Hit, accel_info, build_accel, build_accel_from_tris,
+                             closest_hit, get_backend, occluded)
 from restirjax.accel import embree as embree_mod
 from restirjax.scene.scene import CameraSpec, Material, make_scene
 
-BACKENDS = ["brute", "bvh"] + (["embree"] if embree_mod.HAVE_EMBREE else [])
+AVAILABLE = ["brute", "bvh"] + (["embree"] if embree_mod.HAVE_EMBREE else [])
 N_RAYS = 10000  # 99.99 % agreement allows one differing ray
 
 _ch = jax.jit(closest_hit)
@@ -50,7 +52,7 @@ def rays():
 
 @pytest.fixture(scope="module")
 def accels(mesh):
-    return {b: build_accel_from_tris(mesh, backend=b, use_cache=False) for b in BACKENDS}
+    return {b: build_accel_from_tris(mesh, backend=b, use_cache=False) for b in AVAILABLE}
 
 
 @pytest.fixture(scope="module")
@@ -82,7 +84,7 @@ def test_backend_selection(mesh):
         build_accel(small, backend="optix")
 
 
-@pytest.mark.parametrize("backend", [b for b in BACKENDS if b != "brute"])
+@pytest.mark.parametrize("backend", [b for b in AVAILABLE if b != "brute"])
 def test_matches_brute(results, rays, backend):
     (hb, ob), (h, o) = results["brute"], results[backend]
     n = len(hb.tri)
@@ -101,7 +103,7 @@ def test_matches_brute(results, rays, backend):
     assert np.array_equal(ob, hb.tri >= 0)
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", AVAILABLE)
 def test_hit_point_and_bounds(results, rays, mesh, backend):
     o, d, t_min, t_max = rays
     h, _ = results[backend]
@@ -136,7 +138,7 @@ def _edge_vertex_rays():
     return out
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", AVAILABLE)
 def test_watertight_edges_and_vertices(backend):
     for tv, o, d in _edge_vertex_rays():
         a = build_accel_from_tris(tv, backend=backend, use_cache=False)
@@ -148,7 +150,7 @@ def test_watertight_edges_and_vertices(backend):
         assert np.all(np.asarray(_oc(a, o, d, jnp.zeros(n), jnp.full(n, jnp.inf))))
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", AVAILABLE)
 def test_watertight_random_edge_points(backend):
     """Rays from random interior points at random points of edges (and at vertices) of a sphere."""
     rng = np.random.default_rng(5)
@@ -179,7 +181,7 @@ def _two_quads():
     return np.concatenate([q, q2])  # z = 0 (tris 0, 1) and z = 1 (tris 2, 3)
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", AVAILABLE)
 def test_parallel_tmin_tmax(backend):
     a = build_accel_from_tris(_two_quads(), backend=backend, use_cache=False)
     f32 = lambda x: np.asarray(x, np.float32)  # noqa: E731
@@ -234,20 +236,116 @@ def test_bvh_tiny_and_cache(tmp_path, monkeypatch):
         np.testing.assert_array_equal(b1[k], b2[k])
 
 
-def test_bvh_compaction_levels_match_the_single_loop(accels, rays, monkeypatch):
-    """The compacting traversal (forced here on a small batch) returns exactly the single loop's hits."""
+@pytest.mark.slow
+def test_bvh_compaction_levels_match_the_single_loop(accels, rays, mesh, monkeypatch):
+    """Compaction on (forced here on a small batch) and off return bit-identical hits; the switch is an
+    accel option, never the environment."""
     from restirjax.accel import bvh as bvh_mod
 
+    monkeypatch.setenv("RESTIRJAX_BVH_COMPACT", "0")  # the retired switch: must have no effect
     assert bvh_mod.compaction_levels(1000) == [1000]
     assert bvh_mod.compaction_levels(1 << 21) == [1 << 21, 1 << 19, 1 << 17, 1 << 15, 1 << 13]
-    a = accels["bvh"]
-    ref_h = jax.tree.map(np.asarray, jax.jit(bvh_mod.closest_hit)(a, *rays))
-    ref_o = np.asarray(jax.jit(bvh_mod.occluded)(a, *rays))
-    monkeypatch.setattr(bvh_mod, "COMPACT_MIN_BATCH", 256)
-    monkeypatch.setattr(bvh_mod, "COMPACT_MIN_LANES", 64)
-    assert len(bvh_mod.compaction_levels(N_RAYS)) >= 3
-    h = jax.tree.map(np.asarray, jax.jit(bvh_mod.closest_hit)(a, *rays))
-    o = np.asarray(jax.jit(bvh_mod.occluded)(a, *rays))
-    for f in ("t", "tri", "b1", "b2"):
-        assert np.array_equal(getattr(h, f), getattr(ref_h, f)), f
-    assert np.array_equal(o, ref_o)
+    assert bvh_mod.compaction_levels(1 << 21, AccelOptions(bvh_compact=False)) == [1 << 21]
+    off = build_accel_from_tris(mesh, backend="bvh", use_cache=False, options=AccelOptions(bvh_compact=False))
+    forced = build_accel_from_tris(mesh, backend="bvh", use_cache=False,
+                                   options=AccelOptions(bvh_compact_min_batch=256, bvh_compact_min_lanes=64))
+    assert not off.options.bvh_compact and forced.options.bvh_compact
+    assert bvh_mod.compaction_levels(N_RAYS, off.options) == [N_RAYS]
+    assert len(bvh_mod.compaction_levels(N_RAYS, forced.options)) >= 3
+    ref_h = jax.tree.map(np.asarray, _ch(off, *rays))
+    ref_o = np.asarray(_oc(off, *rays))
+    for a in (forced, accels["bvh"]):
+        h = jax.tree.map(np.asarray, _ch(a, *rays))
+        o = np.asarray(_oc(a, *rays))
+        for f in ("t", "tri", "b1", "b2"):
+            assert np.array_equal(getattr(h, f), getattr(ref_h, f)), f
+        assert np.array_equal(o, ref_o)
+
+
+def test_backend_registry():
+    assert BACKENDS == ("auto", "brute", "bvh", "embree")
+    assert set(BACKEND_REGISTRY) == {"brute", "bvh", "embree"}
+    for name, cls in BACKEND_REGISTRY.items():
+        assert issubclass(cls, AccelBackend) and cls.name == name and get_backend(name) is cls
+        for m in ("build", "closest_hit", "occluded", "available", "why_unavailable"):
+            assert callable(getattr(cls, m)), (name, m)
+    for name in ("brute", "bvh"):  # pure JAX: always available
+        assert BACKEND_REGISTRY[name].available() and BACKEND_REGISTRY[name].why_unavailable() is None
+    assert BACKEND_REGISTRY["embree"].available() == embree_mod.HAVE_EMBREE
+    with pytest.raises(ValueError, match="unknown accel backend"):
+        get_backend("optix")
+
+
+def test_accel_info_records_the_options(mesh):
+    import os
+    auto_threads = max(1, min(2, len(os.sched_getaffinity(0))))
+    keys = {"accel_backend", "accel.bvh_compact", "accel.embree_threads"}
+    small = _scene(mesh[:20])
+    info = accel_info(build_accel(small))
+    assert set(info) == keys
+    assert info == {"accel_backend": "brute", "accel.bvh_compact": True, "accel.embree_threads": auto_threads}
+    a = build_accel(small, backend="bvh", options=AccelOptions(bvh_compact=False, embree_threads=3), use_cache=False)
+    info = accel_info(a)
+    assert info == {"accel_backend": "bvh", "accel.bvh_compact": False, "accel.embree_threads": 3}
+    assert type(info["accel_backend"]) is str and type(info["accel.bvh_compact"]) is bool
+    assert type(info["accel.embree_threads"]) is int
+    # the backend may come from the options; auto is resolved in what is recorded
+    a = build_accel(small, options=AccelOptions(backend="bvh", bvh_compact=False), use_cache=False)
+    assert a.kind == "bvh" and a.options.backend == "bvh" and not a.options.bvh_compact
+    assert build_accel(small, options=AccelOptions()).options.backend == "brute"
+    with pytest.raises(ValueError, match="disagrees"):
+        build_accel(small, backend="brute", options=AccelOptions(backend="bvh"))
+    with pytest.raises(ValueError, match="embree_threads"):
+        AccelOptions(embree_threads=-1)
+    if embree_mod.HAVE_EMBREE:
+        info = accel_info(build_accel(_scene(mesh), backend="embree", options=AccelOptions(embree_threads=1)))
+        assert info == {"accel_backend": "embree", "accel.bvh_compact": True, "accel.embree_threads": 1}
+
+
+def test_explicit_unavailable_backend_raises_with_the_fix(mesh, monkeypatch):
+    monkeypatch.setattr(embree_mod, "HAVE_EMBREE", False)
+    assert not BACKEND_REGISTRY["embree"].available()
+    assert "pip install embreex" in BACKEND_REGISTRY["embree"].why_unavailable()
+    for kw in ({"backend": "embree"}, {"options": AccelOptions(backend="embree")}):
+        with pytest.raises(AccelUnavailableError, match=r"accel=embree: .*embreex.*pip install embreex.*accel=bvh"):
+            build_accel(_scene(mesh), **kw)
+    with pytest.raises(AccelUnavailableError, match="pip install embreex"):
+        build_accel_from_tris(mesh, backend="embree")
+
+
+@pytest.mark.skipif(jax.default_backend() != "cpu", reason="auto picks Embree on CPU only")
+def test_auto_warns_when_it_falls_back_to_the_jax_bvh(mesh, monkeypatch):
+    import warnings
+
+    big = _scene(mesh)
+    if embree_mod.HAVE_EMBREE:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", AccelFallbackWarning)
+            assert build_accel(big).kind == "embree"
+    monkeypatch.setattr(embree_mod, "HAVE_EMBREE", False)
+    with pytest.warns(AccelFallbackWarning, match=r"pure-JAX BVH.*slower"):
+        a = build_accel(big, use_cache=False)
+    assert a.kind == "bvh" and accel_info(a)["accel_backend"] == "bvh"
+    with warnings.catch_warnings():  # tiny scenes use brute force: nothing to warn about
+        warnings.simplefilter("error", AccelFallbackWarning)
+        assert build_accel(_scene(mesh[:20])).kind == "brute"
+
+
+def test_integrators_query_rays_only_through_rayquery():
+    """Source check: integrators and ReSTIR stages trace rays only through ``restirjax.rayquery``, and
+    ``restir`` never imports from ``integrators`` (geometry helpers live in ``restirjax.geometry``)."""
+    import re
+    from pathlib import Path
+
+    import restirjax
+
+    root = Path(restirjax.__file__).parent
+    direct = re.compile(r"\b(closest_hit|occluded)\s*\(|from \.\.accel import|import restirjax\.accel")
+    hits = []
+    for sub in ("integrators", "restir"):
+        for p in (root / sub).rglob("*.py"):
+            for n, line in enumerate(p.read_text().splitlines(), 1):
+                code = line.split("#")[0]
+                if direct.search(code) or (sub == "restir" and "integrators" in code and "import" in code):
+                    hits.append(f"{sub}/{p.name}:{n}: {line.strip()}")
+    assert hits == [], hits

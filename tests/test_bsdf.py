@@ -2,8 +2,8 @@
 
 The glossy NEE test compares ``shade_vanilla`` (light sample + BSDF sample, power-heuristic MIS)
 with an independent numpy estimate of the same integral by area sampling of the emitter, with the
-BSDF written again in numpy.  Z-tests: false-alarm rate 0.01 (Sidak over points and channels),
-fixed seeds.
+BSDF written again in numpy.  Z-tests: false-alarm rate ``ALPHA`` (tests/conftest.py; Sidak over points
+and channels), fixed seeds.
 """
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from scipy import stats
 
 from restirjax.bsdf import bsdf_eval, bsdf_pdf, bsdf_sample
@@ -19,8 +20,8 @@ from restirjax.sampling import sample_uniform_sphere
 from restirjax.scene.scene import CameraSpec, Material, make_scene
 
 import test_vanilla as tv
+from conftest import ALPHA
 
-ALPHA = 0.01
 SPEC, ROUGH, ALBEDO = 0.6, 0.25, 0.5
 
 
@@ -40,6 +41,7 @@ def test_glossy_feature_is_derived():
     assert sc.features.has_glossy
 
 
+@pytest.mark.stat(1)
 def test_sample_pdf_matches_pdf_and_integrates_to_valid_fraction():
     sc, _ = glossy_scene()
     n = 200_000
@@ -73,6 +75,8 @@ def _ggx_numpy(n, wo, wi, albedo, s, alpha):
     return np.where((ci > 0) & (co > 0), out, 0.0)
 
 
+@pytest.mark.slow
+@pytest.mark.stat(1)
 def test_vanilla_glossy_matches_numpy_area_sampling():
     sc, rect = glossy_scene()
     s = tv.shade_many(sc, "power", 21)  # (K, points, 3)

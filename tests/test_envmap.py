@@ -1,6 +1,6 @@
 """Environment maps: importance-sampling density, inverse mapping, analytic irradiance, YAML loading.
 
-Z-tests: false-alarm rate 0.01 (Sidak over points and channels), fixed seeds.
+Z-tests: false-alarm rate ``ALPHA`` (tests/conftest.py; Sidak over points and channels), fixed seeds.
 """
 from __future__ import annotations
 
@@ -20,8 +20,8 @@ from restirjax.scene import load_scene_file
 from restirjax.scene.scene import Environment
 
 import test_vanilla as tv
+from conftest import ALPHA
 
-ALPHA = 0.01
 L_TOP = np.array([0.8, 0.6, 1.2])
 
 
@@ -32,6 +32,7 @@ def half_map(h=16, w=32, rng=None):
     return m
 
 
+@pytest.mark.stat(1)
 def test_sample_density_consistency_and_inverse():
     rng = np.random.default_rng(0)
     m = rng.uniform(0, 1, (8, 16, 3)) ** 4 * 10  # strongly varying texels
@@ -55,7 +56,8 @@ def test_sample_density_consistency_and_inverse():
     assert np.all(np.isfinite(np.asarray(env_radiance(sc, d))))
 
 
-@pytest.mark.parametrize("sampler", ["power", "light_bvh"])
+@pytest.mark.stat(1)
+@pytest.mark.parametrize("sampler", ["power", pytest.param("light_bvh", marks=pytest.mark.slow)])  # ~15 s each
 def test_hemisphere_map_irradiance(sampler):
     """A floor under a map that is L_TOP above the horizon: outgoing radiance = albedo * L_TOP."""
     sc = tv.floor_scene(env=Environment(map=half_map()))

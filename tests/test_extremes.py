@@ -59,7 +59,7 @@ def test_no_lights_is_black():
     assert r.stats["shadow_rays"] == 0
 
 
-@pytest.mark.parametrize("sampler", ["uniform", "power"])
+@pytest.mark.parametrize("sampler", [pytest.param("uniform", marks=pytest.mark.slow), "power"])  # ~20 s each
 def test_black_albedo_everything_on(sampler):
     sc = scene_with(emitter_size=1.0, emission=(5, 5, 5), point=((1, 1, 1), (3, 3, 3)), albedo=0.0,
                     sun=Sun(direction=(0.3, 1, 0.2), radiance=(1e4, 1e4, 1e4), angular_radius_deg=0.5),

@@ -106,6 +106,7 @@ def test_preset_round_trip(preset):
     assert K.configure("rtxdi_falcor", {}, 16, 16).effective["restir.spatial.iterations"] == 5
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("preset,key,value", [("rtxdi_falcor", "restir.spatial.iterations", 1),
                                               ("rtxdi_library", "restir.spatial.radius", 4.0),
                                               ("rtxdi_library", "restir.bias_correction", "off")])

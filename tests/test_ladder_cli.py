@@ -55,6 +55,7 @@ def e2e(tmp_path_factory, jax_cache):
     return results, p
 
 
+@pytest.mark.slow
 def test_e2e_step00_through_cli(e2e):
     results, p = e2e
     run = results / "step_00" / "first"
@@ -78,6 +79,7 @@ def test_e2e_step00_through_cli(e2e):
     assert "cornell_1al vanilla x4 seed 1: err%" in p.stdout + p.stderr  # one log line per run
 
 
+@pytest.mark.slow
 def test_rerun_renders_nothing(e2e, jax_cache):
     results, _ = e2e
     ladder(results, jax_cache, "step=00", "scene=cornell_1al", "spp=4", "seeds=2", "name=second", *TINY)
@@ -126,6 +128,7 @@ def killed_sweep(tmp_path_factory, jax_cache):
     return results, before
 
 
+@pytest.mark.slow
 def test_kill_then_resume_renders_only_missing(killed_sweep):
     results, before = killed_sweep
     assert 3 <= len(before) < 12, f"the kill should land mid-sweep ({len(before)} of 12 finished)"
@@ -143,6 +146,7 @@ def _sweep_dir(results, name, step="00"):
     return results / f"step_{step}" / f"multirun_{name}"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("launcher", ["joblib", "submitit_local"])
 def test_multirun_launchers(tmp_path, jax_cache, launcher):
     pytest.importorskip(f"hydra_plugins.hydra_{launcher.split('_')[0]}_launcher")
@@ -165,12 +169,14 @@ def test_multirun_launchers(tmp_path, jax_cache, launcher):
 @pytest.mark.skipif(importlib.util.find_spec("ray") is None or
                     importlib.util.find_spec("hydra_plugins.hydra_ray_launcher") is None,
                     reason="ray / hydra-ray-launcher not installed (extra `ray`)")
+@pytest.mark.slow
 def test_multirun_ray_local(tmp_path, jax_cache):
     ladder(tmp_path, jax_cache, "-m", "step=00", "scene=cornell_1al", "spp=2,4", "seeds=1", "name=ray",
            "hydra/launcher=ladder_ray", "+hydra.launcher.ray.init.num_cpus=2", *TINY, timeout=600)
     assert (_sweep_dir(tmp_path, "ray") / "aggregate.parquet").exists()
 
 
+@pytest.mark.slow
 def test_traced_knob_sweep_compiles_frame_once(tmp_path, monkeypatch):
     """A 3-job in-process multirun (basic launcher) over the seed compiles ``frame`` once; a further
     sweep over a traced knob of the variant (restir.spatial.radius) compiles nothing, and each job's rows
@@ -197,6 +203,7 @@ def test_traced_knob_sweep_compiles_frame_once(tmp_path, monkeypatch):
         assert sorted(agg[col]) == vals  # two runs per job: step 11 sweeps the boiling filter 0 / 0.2
 
 
+@pytest.mark.slow
 def test_notebooks_execute_on_sweep_results(killed_sweep, tmp_path):
     jupytext = pytest.importorskip("jupytext")
     NotebookClient = pytest.importorskip("nbclient").NotebookClient

@@ -4,12 +4,13 @@ restir_3d's world cells at ``footprint_px = 16`` reproduce restir_2d's 16-px scr
 exactly when the geometry lets them: a fronto-parallel plane whose hash-grid cells are aligned with
 the screen tiles (``aligned_plane``: every tile's pixels fall in one cell, checked below).  There the
 two variants must be equivalent: a TOST on the paired per-seed err% (same camera rays and fresh
-candidates per seed) with a ±5 % margin at alpha 0.01 — at 32×32 px and 10 seeds the 99 % CI of the
-difference is ~±0.25 pp on a ~10 % err, so 5 % is the finest margin this size resolves.
+candidates per seed) with a ±5 % margin at ``ALPHA`` (tests/conftest.py) — at 32×32 px and 10 seeds
+the 99 % CI of the difference is ~±0.25 pp on a ~10 % err, so 5 % is the finest margin this size
+resolves.
 
 The positive control: on ``cornell_32pl`` a screen tile straddles surfaces at different depths that
 world cells keep apart, so the layouts differ and the same comparison finds restir_3d better beyond
-noise (paired t, alpha 0.01): our ladder step 04's matrix-wide result, where the notebook's
+noise (paired t at ``ALPHA``): our ladder step 04's matrix-wide result, where the notebook's
 |2d − 3d| ≤ 0.03 pp does not reproduce.
 """
 from __future__ import annotations
@@ -18,10 +19,12 @@ import dataclasses
 
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from scipy import stats
 
 from restirjax.accel import build_accel
 from restirjax.integrators.gbuffer import camera_at, primary
+from restirjax.pipeline import Screen
 from restirjax.metrics.image import compute_metrics
 from restirjax.render import RenderConfig, make_params, render
 from restirjax.restir import hashgrid
@@ -29,7 +32,8 @@ from restirjax.restir.config import PRESETS
 from restirjax.scene import load_scene
 from restirjax.scene.scene import CameraSpec, Material, make_scene
 
-ALPHA = 0.01
+from conftest import ALPHA  # both tests here must reject: their false failure is a miss (power), not ALPHA
+
 RES = 32  # 2 x 2 screen tiles of 16 px
 SEEDS = 10
 LEVEL = 14  # hash-grid level of the aligned cells
@@ -73,7 +77,7 @@ def _paired(scene):
 def test_aligned_cells_are_the_screen_tiles():
     scene = aligned_plane()
     cam = camera_at(scene, jnp.uint32(0), jnp.float32(0.0))
-    g = primary(scene, build_accel(scene), RES, RES, jnp.uint32(1), jnp.uint32(0), cam)
+    g = primary(scene, build_accel(scene), Screen(RES, RES), jnp.uint32(1), jnp.uint32(0), cam)
     base = scene.scale * 2.0**-18
     level = hashgrid.level_of(16.0 * hashgrid.pixel_size(cam, g.depth, RES), base)
     c = np.asarray(hashgrid.cell_coords(g.x, level, base))
@@ -84,6 +88,7 @@ def test_aligned_cells_are_the_screen_tiles():
     assert all(len(x) == 1 for x in cells) and len(set.union(*cells)) == 4
 
 
+@pytest.mark.slow
 def test_restir_3d_equals_restir_2d_where_the_layouts_coincide():
     e2, d = _paired(aligned_plane())
     margin = 0.05 * e2.mean()
@@ -92,6 +97,7 @@ def test_restir_3d_equals_restir_2d_where_the_layouts_coincide():
     assert d.mean() - t_crit * se > -margin and d.mean() + t_crit * se < margin, (e2.mean(), d.mean(), se)
 
 
+@pytest.mark.slow
 def test_layouts_differ_on_cornell_32pl_and_the_test_sees_it():
     e2, d = _paired(load_scene("cornell_32pl"))
     t = d.mean() / (d.std(ddof=1) / np.sqrt(SEEDS))

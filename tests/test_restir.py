@@ -3,7 +3,8 @@
 Unbiasedness is tested against ``vanilla`` (itself tested against analytic irradiance in
 test_vanilla.py) with a *paired* design: for each of S seeds both estimators render the same camera
 rays (same CAMERA stream), so pixel-jitter noise cancels in the per-seed difference of image means;
-a two-sided Student-t test on the S differences, false-alarm rate 0.01 per test, fixed seeds.
+a two-sided Student-t test on the S differences, false-alarm rate ``ALPHA`` (tests/conftest.py) per
+test, fixed seeds.
 The boiling filter is off in these tests: it trades bias for less boiling by design.
 """
 from __future__ import annotations
@@ -16,13 +17,15 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from restirjax.pipeline import Screen
 from restirjax.render import RenderConfig, make_params, render
 from restirjax.restir import reservoir as rs
 from restirjax.restir.config import PRESETS
 from restirjax.scene import load_scene
 from restirjax.scene.scene import CameraSpec, Material, make_scene
 
-ALPHA = 0.01
+from conftest import ALPHA
+
 RES = 24
 SEEDS = 10
 WARMUP, FRAMES = 6, 6
@@ -34,6 +37,7 @@ BASE = dataclasses.replace(PRESETS["rtxdi_library"][0], presampled_tiles=False, 
 # Reservoir primitives
 
 
+@pytest.mark.stat(1)
 def test_stream_selects_proportionally_to_weights():
     """1e6 vmapped trials of streaming 5 candidates: selection frequencies match w / sum w (chi2)."""
     w = jnp.array([0.5, 2.0, 0.0, 1.0, 6.5])
@@ -52,6 +56,7 @@ def test_stream_selects_proportionally_to_weights():
     assert np.all(np.asarray(r.M) == 5)
 
 
+@pytest.mark.stat(3)
 def test_combine_is_order_independent_in_distribution():
     n = 400_000
     key = jax.random.key(1)
@@ -121,6 +126,8 @@ CASES = [  # (scene, temporal mode, spatial mode, candidate visibility)
 ]
 
 
+@pytest.mark.slow
+@pytest.mark.stat(1)
 @pytest.mark.parametrize("orbit", [0.0, 1.0], ids=["static", "moving"])
 @pytest.mark.parametrize("scene_name,bt,bs,cv", CASES)
 def test_unbiased_against_vanilla(scene_name, bt, bs, cv, orbit):
@@ -132,6 +139,7 @@ def test_unbiased_against_vanilla(scene_name, bt, bs, cv, orbit):
 
 
 @pytest.mark.slow
+@pytest.mark.stat(1)
 @pytest.mark.parametrize("orbit", [0.0, 1.0], ids=["static", "moving"])
 @pytest.mark.parametrize("scene_name", ["cornell_1al", "cornell_3al", "cornell_32pl"])
 @pytest.mark.parametrize("mode", ["basic", "pairwise", "raytraced"])
@@ -144,6 +152,8 @@ def test_unbiased_full_matrix(mode, scene_name, orbit):
     assert t < t_crit, (d.mean(), t, t_crit)
 
 
+@pytest.mark.slow
+@pytest.mark.stat(1)
 def test_presampled_tiles_unbiased():
     """rtxdi_falcor's presampled power tiles (pdf mipmap) with ray-traced correction."""
     scene = load_scene("cornell_3al")
@@ -158,6 +168,7 @@ def test_presampled_tiles_unbiased():
 # Extremes: one static config, many traced knob values (no recompiles)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("knobs", [
     dict(m_cap=1.0), dict(m_cap=1e6), dict(n_local=1), dict(n_local=8), dict(spatial_radius=0.0),
     dict(spatial_radius=1e4), dict(spatial_samples=4, disocclusion_boost=4), dict(boiling_strength=1.0),
@@ -179,6 +190,7 @@ def _box(lo, hi):
     return v, f
 
 
+@pytest.mark.slow
 def test_every_candidate_occluded_and_extreme_powers():
     """Lights sealed inside a closed box (all candidates occluded) plus one 1e6 light among 1e-6 ones."""
     verts, faces, fmat = [[-10, 0, -10], [-10, 0, 10], [10, 0, 10], [10, 0, -10]], [[0, 1, 2], [0, 2, 3]], [0, 0]
@@ -197,6 +209,7 @@ def test_every_candidate_occluded_and_extreme_powers():
     assert r.stats["shadow_rays"] > 0
 
 
+@pytest.mark.slow
 def test_off_mode_bias_is_measured():
     """Bias correction 'off' (1/M) under reuse with a moving camera is biased; the paired test sees it.
 
@@ -211,6 +224,8 @@ def test_off_mode_bias_is_measured():
     assert t > t_crit
 
 
+@pytest.mark.slow
+@pytest.mark.stat(1)
 @pytest.mark.parametrize("orbit", [0.0, 1.0], ids=["static", "moving"])
 def test_restir_2d_tile_pool_unbiased(orbit):
     """restir_2d: fresh K-RIS + screen-tile pool (Basic MIS against the writers), no candidate visibility."""
@@ -229,6 +244,7 @@ def test_restir_2d_tile_pool_unbiased(orbit):
     assert t < t_crit, (d.mean(), t, t_crit)
 
 
+@pytest.mark.slow
 def test_restir_2d_pool_fills_and_is_deterministic():
     scene = load_scene("cornell_3al")
     cfg = RenderConfig(variant="restir_2d", width=16, height=16)
@@ -238,6 +254,7 @@ def test_restir_2d_pool_fills_and_is_deterministic():
     assert a.stats["nonfinite"] == 0
 
 
+@pytest.mark.slow
 def test_restir_3d_world_pool_finite_deterministic_and_footprint_zero_disables():
     scene = load_scene("cornell_3al")
     cfg = RenderConfig(variant="restir_3d", width=16, height=16)
@@ -269,6 +286,8 @@ def _vanilla_images(scene):
                      .mean(-1) for s in range(SEEDS)])
 
 
+@pytest.mark.slow
+@pytest.mark.stat(2)  # reader_eval in both halves; the two writer_pdf assertions are power tests
 def test_read_convention_diagnosis_reproduces():
     """The notebook's writer-pdf firefly diagnosis, with its sign.
 
@@ -277,7 +296,7 @@ def test_read_convention_diagnosis_reproduces():
     off by pdf_reader / pdf_writer = (r_r^2 / cos_r) / (r_w^2 / cos_w) (distance and cosine at the
     light): readers *farther* from the light than the cell's writers (large r^2 / cos) come out too
     bright, nearer ones too dark.  The pixels are split at the median of r^2 / cos to the light's
-    centre; per half a paired t-test against vanilla (alpha 0.01 each): reader_eval unbiased in both
+    centre; per half a paired t-test against vanilla (``ALPHA`` each): reader_eval unbiased in both
     halves, writer_pdf significantly bright in the far half and dark in the near half.
     """
     from restirjax.accel import build_accel
@@ -285,7 +304,7 @@ def test_read_convention_diagnosis_reproduces():
 
     scene = load_scene("cornell_1al")
     cam = camera_at(scene, jnp.uint32(0), jnp.float32(0.0))
-    g = primary(scene, build_accel(scene), RES, RES, jnp.uint32(1), jnp.uint32(0), cam)
+    g = primary(scene, build_accel(scene), Screen(RES, RES), jnp.uint32(1), jnp.uint32(0), cam)
     d = np.asarray(g.x) - np.array([278.0, 548.3, 279.5])  # from the light's centre
     r2 = (d**2).sum(-1)
     below = np.asarray(g.hit) & (d[:, 1] < -1.0)  # the one-sided light shines downward
@@ -339,19 +358,22 @@ def _pool_means(scene, switches, **knobs):
     return np.array(out), r
 
 
+@pytest.mark.slow
+@pytest.mark.stat(1)
 @pytest.mark.parametrize("switches,knobs", [
     (dict(prepass=True, prepass_sampler="pdf_mipmap"), dict(k_pre=12)),
     (dict(fresh=False), {}),
 ], ids=["prepass_pdf_mipmap", "pool_only"])
 def test_pool_fill_switches_unbiased(switches, knobs):
     """The pre-pass (a second writer set with its own sampler: Basic MIS still sums to one over the
-    inputs) and pool-only (no fresh winner in the merge) stay unbiased (paired t, alpha 0.01)."""
+    inputs) and pool-only (no fresh winner in the merge) stay unbiased (paired t at ``ALPHA``)."""
     scene = load_scene("cornell_32pl")
     m, _ = _pool_means(scene, switches, **knobs)
     t, t_crit = paired_t(m - _vanilla_means(scene, 0.0))
     assert t < t_crit, (t, t_crit)
 
 
+@pytest.mark.slow
 def test_prepass_counts_its_candidates_and_bitterli_insert_runs():
     scene = load_scene("cornell_3al")
     base = dataclasses.replace(PRESETS["restir_3d"][0], max_k_pre=16)
@@ -382,6 +404,8 @@ def test_pool_switch_validation():
         make_params(0, cfg, k_pre=17)
 
 
+@pytest.mark.slow
+@pytest.mark.stat(1)
 def test_restir_3d_reader_eval_unbiased_moving_camera():
     """Canonical restir_3d (reader-eval pool reads at 16 px cells) under the animated camera path."""
     scene = load_scene("cornell_3al")
@@ -397,6 +421,7 @@ def test_restir_3d_reader_eval_unbiased_moving_camera():
     assert t < t_crit, (t, t_crit)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mods,knobs", [
     (dict(slots_per_cell=1, max_k_pool=1), dict(k_pool=1)),
     (dict(slots_per_cell=4096, max_k_pool=64, hash_capacity=64), dict(k_pool=64)),  # 64 buckets: 16 MB of pool
@@ -419,7 +444,7 @@ def test_restir_3d_pool_extremes(mods, knobs):
         state, L, s = R.frame(cfg, sc, acc, state, p, jnp.uint32(i))
         total += int(s.pool_collisions)
         assert int(s.nonfinite) == 0 and np.all(np.isfinite(np.asarray(L)))
-    P = state["pool"]
+    P = state.pool
     for a in (P.res.W, P.res.M, P.res.p_hat, P.res.uv, P.surf.x):
         assert np.all(np.isfinite(np.asarray(a)))  # pool slots never hold NaN/Inf
     assert np.all(np.asarray(P.res.W) >= 0)

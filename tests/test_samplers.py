@@ -1,7 +1,7 @@
 """Emissive samplers: pmfs sum to one, pmf(sampled index) equals the returned pmf, frequencies match.
 
-Chi-square tests: family-wise false-alarm rate 0.01 per sampler (Sidak over the shading points),
-fixed seeds.
+Chi-square tests: family-wise false-alarm rate ``ALPHA`` (tests/conftest.py) per sampler (Sidak over
+the shading points), fixed seeds.
 """
 from __future__ import annotations
 
@@ -16,8 +16,9 @@ from restirjax.lights import pdf_mipmap as pmm
 from restirjax.lights.samplers import SAMPLERS, light_pmf, prepare_scene, sample_light
 from restirjax.scene.scene import CameraSpec, Environment, Material, Sun, make_scene
 
+from conftest import ALPHA
+
 N_DRAWS = 100_000
-ALPHA = 0.01
 # Shading points (x, n) inside the light cloud, above it and below it, facing up and sideways.
 POINTS = [((0.0, 0.0, 0.0), (0.0, 1.0, 0.0)), ((2.5, -4.0, 1.0), (0.0, 1.0, 0.0)),
           ((-1.0, 1.0, -2.0), (1.0, 0.0, 0.0)), ((0.5, 5.0, 0.5), (0.0, -1.0, 0.0))]
@@ -55,6 +56,7 @@ _sample = jax.jit(sample_light, static_argnums=(0, 5))
 _pmf = jax.jit(light_pmf, static_argnums=0)
 
 
+@pytest.mark.stat(1)
 @pytest.mark.parametrize("sky", [False, True])
 @pytest.mark.parametrize("kind", SAMPLERS)
 def test_pmf_sums_to_one_and_matches_frequencies(kind, sky):
@@ -129,6 +131,7 @@ def test_extremes_one_light_many_lights_zero_power_all_behind():
     assert np.all(np.isfinite(p_all)) and abs(p_all.sum() - 1) < 1e-5
 
 
+@pytest.mark.slow
 def test_light_bvh_scales_to_1e5_lights():
     rng = np.random.default_rng(0)
     n = 100_000

@@ -1,8 +1,8 @@
 """Vanilla NEE against independent truth: Lambert's polygon formula, point-light and sky irradiance.
 
 Each test shades fixed points on a Lambertian floor with ``shade_vanilla`` over K independent frames
-and Z-tests the mean against the analytic value.  False-alarm rate: 0.01 per test (Sidak-corrected
-over the points and channels tested), fixed seeds.
+and Z-tests the mean against the analytic value.  False-alarm rate: ``ALPHA`` (tests/conftest.py) per
+test (Sidak-corrected over the points and channels tested), fixed seeds.
 """
 from __future__ import annotations
 
@@ -20,7 +20,8 @@ from restirjax.integrators.vanilla import shade_vanilla
 from restirjax.lights.samplers import SAMPLERS, prepare_scene
 from restirjax.scene.scene import CameraSpec, Environment, Material, make_scene
 
-ALPHA = 0.01  # family-wise false-alarm rate of each Z-test
+from conftest import ALPHA  # family-wise false-alarm rate of each Z-test
+
 ALBEDO = 0.5
 K = 4096  # frames per point
 
@@ -90,6 +91,12 @@ def shade_many(scene, sampler, seed):
                       np.float64)
 
 
+def samplers(quick=()):
+    """SAMPLERS as parameters, those not in ``quick`` marked slow: each compiles its own kernel (~20 s
+    on two busy cores), the quick lane keeps a few."""
+    return [pytest.param(s, marks=() if s in quick else pytest.mark.slow) for s in SAMPLERS]
+
+
 def z_test(samples, expected):
     mean = samples.mean(0)
     se = samples.std(0, ddof=1) / math.sqrt(samples.shape[0])
@@ -99,7 +106,8 @@ def z_test(samples, expected):
     return z, z_crit, mean
 
 
-@pytest.mark.parametrize("sampler", SAMPLERS)
+@pytest.mark.stat(1)
+@pytest.mark.parametrize("sampler", samplers(quick=("light_bvh",)))
 def test_rect_emitter_matches_lambert(sampler):
     rect = [(-1, 3, -1), (1, 3, -1), (1, 3, 1.5), (-1, 3, 1.5)]  # normal (x,z cross) -> -y (faces floor)
     L = np.array([4.0, 2.0, 1.0])
@@ -126,7 +134,8 @@ def test_point_light_inverse_square():
     assert np.all(s.max(0) == s.min(0))
 
 
-@pytest.mark.parametrize("sampler", SAMPLERS)
+@pytest.mark.stat(1)
+@pytest.mark.parametrize("sampler", samplers(quick=("power", "light_bvh")))
 def test_constant_sky_irradiance(sampler):
     Lsky = np.array([0.3, 0.5, 1.0])
     scene = floor_scene(env=Environment(zenith=tuple(Lsky)))

@@ -5,15 +5,16 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from .base import Accel, Hit
+from .base import Accel, AccelBackend, AccelOptions, Hit, register_backend
 from .tri import intersect, ray_space
 
 _ELEMS_PER_CHUNK = 1 << 18  # rays x triangles per chunk
 
 
-def build(tri_verts) -> Accel:
+def build(tri_verts, options: AccelOptions | None = None) -> Accel:
     tv = jnp.asarray(tri_verts, dtype=jnp.float32).reshape(-1, 9)
-    return Accel(tris=tv, kind="brute", n_tris=int(tv.shape[0]))
+    opts = (options or AccelOptions()).resolved("brute")
+    return Accel(tris=tv, kind="brute", n_tris=int(tv.shape[0]), options=opts)
 
 
 def _chunked(fn, n_tris, o, d, t_min, t_max):
@@ -58,3 +59,18 @@ def occluded(accel: Accel, o, d, t_min, t_max):
         return jnp.any(_all_hits(accel, o, d, t0, t1)[0], axis=1)
 
     return _chunked(fn, accel.n_tris, o, d, t_min, t_max)
+
+
+@register_backend
+class BruteBackend(AccelBackend):
+    """Every ray against every triangle (tiny scenes); pure JAX, runs everywhere."""
+
+    name = "brute"
+    description = "brute force: every ray against every triangle (tiny scenes)"
+
+    @classmethod
+    def build(cls, tri_verts, options: AccelOptions, key: str = "", use_cache: bool = True) -> Accel:
+        return build(tri_verts, options)
+
+    closest_hit = staticmethod(closest_hit)
+    occluded = staticmethod(occluded)

@@ -6,18 +6,17 @@ parent) and descends into the nearer hit child, pushing the farther one; a leaf 
 step, and the slot above the top of stack is free), which keeps XLA from copying the stack.  Occlusion
 uses the same loop and stops a ray at its first hit.  Large batches compact their live rays into
 ever smaller loops as rays finish (``compaction_levels``), so the slowest rays do not keep every lane
-busy.
+busy.  Compaction is a static option of the accel (``AccelOptions.bvh_compact`` and its tuning fields,
+read from ``accel.options``), never an environment switch.
 """
 from __future__ import annotations
-
-import os
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from .base import Accel, Hit
+from .base import Accel, AccelBackend, AccelOptions, Hit, register_backend
 from .bvh_build import cached_build
 from .tri import intersect, ray_space
 
@@ -25,7 +24,8 @@ _BOX_EPS = 4e-7  # relative widening of t_far (Ize 2013: 1 + 2 gamma_3)
 _INV_MIN = 1e-30
 
 
-def build(tri_verts, key: str = "", leaf_size: int = 4, use_cache: bool = True) -> Accel:
+def build(tri_verts, key: str = "", leaf_size: int = 4, use_cache: bool = True,
+          options: AccelOptions | None = None) -> Accel:
     b = cached_build(np.asarray(tri_verts, np.float32), key=key, leaf_size=leaf_size, use_cache=use_cache)
     return Accel(
         tris=jnp.asarray(b["tris"], dtype=jnp.float32),
@@ -36,6 +36,7 @@ def build(tri_verts, key: str = "", leaf_size: int = 4, use_cache: bool = True) 
         n_tris=int(b["prim_id"].shape[0]),
         stack_size=max(1, int(b["max_depth"])),
         leaf_size=int(b["leaf_size"]),
+        options=(options or AccelOptions()).resolved("bvh"),
     )
 
 
@@ -59,25 +60,24 @@ def _slab(ox, oy, oz, ix, iy, iz, f, base, t_lo, t_hi):
     return tn <= tf, tn
 
 
-# Batches at least this large compact their live rays as they finish.  RESTIRJAX_BVH_COMPACT=0 turns
-# compaction off: ~4x faster compiles on a GPU (Sponza frame: 23 s -> 6 s on an H100) for ~2x slower
-# ray queries (bench/RESULTS.md).
-COMPACT_MIN_BATCH = (1 << 17) if os.environ.get("RESTIRJAX_BVH_COMPACT", "1") != "0" else (1 << 62)
-COMPACT_FACTOR = 4  # each compaction level holds 1/4 of the previous level's lanes
-COMPACT_MIN_LANES = 1 << 13  # the last level's size (it runs until every ray is done)
+def compaction_levels(n: int, options: AccelOptions | None = None) -> list[int]:
+    """Static lane counts of the traversal's loops: ``[n]`` for small batches (or compaction off,
+    ``options.bvh_compact = False``), else ``n, n/4, ...`` (``options``: default ``AccelOptions()``).
 
-
-def compaction_levels(n: int) -> list[int]:
-    """Static lane counts of the traversal's loops: ``[n]`` for small batches, else ``n, n/4, ...``.
+    Batches of at least ``bvh_compact_min_batch`` rays compact (default 2^17): each level holds
+    1/``bvh_compact_factor`` of the previous level's lanes, down to ``bvh_compact_min_lanes``.  Turning
+    compaction off gives ~4x faster compiles on a GPU (Sponza frame: 23 s -> 6 s on an H100) for ~2x
+    slower ray queries (bench/RESULTS.md).
 
     Rays finish after very different step counts (a prototype on an H100: mean 32, max 418), so a
     single batched loop keeps every lane busy until the slowest ray is done.  Each level runs while
     more rays are live than the next level holds, then the live rays are compacted into it.
     """
+    o = options if options is not None else AccelOptions()
     sizes = [n]
-    if n >= COMPACT_MIN_BATCH:
-        while sizes[-1] // COMPACT_FACTOR >= COMPACT_MIN_LANES:
-            sizes.append(-(-sizes[-1] // COMPACT_FACTOR))
+    if o.bvh_compact and n >= o.bvh_compact_min_batch:
+        while sizes[-1] // o.bvh_compact_factor >= o.bvh_compact_min_lanes:
+            sizes.append(-(-sizes[-1] // o.bvh_compact_factor))
     return sizes
 
 
@@ -157,7 +157,7 @@ def _traverse(accel: Accel, o, d, t_min, t_max, any_hit: bool):
         jnp.zeros(n, jnp.float32),
         jnp.zeros(n, jnp.float32),
     )
-    sizes = compaction_levels(n)
+    sizes = compaction_levels(n, accel.options)
     if len(sizes) == 1:
         _, _, _, bt, bi, bb1, bb2 = lax.while_loop(lambda s: jnp.any(s[0] >= 0), make_body(ray), state)
         return bt, bi, bb1, bb2
@@ -190,3 +190,18 @@ def closest_hit(accel: Accel, o, d, t_min, t_max) -> Hit:
 
 def occluded(accel: Accel, o, d, t_min, t_max):
     return _traverse(accel, o, d, t_min, t_max, any_hit=True)[1] >= 0
+
+
+@register_backend
+class BvhBackend(AccelBackend):
+    """Host-built binned-SAH BVH (cached on disk) traversed in JAX: the GPU path; runs everywhere."""
+
+    name = "bvh"
+    description = "pure-JAX BVH traversal (the GPU path; 50-100x slower than Embree on a CPU)"
+
+    @classmethod
+    def build(cls, tri_verts, options: AccelOptions, key: str = "", use_cache: bool = True) -> Accel:
+        return build(tri_verts, key=key, use_cache=use_cache, options=options)
+
+    closest_hit = staticmethod(closest_hit)
+    occluded = staticmethod(occluded)

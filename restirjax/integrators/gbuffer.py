@@ -4,8 +4,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from .. import rng
-from ..accel import closest_hit
+from .. import rayquery, rng
 from ..lights.lights import emitted, env_radiance, sun_radiance_along
 from ..sampling import dot, normalize
 from ..types import pytree_dataclass
@@ -37,8 +36,9 @@ def camera_at(scene, frame, orbit):
     return cam.replace(origin=cam.origin + shift)
 
 
-def project(cam, x, height: int, width: int):
+def project(cam, x, screen):
     """Continuous pixel coordinates (col, row) of world points x under ``cam`` and their distance."""
+    width, height = screen.width, screen.height
     d = x - cam.origin
     z = dot(d, cam.forward)
     zs = jnp.where(z > 1e-12, z, 1.0)
@@ -51,9 +51,10 @@ def project(cam, x, height: int, width: int):
     return jnp.where(ok, col, -1.0), jnp.where(ok, row, -1.0), jnp.sqrt(dot(d, d))
 
 
-def camera_rays(scene, height: int, width: int, jitter, cam=None):
+def camera_rays(scene, screen, jitter, cam=None):
     """Pinhole rays through pixel (i, j) + jitter; jitter (N, 2) in [0, 1). Returns (o, d unit)."""
     cam = scene.camera if cam is None else cam
+    width, height = screen.width, screen.height
     n = height * width
     idx = jnp.arange(n, dtype=jnp.int32)
     row = (idx // width).astype(jnp.float32)
@@ -66,11 +67,11 @@ def camera_rays(scene, height: int, width: int, jitter, cam=None):
     return o, d
 
 
-def primary(scene, accel, height: int, width: int, seed, frame, cam=None) -> GBuffer:
+def primary(scene, accel, screen, seed, frame, cam=None) -> GBuffer:
     """Trace one jittered camera ray per pixel (box pixel filter) and build the G-buffer."""
-    n_px = height * width
-    o, d = camera_rays(scene, height, width, rng.uniforms(seed, frame, rng.CAMERA, (n_px, 2)), cam)
-    h = closest_hit(accel, o, d, jnp.zeros(n_px), jnp.full(n_px, jnp.inf))
+    n_px = screen.n
+    o, d = camera_rays(scene, screen, rng.uniform(rng.CAMERA_JITTER, seed, frame, (n_px, 2)), cam)
+    h, _ = rayquery.camera(accel, o, d)  # n_px rays (FrameStats.rays counts them per pixel)
     hit = h.tri >= 0
     tri = jnp.clip(h.tri, 0, scene.features.n_tris - 1)
     x = o + h.t[:, None] * d
@@ -84,3 +85,10 @@ def primary(scene, accel, height: int, width: int, seed, frame, cam=None) -> GBu
     x = jnp.where(hit[:, None], x, 0.0)
     return GBuffer(hit=hit, x=x, n=n, tri=jnp.where(hit, h.tri, -1), mat=scene.tri_mat[tri],
                    wo=wo, depth=jnp.where(hit, h.t, jnp.inf), Le=Le)
+
+
+def gbuffer_pass(cfg, fin, v):
+    """Stage: this frame's camera and the G-buffer of its primary hits (counts the shaded pixels)."""
+    cam = camera_at(fin.scene, fin.frame, fin.params.camera_orbit)
+    g = primary(fin.scene, fin.accel, cfg.screen, fin.params.seed, fin.frame, cam)
+    return v.replace(cam=cam, g=g, counters=v.counters.set(shaded=jnp.sum(g.hit)))

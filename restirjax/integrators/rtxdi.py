@@ -12,34 +12,35 @@ shading); the visibility queries "with no cache and no early-out" are one per ca
 """
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
-
-import dataclasses
 
 from .. import rng
 from ..restir import hashgrid, pool
 from ..restir import reservoir as rs
 from ..restir.bridge import Surface, empty_surface, evaluate, surface_of, visible
 from ..restir.initial import initial_sampling
+from ..pipeline import Counters, FrameIn, FrameState, FrameVars
 from ..restir.reuse import boiling_filter, spatial, temporal
-from .gbuffer import camera_at, primary, project
+from .gbuffer import camera_at, project
 
 
-def init_state(st, scene, height: int, width: int) -> dict:
-    n = height * width
-    state = {"res": rs.empty(n), "surf": empty_surface(n), "has_prev": jnp.asarray(False)}
+def init_state(st, scene, screen) -> FrameState:
+    """The state before the first frame: empty reservoirs and surfaces (and pool, hash keys)."""
+    n = screen.n
+    state = FrameState(res=rs.empty(n), surf=empty_surface(n), has_prev=jnp.asarray(False))
     if st.pool and st.cell_space == "screen":
-        _, n_cells = pool.screen_cells(width, height, st.pool_tile)
-        state["pool"] = pool.empty_pool(n_cells, st.slots_per_cell)
+        _, n_cells = pool.screen_cells(screen.width, screen.height, st.pool_tile)
+        state = state.replace(pool=pool.empty_pool(n_cells, st.slots_per_cell))
     elif st.pool:
-        cap = st.hash_capacity or hashgrid.auto_capacity(width, height)
-        state["pool"] = pool.empty_pool(cap, st.slots_per_cell)
-        state["keys"] = jnp.zeros((cap,), jnp.uint32)
+        cap = st.hash_capacity or hashgrid.auto_capacity(screen.width, screen.height)
+        state = state.replace(pool=pool.empty_pool(cap, st.slots_per_cell), keys=jnp.zeros((cap,), jnp.uint32))
     return state
 
 
-def pool_pass(st, scene, accel, state, rp, fresh: rs.Reservoir, s: Surface, frame, height, width, seed, cam=None):
+def pool_pass(st, scene, accel, state: FrameState, rp, fresh: rs.Reservoir, s: Surface, frame, screen, seed, cam=None):
     """Merge k_pool slots of the pixel's cell into its fresh K-RIS reservoir (Basic MIS against the
     writers' surfaces), then insert the fresh winners of this Bayer phase.
 
@@ -49,9 +50,11 @@ def pool_pass(st, scene, accel, state, rp, fresh: rs.Reservoir, s: Surface, fram
     winner of ``k_pre`` candidates from ``st.prepass_sampler`` before the read, into a second set of
     slots), pool-only (``st.fresh = False``: the fresh winner fills the pool but is not merged) and
     Bitterli RIS at insert (``st.insert = "bitterli_ris"``).
-    Returns (reservoir, new pool state dict entries, counters).
+    Returns (reservoir, the next frame's pool and hash keys, counters: pool reads and pre-pass
+    candidates as visibility queries, collisions).
     """
-    key = rng.stage_key(seed, frame, rng.RESTIR_POOL)
+    width, height = screen.width, screen.height
+    key = rng.key(rng.RESTIR_POOL_READ, seed, frame)
     n = s.hit.shape[0]
     S = st.slots_per_cell
     idx = jnp.arange(n, dtype=jnp.int32)
@@ -59,9 +62,9 @@ def pool_pass(st, scene, accel, state, rp, fresh: rs.Reservoir, s: Surface, fram
     b = pool.bayer_matrix(st.bayer_n)
     sub = (frame % (st.bayer_n * st.bayer_n)).astype(jnp.int32)
     write = (b[py % st.bayer_n, px % st.bayer_n] == sub) & s.hit
-    P = state["pool"]
+    P = state.pool
     n_slots = P.res.light.shape[0]
-    counters = {}
+    collisions = jnp.int32(0)
     if st.cell_space == "screen":
         cell, _ = pool.screen_cells(width, height, st.pool_tile)
         can_read = None
@@ -72,24 +75,23 @@ def pool_pass(st, scene, accel, state, rp, fresh: rs.Reservoir, s: Surface, fram
             lx, ly = lane % width, lane // width
             rank = ((ly % st.pool_tile) // st.bayer_n) * per + (lx % st.pool_tile) // st.bayer_n
             return jnp.where(want, cell[lane] * S + (sub * per * per + rank + offset) % S, n_slots)
-        new = {}
+        keys = None
     else:
         on = rp.footprint_px > 0
         base = scene.scale * 2.0**-18
         level = hashgrid.level_of(rp.footprint_px * hashgrid.pixel_size(cam, s.depth, height), base)
-        cell, check, can_read = hashgrid.lookup(state["keys"], s.x, level, base)
+        cell, check, can_read = hashgrid.lookup(state.keys, s.x, level, base)
         can_read = can_read & on
         k = jnp.where(on, jnp.minimum(rp.k_pool, S), 0)
-        keys = hashgrid.claim(state["keys"], cell, check, write & on)
+        keys = hashgrid.claim(state.keys, cell, check, write & on)
         owned = keys[cell] == check
-        counters["collisions"] = jnp.sum(write & on & ~owned)
+        collisions = jnp.sum(write & on & ~owned)
 
         def dest(lane, want, offset):
             h = hashgrid._mix(lane.astype(jnp.uint32) * jnp.uint32(2654435761) ^ jnp.asarray(frame, jnp.uint32)
                               ^ jnp.uint32(offset * 0x9E3779B9 & 0xFFFFFFFF))
             slot = (h % jnp.uint32(S)).astype(jnp.int32)
             return pool.unique_slots(n_slots, cell[lane] * S + slot, want & on & owned[lane])
-        new = {"keys": keys}
     n_pre = jnp.int32(0)
     if st.prepass:
         # The pre-pass runs at this phase's writers only (gathered: 1/bayer_n^2 of the pixels).
@@ -98,11 +100,11 @@ def pool_pass(st, scene, accel, state, rp, fresh: rs.Reservoir, s: Surface, fram
         sw = sw.replace(hit=sw.hit & valid)
         st_pre = dataclasses.replace(st, local_sampler=st.prepass_sampler, max_local=st.max_k_pre,
                                      presampled_tiles=False, candidate_visibility=False)
-        pre, cpre = initial_sampling(scene, accel, st_pre, rp.replace(n_local=rp.k_pre), sw, height, width, seed,
+        pre, cpre = initial_sampling(scene, accel, st_pre, rp.replace(n_local=rp.k_pre), sw, screen, seed,
                                      frame, stage=rng.RESTIR_PREPASS)
         pdf_pre = evaluate(scene, sw, pre.light, pre.uv)[2].pdf if st.read_convention == "conv_b_writer_pdf" else None
         P = pool.insert_at(P, dest(lane, sw.hit, S // 2 if st.cell_space == "screen" else 1), pre, sw, pdf_pre)
-        n_pre = cpre["candidates"]
+        n_pre = cpre.vis_queries
     if st.fresh:
         state0 = rs.combine(rs.empty(n), fresh, fresh.p_hat, jnp.full((n,), 0.5))
     else:
@@ -119,84 +121,98 @@ def pool_pass(st, scene, accel, state, rp, fresh: rs.Reservoir, s: Surface, fram
     r = r.replace(M=jnp.where(s.hit, 1.0, 0.0))
     dst = dest(idx, write, 0)
     if st.insert == "bitterli_ris":
-        new["pool"] = pool.insert_ris(scene, P, dst, fresh, s, rp.m_cap,
-                                      rng.stage_key(seed, frame, rng.RESTIR_POOL_INSERT))
+        P = pool.insert_ris(scene, P, dst, fresh, s, rp.m_cap, rng.key(rng.RESTIR_POOL_RIS, seed, frame))
     else:
         pdf_w = None
         if st.read_convention == "conv_b_writer_pdf":
             pdf_w = evaluate(scene, s, fresh.light, fresh.uv)[2].pdf  # the writer's own solid-angle pdf
-        new["pool"] = pool.insert_at(P, dst, fresh, s, pdf_w)
-    counters["reads"] = jnp.sum(ok)
-    counters["prepass_candidates"] = n_pre
-    return r, new, counters
+        P = pool.insert_at(P, dst, fresh, s, pdf_w)
+    counters = Counters.zeros().set(vis_queries=jnp.sum(ok) + n_pre, pool_collisions=collisions)
+    return r, P, keys, counters
 
 
-def initial_stage(st, scene, accel, state, rp, s: Surface, frame, height: int, width: int, seed, cam):
+def initial_stage(st, scene, accel, state: FrameState, rp, s: Surface, frame, screen, seed, cam):
     """Initial RIS (+ the pool merge and insert for the cell-pool variants, + candidate visibility).
 
-    Returns (reservoir, new pool state entries, counters: candidates, bsdf_rays, shadow_rays,
-    pool_collisions).
+    Returns (reservoir, the next frame's pool and hash keys (None without a pool), ``Counters``).
     """
     if not st.pool:
-        r, c = initial_sampling(scene, accel, st, rp, s, height, width, seed, frame)
-        return r, {}, {**c, "pool_collisions": jnp.int32(0)}
+        r, c = initial_sampling(scene, accel, st, rp, s, screen, seed, frame)
+        return r, None, None, c
     # Fresh K-RIS first (no visibility), the pool merge, then candidate visibility on the result.
     fresh, c = initial_sampling(scene, accel, dataclasses.replace(st, candidate_visibility=False), rp, s,
-                                height, width, seed, frame)
-    r, new_pool, cp = pool_pass(st, scene, accel, state, rp, fresh, s, frame, height, width, seed, cam)
-    c = {**c, "candidates": c["candidates"] + cp["reads"] + cp["prepass_candidates"],
-         "pool_collisions": cp.get("collisions", jnp.int32(0))}
+                                screen, seed, frame)
+    r, new_pool, keys, cp = pool_pass(st, scene, accel, state, rp, fresh, s, frame, screen, seed, cam)
+    c = c + cp
     if st.candidate_visibility:
         F, ph, ls, live = evaluate(scene, s, r.light, r.uv)
-        r = rs.discard(r, live & ~visible(scene, accel, s, ls, live))
-        c["shadow_rays"] = jnp.sum(live)
-    return r, new_pool, c
+        vis, rays = visible(scene, accel, s, ls, live)
+        r = rs.discard(r, live & ~vis)
+        c = c.set(shadow_rays=rays)
+    return r, new_pool, keys, c
 
 
-def reprojection(scene, camera_orbit, s: Surface, frame, height: int, width: int, has_prev):
+def reprojection(scene, camera_orbit, s: Surface, frame, screen, has_prev):
     """Each pixel's integer position in the previous frame (-1 where off screen or no history) and
     its distance to the previous camera."""
     prev_cam = camera_at(scene, frame - 1, camera_orbit)
-    col, row, dist = project(prev_cam, s.x, height, width)
-    inside = (col >= 0) & (col < width) & (row >= 0) & (row < height) & has_prev & s.hit
+    col, row, dist = project(prev_cam, s.x, screen)
+    inside = (col >= 0) & (col < screen.width) & (row >= 0) & (row < screen.height) & has_prev & s.hit
     xy = jnp.stack([jnp.floor(col), jnp.floor(row)], -1).astype(jnp.int32)
     return jnp.where(inside[:, None], xy, -1), dist
-
-
-def temporal_stage(st, scene, accel, state, params, rp, r, s: Surface, frame, height: int, width: int):
-    """Temporal reuse against last frame's reservoirs, then the boiling filter.  Returns (r, shadow rays)."""
-    xy, dist = reprojection(scene, params.camera_orbit, s, frame, height, width, state["has_prev"])
-    r, ct = temporal(scene, accel, st, rp, r, s, state["res"], state["surf"], xy, dist, width, height,
-                     params.seed, frame)
-    return boiling_filter(r, rp.boiling_strength, width, height, st.boiling_group), ct["shadow_rays"]
 
 
 def shade(scene, accel, s: Surface, r: rs.Reservoir, Le):
     """Final shading: Le + W * F * V with one visibility ray.  Returns (radiance, shadow rays)."""
     F, ph, ls, live = evaluate(scene, s, r.light, r.uv)
     live = live & (r.W > 0)
-    vis = visible(scene, accel, s, ls, live)
-    return Le + jnp.where((live & vis)[:, None], r.W[:, None] * F, 0.0), jnp.sum(live)
+    vis, rays = visible(scene, accel, s, ls, live)
+    return Le + jnp.where((live & vis)[:, None], r.W[:, None] * F, 0.0), rays
 
 
-def frame_rtxdi(st, scene, accel, state, params, rp, frame, height: int, width: int):
-    """One frame. Returns (state, radiance (N, 3), counters)."""
-    seed = params.seed
-    cam = camera_at(scene, frame, params.camera_orbit)
-    g = primary(scene, accel, height, width, seed, frame, cam)
-    s = surface_of(g)
-    r, new_state, c = initial_stage(st, scene, accel, state, rp, s, frame, height, width, seed, cam)
-    shadow = c["shadow_rays"]
+# ---------------------------------------------------------------------------------------------------
+# The stages (pipeline.Stage: (cfg, FrameIn, FrameVars) -> FrameVars); render.passes orders them.
+
+
+def initial_pass(cfg, fin: FrameIn, v: FrameVars) -> FrameVars:
+    """Stage: initial RIS at the primary hits (+ the cell pool's read and fill, + candidate visibility)."""
+    st, p = cfg.restir, fin.params
+    s = surface_of(v.g)
+    r, new_pool, keys, c = initial_stage(st, fin.scene, fin.accel, fin.state, p.restir, s, fin.frame, cfg.screen,
+                                         p.seed, v.cam)
+    nxt = v.next.replace(pool=new_pool, keys=keys) if new_pool is not None else v.next
+    return v.replace(s=s, r=r, next=nxt, counters=v.counters + c)
+
+
+def temporal_pass(cfg, fin: FrameIn, v: FrameVars) -> FrameVars:
+    """Stage: temporal reuse against last frame's reservoirs (reprojected), then the boiling filter."""
+    st, p, state = cfg.restir, fin.params, fin.state
+    xy, dist = reprojection(fin.scene, p.camera_orbit, v.s, fin.frame, cfg.screen, state.has_prev)
+    r, rays = temporal(fin.scene, fin.accel, st, p.restir, v.r, v.s, state.res, state.surf, xy, dist, cfg.screen,
+                       p.seed, fin.frame)
+    r = boiling_filter(r, p.restir.boiling_strength, cfg.screen, st.boiling_group)
+    return v.replace(r=r, counters=v.counters.add(shadow_rays=rays))
+
+
+def spatial_pass(cfg, fin: FrameIn, v: FrameVars) -> FrameVars:
+    """Stage: spatial reuse (``spatial_iterations`` ping-pong passes)."""
+    p = fin.params
+    r, rays = spatial(fin.scene, fin.accel, cfg.restir, p.restir, v.r, v.s, cfg.screen, p.seed, fin.frame)
+    return v.replace(r=r, counters=v.counters.add(shadow_rays=rays))
+
+
+def shade_pass(cfg, fin: FrameIn, v: FrameVars) -> FrameVars:
+    """Stage: final shading with one visibility ray; the reservoirs and surfaces become the next state."""
+    L, rays = shade(fin.scene, fin.accel, v.s, v.r, v.g.Le)
+    nxt = v.next.replace(res=v.r, surf=v.s, has_prev=jnp.asarray(True))
+    return v.replace(L=L, next=nxt, counters=v.counters.add(shadow_rays=rays))
+
+
+def passes(st) -> tuple:
+    """The ReSTIR stages after the G-buffer, in order (temporal / spatial only where ``st`` runs them)."""
+    out = [("initial", initial_pass)]
     if st.temporal:
-        r, n = temporal_stage(st, scene, accel, state, params, rp, r, s, frame, height, width)
-        shadow = shadow + n
+        out.append(("temporal", temporal_pass))
     if st.spatial:
-        r, cs = spatial(scene, accel, st, rp, r, s, width, height, seed, frame)
-        shadow = shadow + cs["shadow_rays"]
-    L, n = shade(scene, accel, s, r, g.Le)
-    shadow = shadow + n
-
-    new_state.update({"res": r, "surf": s, "has_prev": jnp.asarray(True)})
-    counters = {"shaded": jnp.sum(g.hit), "shadow_rays": shadow, "vis_queries": c["candidates"],
-                "bsdf_rays": c["bsdf_rays"], "pool_collisions": c["pool_collisions"]}
-    return new_state, L, counters
+        out.append(("spatial", spatial_pass))
+    return tuple(out) + (("shade", shade_pass),)

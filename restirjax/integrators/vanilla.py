@@ -16,28 +16,14 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from .. import rng
-from ..accel import closest_hit, occluded
+from .. import rayquery, rng
 from ..bsdf import bsdf_eval, bsdf_pdf, bsdf_sample
+from ..geometry import offset_origin, shadow_t_max  # noqa: F401 - re-exported (moved to geometry)
 from ..lights.lights import emitted, env_pdf, env_radiance, sample_li, triangle_light_pdf
 from ..lights.samplers import light_pmf, sample_light
+from ..pipeline import Counters
 from ..sampling import dot, luminance, power_heuristic, safe_div
 from .gbuffer import GBuffer
-
-
-def offset_origin(scene, x, n, w):
-    """Ray origin pushed off the surface along the side of n that w leaves from."""
-    s = jnp.where(dot(n, w) >= 0, 1.0, -1.0)[:, None]
-    return x + s * n * scene.eps
-
-
-def shadow_t_max(scene, dist):
-    """End of a shadow ray from an offset origin to a light point at ``dist`` (inf stays inf).
-
-    The origin sits ``eps`` off the surface, so the light is ``dist - eps*cos`` away; stopping at
-    ``(dist - eps)(1 - 1e-4)`` never reaches the light's own surface.
-    """
-    return jnp.where(jnp.isfinite(dist), jnp.maximum(dist - scene.eps, 0.0) * (1.0 - 1e-4), jnp.inf)
 
 
 def masked_eval(fn, mask, cap: int, *args):
@@ -60,17 +46,17 @@ def masked_eval(fn, mask, cap: int, *args):
 
 
 def shade_vanilla(scene, accel, g: GBuffer, sampler: str, seed, frame):
-    """Direct lighting at the G-buffer surfaces. Returns (radiance (N, 3), counters dict)."""
+    """Direct lighting at the G-buffer surfaces. Returns (radiance (N, 3), ``Counters`` of its rays and
+    visibility queries)."""
     f = scene.features
     n_px = g.hit.shape[0]
     zero3 = jnp.zeros((n_px, 3), jnp.float32)
-    counters = {"shaded": jnp.sum(g.hit), "shadow_rays": jnp.int32(0), "vis_queries": jnp.sum(g.hit),
-                "bsdf_rays": jnp.int32(0)}
+    counters = Counters.zeros().set(vis_queries=jnp.sum(g.hit))
     if f.n_lights == 0:
         return g.Le, counters
 
     # ---- Light sample: pick a light, a point on it, trace one shadow ray ----
-    u_l = rng.uniforms(seed, frame, rng.NEE, (n_px, 3))
+    u_l = rng.uniform(rng.NEE_SAMPLE, seed, frame, (n_px, 3))
     idx, pmf = sample_light(sampler, scene, g.x, g.n, u_l[:, 0])
     ls = sample_li(scene, idx, g.x, u_l[:, 1:])
     cos_x = dot(g.n, ls.wi)
@@ -78,30 +64,27 @@ def shade_vanilla(scene, accel, g: GBuffer, sampler: str, seed, frame):
     p_light = pmf * ls.pdf
     unshadowed = ls.L * fs * safe_div(jnp.maximum(cos_x, 0.0), p_light)[:, None]
     live = g.hit & ls.valid & (cos_x > 0) & (p_light > 0) & (luminance(unshadowed) > 0)
-    o = offset_origin(scene, g.x, g.n, ls.wi)
-    t_max = jnp.where(live, shadow_t_max(scene, ls.dist), 0.0)
-    blocked = occluded(accel, o, ls.wi, jnp.zeros(n_px), t_max)
+    vis, n_shadow = rayquery.shadow(accel, scene, g.x, g.n, ls.wi, ls.dist, live)
+    counters = counters.set(shadow_rays=n_shadow)
     mis_l = jnp.ones(n_px)
     if f.n_emissive > 0 or f.has_env:
         mis_able = (~ls.delta) & ((idx < f.n_emissive) | (f.has_env & (idx == f.env_index)))
         p_b = bsdf_pdf(scene, g.mat, g.n, g.wo, ls.wi)
         mis_l = jnp.where(mis_able, power_heuristic(p_light, p_b), 1.0)
-    L_light = jnp.where((live & ~blocked)[:, None], unshadowed * mis_l[:, None], zero3)
-    counters["shadow_rays"] = jnp.sum(live)
+    L_light = jnp.where((live & vis)[:, None], unshadowed * mis_l[:, None], zero3)
 
     # ---- BSDF sample: only emitters that a ray can hit (area lights, sky) ----
     L_bsdf = zero3
     if f.n_emissive > 0 or f.has_env:
-        u_b = rng.uniforms(seed, frame, rng.BSDF, (n_px, 3))
+        u_b = rng.uniform(rng.BSDF_SAMPLE, seed, frame, (n_px, 3))
         wi, p_b = bsdf_sample(scene, g.mat, g.n, g.wo, u_b)
         cos_b = dot(g.n, wi)
         ok = g.hit & (p_b > 0) & (cos_b > 0)
         fb = bsdf_eval(scene, g.mat, g.n, g.wo, wi)
         weight = fb * safe_div(cos_b, p_b)[:, None]
-        ob = offset_origin(scene, g.x, g.n, wi)
-        h = closest_hit(accel, ob, wi, jnp.zeros(n_px), jnp.where(ok, jnp.inf, 0.0))
+        h, n_bsdf = rayquery.closest(accel, scene, g.x, g.n, wi, ok)
+        counters = counters.set(bsdf_rays=n_bsdf)
         hit_tri = jnp.where(ok, h.tri, -1)
-        counters["bsdf_rays"] = jnp.sum(ok)
         contrib = zero3
         if f.n_emissive > 0:
             tri = jnp.clip(hit_tri, 0, f.n_tris - 1)
@@ -128,4 +111,10 @@ def shade_vanilla(scene, accel, g: GBuffer, sampler: str, seed, frame):
     return L, counters
 
 
-__all__ = ["shade_vanilla", "offset_origin"]
+def nee_pass(cfg, fin, v):
+    """Stage: vanilla NEE + BSDF sampling at the G-buffer (the radiance and its ray counts)."""
+    L, c = shade_vanilla(fin.scene, fin.accel, v.g, cfg.sampler, fin.params.seed, fin.frame)
+    return v.replace(L=L, counters=v.counters + c)
+
+
+__all__ = ["masked_eval", "nee_pass", "offset_origin", "shade_vanilla", "shadow_t_max"]

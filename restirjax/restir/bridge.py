@@ -11,9 +11,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ..accel import occluded
+from .. import rayquery
 from ..bsdf import bsdf_eval
-from ..integrators.vanilla import offset_origin, shadow_t_max
 from ..lights.lights import LIGHT_TYPES, sample_li
 from ..sampling import dot, luminance, safe_div
 from ..types import pytree_dataclass
@@ -62,8 +61,7 @@ def evaluate(scene, s: Surface, light, uv, types=LIGHT_TYPES):
 
 
 def visible(scene, accel, s: Surface, ls, live):
-    """Shadow-ray visibility from surface s towards the light sample (only live lanes are traced)."""
-    n = s.hit.shape[0]
-    o = offset_origin(scene, s.x, s.n, ls.wi)
-    t_max = jnp.where(live, shadow_t_max(scene, ls.dist), 0.0)
-    return ~occluded(accel, o, ls.wi, jnp.zeros(n), t_max)
+    """Shadow-ray visibility from surface s towards the light sample (RTXDI's
+    ``RAB_GetConservativeVisibility``), through ``rayquery.shadow``: only live lanes are traced.
+    Returns (visible (N,) bool, rays traced (int32))."""
+    return rayquery.shadow(accel, scene, s.x, s.n, ls.wi, ls.dist, live)

@@ -31,6 +31,7 @@ import math
 import jax
 import jax.numpy as jnp
 
+from .. import rng
 from ..knobs import Knob, KnobError, knob, knobs, preset, preset_values
 from ..lights.samplers import SAMPLERS
 from ..types import pytree_dataclass
@@ -40,7 +41,7 @@ BIAS_SPATIAL = ("off", "basic", "pairwise", "raytraced")
 POOL_INSERT = ("overwrite", "bitterli_ris")
 READ_CONVENTIONS = ("reader_eval", "conv_b_writer_pdf", "conv_a")
 MAX_SPATIAL_SAMPLES = 32  # RTXDI's cap (a 32-bit mask of accepted neighbours)
-MAX_SPATIAL_ITERATIONS = 16
+MAX_SPATIAL_ITERATIONS = rng.RESTIR_SPATIAL_PASS.capacity  # one declared RNG stream per spatial pass
 
 
 class RestirConfigError(ValueError):
@@ -51,7 +52,7 @@ R2D, R3D, FALCOR, LIBRARY = "restir_2d", "restir_3d", "rtxdi_falcor", "rtxdi_lib
 POOLS = (R2D, R3D)
 RTXDI = (FALCOR, LIBRARY)
 ALL = (FALCOR, LIBRARY, R2D, R3D)
-MAX_CANDIDATES = 1000  # candidate streams per pixel and type: the RNG stream capacity (rng.py)
+MAX_CANDIDATES = rng.CANDIDATE_CAPACITY  # candidates per pixel and type: the RNG streams' declared capacity
 
 
 def _prepass_on(st) -> bool:
@@ -195,7 +196,8 @@ class RestirParams:
                                          presets={LIBRARY: 1, R2D: 1, R3D: 1},
                                          rtxdi="spatialIterations", doc="spatial passes")
     disocclusion_boost: jax.Array = knob(1, "restir.spatial.disocclusion_boost", "int", 0, MAX_SPATIAL_SAMPLES,
-                                         used_by=ALL, capacity="max_spatial_samples", presets={LIBRARY: 8},
+                                         used_by=ALL, capacity="max_spatial_samples", clipped=True,
+                                         presets={LIBRARY: 8},
 
                                          rtxdi="disocclusionBoostSamples", doc="neighbours when the centre's M < m_cap")
     boiling_strength: jax.Array = knob(0.0, "restir.boiling_filter", "float", 0.0, 1.0, used_by=ALL,
@@ -232,7 +234,7 @@ def check_params(st: RestirStatic, p: dict) -> None:
         v = p[f.name]
         for k in f.metadata.get("knobs", ()):
             lo, hi = k.lo, k.hi
-            if k.capacity:
+            if k.capacity and not k.clipped:
                 hi = min(hi, getattr(st, k.capacity))
             if k.hi_field and st.pool:
                 hi = min(hi, getattr(st, k.hi_field))

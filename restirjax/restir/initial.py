@@ -17,10 +17,9 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from .. import rng
-from ..accel import closest_hit
+from .. import rayquery, rng
+from ..pipeline import Counters
 from ..bsdf import bsdf_pdf, bsdf_sample
-from ..integrators.vanilla import offset_origin
 from ..lights import pdf_mipmap
 from ..lights.lights import env_uv_of_direction
 from ..lights.samplers import light_pmf, sample_light
@@ -45,7 +44,7 @@ def effective_counts(scene, p):
 def fill_tiles(scene, st, seed, frame):
     """Presampled light tiles: (tile_count * tile_size,) light indices and their source pmfs."""
     mm = scene.light_mipmap[1]  # the local-light pdf mipmap
-    u = rng.uniforms(seed, frame, rng.RESTIR_TILES, (st.tile_count * st.tile_size,))
+    u = rng.uniform(rng.RESTIR_TILE_FILL, seed, frame, (st.tile_count * st.tile_size,))
     return pdf_mipmap.sample(mm, u)
 
 
@@ -61,21 +60,24 @@ def _uv_of_triangle_point(b1, b2):
     return jnp.stack([jnp.clip(s * s, 0.0, 1.0 - 2.0**-24), jnp.clip(safe_div(b2, s), 0.0, 1.0 - 2.0**-24)], -1)
 
 
-def initial_sampling(scene, accel, st, p, s: Surface, height, width, seed, frame, stage: int = rng.RESTIR_INITIAL):
-    """Returns (reservoir after initial RIS (+ visibility), counters dict).
+def initial_sampling(scene, accel, st, p, s: Surface, screen, seed, frame, stage: int = rng.RESTIR_INITIAL):
+    """Returns (reservoir after initial RIS (+ visibility), ``Counters``: shadow rays, BRDF-candidate
+    rays, and the visibility queries an estimator testing every candidate would issue).
 
     Each candidate stream loops over its traced count (at most its static capacity), so a count below
     the capacity costs only what it draws.
 
-    ``stage``: the RNG stage (the pool pre-pass draws its own streams with ``rng.RESTIR_PREPASS``).
+    ``stage``: the RNG stage (the pool pre-pass draws its own streams with ``rng.RESTIR_PREPASS``):
+    its declared ``rng.CandidateStreams``; each loop's static capacity must fit its stream's.
     """
     f = scene.features
     n = s.hit.shape[0]
+    width, height = screen.width, screen.height
     n_l, n_i, n_e, n_b = effective_counts(scene, p)
     n_mis = (n_l + n_e + n_b).astype(jnp.float32)
     inv_mis = safe_div(1.0, n_mis)
     c_l, c_e, c_b = n_l * inv_mis, n_e * inv_mis, n_b * inv_mis
-    key = rng.stage_key(seed, frame, stage)
+    streams = rng.CANDIDATE_STREAMS[stage]
 
     def brdf_density(light, ls):
         """c_B p_B(w) / pdf_omega for non-delta samples (the BRDF technique in light-selection measure)."""
@@ -91,12 +93,12 @@ def initial_sampling(scene, accel, st, p, s: Surface, height, width, seed, frame
             t_light, t_pmf = fill_tiles(scene, st, seed, frame)
             idx = jnp.arange(n, dtype=jnp.int32)
             block = (idx // width // SCREEN_TILE) * ((width + SCREEN_TILE - 1) // SCREEN_TILE) + (idx % width) // SCREEN_TILE
-            u_tile = jax.random.uniform(jax.random.fold_in(key, 9999), (((height + SCREEN_TILE - 1) // SCREEN_TILE) *
-                                                                         ((width + SCREEN_TILE - 1) // SCREEN_TILE),))
+            u_tile = rng.uniform(streams.tile_choice, seed, frame, (((height + SCREEN_TILE - 1) // SCREEN_TILE) *
+                                                              ((width + SCREEN_TILE - 1) // SCREEN_TILE),))
             tile = jnp.minimum((u_tile[block] * st.tile_count).astype(jnp.int32), st.tile_count - 1)
 
         def local_body(i, r):
-            u = jax.random.uniform(jax.random.fold_in(key, i), (n, 4))
+            u = rng.uniform(streams.local, seed, frame, (n, 4), i, bound=st.max_local)
             if st.presampled_tiles:
                 slot = jnp.minimum((u[:, 0] * st.tile_size).astype(jnp.int32), st.tile_size - 1)
                 e = tile * st.tile_size + slot
@@ -113,7 +115,7 @@ def initial_sampling(scene, accel, st, p, s: Surface, height, width, seed, frame
     # ---- Environment candidates (uniform sphere, or the map's importance sampling) ----
     if f.has_env and st.max_env > 0:
         def env_body(i, r):
-            u = jax.random.uniform(jax.random.fold_in(key, 1000 + i), (n, 3))
+            u = rng.uniform(streams.env, seed, frame, (n, 3), i, bound=st.max_env)
             light = jnp.full((n,), f.env_index, jnp.int32)
             F, ph, ls, live = evaluate(scene, s, light, u[:, :2], ("env",))
             q = c_e + brdf_density(light, ls)
@@ -127,10 +129,10 @@ def initial_sampling(scene, accel, st, p, s: Surface, height, width, seed, frame
     if (f.n_emissive > 0 or f.has_env) and st.max_brdf > 0:
         def brdf_body(i, carry):
             r, nr = carry
-            u = jax.random.uniform(jax.random.fold_in(key, 2000 + i), (n, 4))
+            u = rng.uniform(streams.brdf, seed, frame, (n, 4), i, bound=st.max_brdf)
             wi, pb = bsdf_sample(scene, s.mat, s.n, s.wo, u[:, :3])
             ok = s.hit & (pb > 0) & (dot(s.n, wi) > 0) & (i < n_b)
-            h = closest_hit(accel, offset_origin(scene, s.x, s.n, wi), wi, jnp.zeros(n), jnp.where(ok, jnp.inf, 0.0))
+            h, rays = rayquery.closest(accel, scene, s.x, s.n, wi, ok)
             light = jnp.full((n,), -1, jnp.int32)
             uv = jnp.zeros((n, 2))
             if f.n_emissive > 0:
@@ -149,7 +151,7 @@ def initial_sampling(scene, accel, st, p, s: Surface, height, width, seed, frame
             q = p_tech + brdf_density(light, ls)
             live = live & ok
             r = rs.stream(r, jnp.where(live, light, -1), uv, ph, safe_div(1.0, q), u[:, 3], 0.0)
-            return r, nr + jnp.sum(ok)
+            return r, nr + rays
 
         r, brdf_rays = jax.lax.fori_loop(0, jnp.minimum(n_b, st.max_brdf), brdf_body, (r, brdf_rays))
     r = rs.finalize(r, 1.0, n_mis)
@@ -159,7 +161,7 @@ def initial_sampling(scene, accel, st, p, s: Surface, height, width, seed, frame
         ri = rs.empty(n)
 
         def inf_body(i, ri):
-            u = jax.random.uniform(jax.random.fold_in(key, 3000 + i), (n, 3))
+            u = rng.uniform(streams.infinite, seed, frame, (n, 3), i, bound=st.max_infinite)
             light = jnp.full((n,), f.sun_index, jnp.int32)
             F, ph, ls, live = evaluate(scene, s, light, u[:, :2], ("sun",))
             live = live & (i < n_i)
@@ -167,7 +169,7 @@ def initial_sampling(scene, accel, st, p, s: Surface, height, width, seed, frame
 
         ri = jax.lax.fori_loop(0, jnp.minimum(n_i, st.max_infinite), inf_body, ri)
         ri = rs.finalize(ri, 1.0, n_i.astype(jnp.float32))
-        um = jax.random.uniform(jax.random.fold_in(key, 4000), (n,))
+        um = rng.uniform(streams.merge, seed, frame, (n,))
         m = rs.combine(rs.empty(n), r.replace(M=jnp.ones(n)), r.p_hat, jnp.full((n,), 0.5))
         m = rs.combine(m, ri.replace(M=jnp.ones(n)), ri.p_hat, um)
         r = rs.finalize(m, 1.0, 1.0)
@@ -177,8 +179,7 @@ def initial_sampling(scene, accel, st, p, s: Surface, height, width, seed, frame
     shadow = jnp.int32(0)
     if st.candidate_visibility:
         F, ph, ls, live = evaluate(scene, s, r.light, r.uv)
-        vis = visible(scene, accel, s, ls, live)
+        vis, shadow = visible(scene, accel, s, ls, live)
         r = rs.discard(r, live & ~vis)
-        shadow = jnp.sum(live)
     n_cand = jnp.sum(s.hit) * (n_l + n_i + n_e + n_b)
-    return r, {"shadow_rays": shadow, "bsdf_rays": brdf_rays, "candidates": n_cand}
+    return r, Counters.zeros().set(shadow_rays=shadow, bsdf_rays=brdf_rays, vis_queries=n_cand)

@@ -74,20 +74,21 @@ def _eval_at(scene, accel, s: Surface, light, uv, raytraced: bool):
     _, ph, ls, live = evaluate(scene, s, light, uv)
     if not raytraced:
         return ph, jnp.int32(0)
-    v = visible(scene, accel, s, ls, live)
-    return jnp.where(v, ph, 0.0), jnp.sum(live)
+    v, rays = visible(scene, accel, s, ls, live)
+    return jnp.where(v, ph, 0.0), rays
 
 
 def temporal(scene, accel, st, p, cur: rs.Reservoir, s: Surface, prev: rs.Reservoir, prev_s: Surface,
-             prev_xy, prev_depth, width, height, seed, frame):
+             prev_xy, prev_depth, screen, seed, frame):
     """Temporal resampling of ``cur`` with the previous frame's reservoir at the reprojected pixel.
 
     ``prev_xy (N, 2) int32``: reprojected pixel (x, y) of each current surface in the previous frame
     (-1 if it falls outside); ``prev_depth``: the current point's distance from the previous camera.
+    Returns (reservoir, shadow rays traced).
     """
+    width, height = screen.width, screen.height
     n = cur.light.shape[0]
-    key = rng.stage_key(seed, frame, rng.RESTIR_TEMPORAL)
-    u = jax.random.uniform(key, (TEMPORAL_TRIES, n, 2))
+    u = rng.uniform(rng.RESTIR_TEMPORAL_TRIES, seed, frame, (TEMPORAL_TRIES, n, 2))
     # All 9 tries at once (try 0: the reprojected pixel; then int((u - 0.5) * 4) offsets: mostly -1..1).
     off = ((u - 0.5) * 4).astype(jnp.int32).at[0].set(0)
     base = prev_xy
@@ -112,7 +113,7 @@ def temporal(scene, accel, st, p, cur: rs.Reservoir, s: Surface, prev: rs.Reserv
     pr = pr.replace(light=jnp.where(found, pr.light, -1))
 
     ph_cur = evaluate(scene, s, pr.light, pr.uv)[1]
-    u_sel = jax.random.uniform(jax.random.fold_in(key, 1), (n,))
+    u_sel = rng.uniform(rng.RESTIR_TEMPORAL_SELECT, seed, frame, (n,))
     state = rs.combine(rs.empty(n), cur, cur.p_hat, jnp.full((n,), 0.5))
     state, from_prev = rs.combine(state, pr, ph_cur, u_sel, return_take=True)
     rays = jnp.int32(0)
@@ -126,11 +127,12 @@ def temporal(scene, accel, st, p, cur: rs.Reservoir, s: Surface, prev: rs.Reserv
         pi = jnp.where(from_prev, ph_prev, state.p_hat)
         pi_sum = state.p_hat * cur.M + ph_prev * pr.M
         out = rs.finalize(state, pi, pi_sum)
-    return out, {"shadow_rays": rays, "found": jnp.sum(found)}
+    return out, rays
 
 
-def boiling_filter(r: rs.Reservoir, strength, width, height, group: int):
+def boiling_filter(r: rs.Reservoir, strength, screen, group: int):
     """Discard reservoirs whose W exceeds mean_nonzero(W) * (10 / strength - 9) in their group x group tile."""
+    width, height = screen.width, screen.height
     gh, gw = -(-height // group), -(-width // group)
     W = r.W.reshape(height, width)
     Wp = jnp.pad(W, ((0, gh * group - height), (0, gw * group - width)))
@@ -165,8 +167,12 @@ def _m_factor(q0, q1):
     return jnp.where(q0 > 0, jnp.clip(r**8, 0.0, 1.0), 1.0)
 
 
-def spatial_pass(scene, accel, st, p, res: rs.Reservoir, s: Surface, width, height, key):
-    """One spatial resampling pass over the whole image (every pixel is a centre)."""
+def spatial_pass(scene, accel, st, p, res: rs.Reservoir, s: Surface, screen, key):
+    """One spatial resampling pass over the whole image (every pixel is a centre).  Returns (reservoir,
+    shadow rays traced).
+
+    ``key``: this pass's key (``rng.RESTIR_SPATIAL_PASS``, one draw per iteration)."""
+    width, height = screen.width, screen.height
     n = res.light.shape[0]
     idx = jnp.arange(n, dtype=jnp.int32)
     px, py = _pix(idx, width)
@@ -213,7 +219,7 @@ def spatial_pass(scene, accel, st, p, res: rs.Reservoir, s: Surface, width, heig
         (state, canonical_w), _ = dynamic_scan(pw_step, (rs.empty(n), jnp.zeros((n,))), (nb_q, nb_ok, u_nb), jnp.max(k))
         canonical_w = jnp.where(jnp.any(nb_ok, axis=0), canonical_w, 1.0)
         state = rs.combine(state, center, ph_c_yc, u[1], weight=ph_c_yc * center.W * canonical_w, m_add=center.M)
-        return rs.finalize(state, 1.0, kf), {"shadow_rays": jnp.int32(0)}
+        return rs.finalize(state, 1.0, kf), jnp.int32(0)
 
     def sel_step(carry, xs):
         state, src = carry
@@ -228,7 +234,7 @@ def spatial_pass(scene, accel, st, p, res: rs.Reservoir, s: Surface, width, heig
     (state, src), _ = dynamic_scan(sel_step, (state0, jnp.full((n,), -1, jnp.int32)),
                                    (nb_q, nb_ok, u_nb, jnp.arange(kmax, dtype=jnp.int32)), jnp.max(k))
     if st.bias_spatial == "off":
-        return rs.finalize(state, 1.0, state.M), {"shadow_rays": jnp.int32(0)}
+        return rs.finalize(state, 1.0, state.M), jnp.int32(0)
     raytraced = st.bias_spatial == "raytraced"
 
     def mis_step(carry, xs):
@@ -241,21 +247,20 @@ def spatial_pass(scene, accel, st, p, res: rs.Reservoir, s: Surface, width, heig
 
     (pi, pi_sum, rays), _ = dynamic_scan(mis_step, (state.p_hat, state.p_hat * center.M, jnp.int32(0)),
                                          (nb_q, nb_ok, jnp.arange(kmax, dtype=jnp.int32)), jnp.max(k))
-    return rs.finalize(state, pi, pi_sum), {"shadow_rays": rays}
+    return rs.finalize(state, pi, pi_sum), rays
 
 
-def spatial(scene, accel, st, p, res: rs.Reservoir, s: Surface, width, height, seed, frame):
+def spatial(scene, accel, st, p, res: rs.Reservoir, s: Surface, screen, seed, frame):
     """``spatial_iterations`` ping-pong passes (traced count, static capacity)."""
-    key = rng.stage_key(seed, frame, rng.RESTIR_SPATIAL)
-
     def body(it, carry):
         r, rays = carry
-        r2, c = spatial_pass(scene, accel, st, p, r, s, width, height, jax.random.fold_in(key, it))
-        return r2, rays + c["shadow_rays"]
+        key = rng.key(rng.RESTIR_SPATIAL_PASS, seed, frame, it, bound=st.max_spatial_iterations)
+        r2, n = spatial_pass(scene, accel, st, p, r, s, screen, key)
+        return r2, rays + n
 
     n_it = jnp.clip(p.spatial_iterations, 0, st.max_spatial_iterations)
     r, rays = jax.lax.fori_loop(0, n_it, body, (res, jnp.int32(0)))
-    return r, {"shadow_rays": rays}
+    return r, rays
 
 
 __all__ = ["boiling_filter", "neighbor_offsets", "similar", "spatial", "spatial_pass", "temporal"]

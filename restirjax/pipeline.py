@@ -1,0 +1,117 @@
+"""The typed frame pipeline: what a frame's passes read, build and count.
+
+A frame is an ordered tuple of *stages* (``render.passes(cfg)``); every stage has the one signature
+
+    stage(cfg: RenderConfig, fin: FrameIn, v: FrameVars) -> FrameVars
+
+``FrameIn`` holds what is fixed for the whole frame (scene, accel, the previous frame's ``FrameState``,
+the traced ``Params``, the frame index); ``FrameVars`` is what the stages build up in order (camera,
+G-buffer, surfaces, the pixel reservoirs, radiance, the next ``FrameState``, the ``Counters``).  The
+pass order of each integrator is written once (``render.passes``), and both the fused ``frame`` and
+``bench.restir``'s per-stage timing iterate it.
+
+Sizes are ``Screen(width, height)`` (always in that order); counters are int32 scalars in a typed
+pytree (no dict bags), added with ``Counters.add``.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+
+from .types import pytree_dataclass
+
+
+@dataclasses.dataclass(frozen=True)
+class Screen:
+    """The image size, static: (width, height) in that order everywhere."""
+
+    width: int
+    height: int
+
+    @property
+    def n(self) -> int:
+        return self.width * self.height
+
+
+@pytree_dataclass
+class Counters:
+    """Per-frame counters (int32 scalars)."""
+
+    shaded: jax.Array  # pixels whose camera ray hit geometry
+    shadow_rays: jax.Array  # shadow rays traced
+    vis_queries: jax.Array  # visibility queries the estimator would issue with no early-out / cache
+    bsdf_rays: jax.Array  # BSDF (closest-hit) rays traced besides the camera rays
+    pool_collisions: jax.Array  # restir_3d pool writers dropped because another cell owns their bucket
+
+    @staticmethod
+    def zeros() -> "Counters":
+        z = jnp.int32(0)
+        return Counters(shaded=z, shadow_rays=z, vis_queries=z, bsdf_rays=z, pool_collisions=z)
+
+    def __add__(self, other: "Counters") -> "Counters":
+        return jax.tree.map(lambda a, b: a + b, self, other)
+
+    def add(self, **kw) -> "Counters":
+        """These counters plus the named increments (``c.add(shadow_rays=n)``)."""
+        return self.replace(**{k: getattr(self, k) + jnp.asarray(v, jnp.int32) for k, v in kw.items()})
+
+    def set(self, **kw) -> "Counters":
+        return self.replace(**{k: jnp.asarray(v, jnp.int32) for k, v in kw.items()})
+
+
+@pytree_dataclass
+class FrameState:
+    """What persists from one frame to the next (``None``: the integrator keeps none of it).
+
+    ``res``/``surf``: last frame's pixel reservoirs and their surfaces (temporal reuse);
+    ``has_prev``: whether they exist; ``pool``: the cell pool; ``keys``: restir_3d's hash-grid keys."""
+
+    res: Any = None
+    surf: Any = None
+    has_prev: Any = None
+    pool: Any = None
+    keys: Any = None
+
+
+@pytree_dataclass
+class FrameIn:
+    """A frame's inputs, the same for all its stages."""
+
+    scene: Any
+    accel: Any
+    state: FrameState  # the previous frame's state
+    params: Any  # render.Params (traced)
+    frame: jax.Array  # () uint32 frame index
+
+
+@pytree_dataclass
+class FrameVars:
+    """What the stages build, in order (``None`` until a stage sets it)."""
+
+    counters: Counters
+    next: FrameState  # the state this frame returns
+    cam: Any = None  # the camera of this frame
+    g: Any = None  # GBuffer of the primary hits
+    s: Any = None  # restir.bridge.Surface of the primary hits
+    r: Any = None  # pixel reservoirs (ReSTIR)
+    L: Any = None  # (N, 3) radiance
+
+    @staticmethod
+    def start(state: FrameState) -> "FrameVars":
+        return FrameVars(counters=Counters.zeros(), next=state)
+
+
+Stage = Callable[[Any, FrameIn, FrameVars], FrameVars]
+
+
+def run_stages(stages, cfg, fin: FrameIn, v: FrameVars) -> FrameVars:
+    """Apply ``stages`` (``((name, stage), ...)``) in order."""
+    for _name, stage in stages:
+        v = stage(cfg, fin, v)
+    return v
+
+
+__all__ = ["Screen", "Counters", "FrameState", "FrameIn", "FrameVars", "Stage", "run_stages"]

@@ -1,0 +1,72 @@
+"""The one ray-query boundary: every visibility and closest-hit query of the integrators passes here.
+
+Integrators (``integrators/``) and the ReSTIR stages (``restir/``) never call the accel backends
+(``restirjax.accel.closest_hit`` / ``occluded``) themselves; they ask this module, and every answer
+comes back together with its **ray count**: an int32 scalar, the number of lanes actually traced.
+The frame counters (``shadow_rays``, ``bsdf_rays``) are sums of these counts, so a query that is
+answered without tracing is counted here and nowhere else.
+
+Queries (N lanes; non-live lanes are not traced: their t_max is 0, they count 0 rays):
+
+- ``shadow(accel, scene, x, n, wi, dist, live) -> (visible (N,) bool, rays)``: is the light point at
+  distance ``dist`` along ``wi`` visible from the surface point ``x`` (normal ``n``)?  The origin is
+  offset off the surface (``geometry.offset_origin``) and the ray stops short of the light
+  (``geometry.shadow_t_max``).  Non-live lanes read as visible; callers mask them with ``live``.
+- ``closest(accel, scene, x, n, wi, live) -> (Hit, rays)``: the first surface along ``wi`` from the
+  surface point (a BSDF / BRDF-candidate ray; t_max = inf on live lanes).
+- ``camera(accel, o, d) -> (Hit, rays)``: primary rays from the camera (every lane is traced).
+
+Where things plug in:
+
+- **A visibility cache** (or any other way of answering a query without tracing, e.g. reusing a
+  previous frame's answer or a conservative bound) sits in ``shadow``/``closest``: look the lanes
+  up first, trace only the misses, and return ``rays`` = the lanes actually traced.  Because every
+  query goes through here, the counters stay right without touching any integrator.
+- **A new ray-tracing backend** (OptiX, a hardware RT core, another CPU library) plugs in below this
+  module, as a registered backend type in ``restirjax.accel`` (``accel.base.register_backend``); this
+  module and its callers do not change.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from .accel import Hit
+from .accel import closest_hit as _closest_hit
+from .accel import occluded as _occluded
+from .geometry import offset_origin, shadow_t_max
+
+
+def _count(live) -> jax.Array:
+    """Number of lanes traced (int32 scalar)."""
+    return jnp.sum(live).astype(jnp.int32)
+
+
+def shadow(accel, scene, x, n, wi, dist, live) -> tuple[jax.Array, jax.Array]:
+    """Shadow rays from surface points ``x`` (normals ``n``) towards light points at ``dist`` along
+    ``wi`` (inf: a light at infinity).  Only ``live`` lanes are traced.  Returns (visible, rays)."""
+    lanes = x.shape[0]
+    o = offset_origin(scene, x, n, wi)
+    t_max = jnp.where(live, shadow_t_max(scene, dist), 0.0)
+    blocked = _occluded(accel, o, wi, jnp.zeros(lanes), t_max)
+    return ~blocked, _count(live)
+
+
+def closest(accel, scene, x, n, wi, live) -> tuple[Hit, jax.Array]:
+    """Closest hits of rays leaving surface points ``x`` (normals ``n``) along ``wi``.  Only ``live``
+    lanes are traced (the others miss).  Returns (Hit, rays)."""
+    lanes = x.shape[0]
+    o = offset_origin(scene, x, n, wi)
+    h = _closest_hit(accel, o, wi, jnp.zeros(lanes), jnp.where(live, jnp.inf, 0.0))
+    return h, _count(live)
+
+
+def camera(accel, o, d) -> tuple[Hit, jax.Array]:
+    """Closest hits of camera rays (origins ``o``, directions ``d``; every lane traced).  Returns
+    (Hit, rays)."""
+    lanes = o.shape[0]
+    h = _closest_hit(accel, o, d, jnp.zeros(lanes), jnp.full(lanes, jnp.inf))
+    return h, jnp.int32(lanes)
+
+
+__all__ = ["camera", "closest", "shadow"]
