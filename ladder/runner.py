@@ -163,6 +163,27 @@ def _knob_error(e, where: str = ""):
     return LadderConfigError(where + e.key, e.value, e.allowed)
 
 
+def knob_axes(cfg, warn: bool = False) -> tuple[dict, dict]:
+    """``(scalars, axes)``: the top-level knob values and the in-job sweep axes after top-level values
+    replaced the step's axes of the same keys (a list replaces the values, a scalar removes the axis)."""
+    st = cfg.step
+    top = knob_values(cfg)
+    axes = {k: [check_knob(k, x, "step.sweep.") for x in as_list(v)] for k, v in st.sweep.items()}
+    for k, v in top.items():
+        if k in axes:
+            if warn:
+                log.warning("%s=%s (set at the top level / command line) replaces step %s's sweep %s=%s", k, v,
+                            step_tag(st.id), k, axes[k])
+            if isinstance(v, list):
+                axes[k] = [check_knob(k, x) for x in v]
+            else:
+                del axes[k]
+        elif isinstance(v, list):
+            axes[k] = [check_knob(k, x) for x in v]
+    scalars = {k: check_knob(k, v) for k, v in top.items() if not isinstance(v, list)}
+    return scalars, axes
+
+
 def plan_runs(cfg, scenes, variants) -> list[RunSpec]:
     """Every run of the job, each with the knobs set for it and the effective values it renders with.
 
@@ -179,19 +200,7 @@ def plan_runs(cfg, scenes, variants) -> list[RunSpec]:
     reg = registry()
     w, h = resolution(cfg)
     st = cfg.step
-    top = knob_values(cfg)
-    axes = {k: [check_knob(k, x, "step.sweep.") for x in as_list(v)] for k, v in st.sweep.items()}
-    for k, v in top.items():
-        if k in axes:
-            log.warning("%s=%s (set at the top level / command line) replaces step %s's sweep %s=%s", k, v,
-                        step_tag(st.id), k, axes[k])
-            if isinstance(v, list):
-                axes[k] = [check_knob(k, x) for x in v]
-            else:
-                del axes[k]
-        elif isinstance(v, list):
-            axes[k] = [check_knob(k, x) for x in v]
-    scalars = {k: check_knob(k, v) for k, v in top.items() if not isinstance(v, list)}
+    scalars, axes = knob_axes(cfg, warn=True)
     keys = list(axes)
     combos = [dict(zip(keys, vals)) for vals in itertools.product(*(axes[k] for k in keys))] or [{}]
     consumed = {k: False for k in list(scalars) + keys}
@@ -308,7 +317,10 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
     rec_dir.mkdir(parents=True, exist_ok=True)
     if cfg.jax_cache:
         setup_jax_cache(Path(cfg.jax_cache_dir) if cfg.jax_cache_dir else results_dir / ".jax_cache")
-    atomic_write_text(out_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
+    # the resolved config, with the sweep axes as rendered (a top-level value replaces the step's axis)
+    written = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))
+    OmegaConf.update(written, "step.sweep", knob_axes(cfg)[1], merge=False)
+    atomic_write_text(out_dir / "config.yaml", OmegaConf.to_yaml(written))
     env = environment()
     for lab, why in plan.skipped:
         log.warning("step %s: skipping variant %s: %s", step_tag(st.id), lab, why)
@@ -410,8 +422,10 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
             continue
         stem = f"{r['scene_used']}__{r['variant']}__x{r['spp']}"
         varying = tables.knob_columns(df)
-        if varying:
-            stem += "__" + "_".join(f"{k.split('.')[-1]}{r[k]}" for k in varying)
+        vals = [(k, r.get(k)) for k in varying]
+        vals = [(k, v) for k, v in vals if v is not None and v == v]  # a knob the run does not consume: none
+        if vals:
+            stem += "__" + "_".join(f"{k.split('.')[-1]}{v}" for k, v in vals)
         img = read_exr(src)
         exp = float(np.asarray(scene_of[r["scene_used"]].exposure))
         write_exr(img_dir / f"{stem}.exr", img)

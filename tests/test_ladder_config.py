@@ -278,3 +278,38 @@ def test_nonfinite_frame_fails_the_run_unless_allowed(make_cfg, monkeypatch, tmp
         assert df["status"].tolist() == [status] and df["nonfinite"].tolist() == [3]
         md = (tmp_path / allow / "out" / "tables.md").read_text()
         assert ("FAILED run: Cornell box, 1 area light / vanilla x1 seed 0" in md) == (allow == "false")
+
+
+def test_sweep_replaced_on_the_command_line_is_what_config_yaml_and_rows_record(make_cfg, monkeypatch, tmp_path):
+    """step 05 with pool.bayer_n=2: config.yaml's sweep has no bayer_n axis, every row says 2, the
+    runs that do not consume pool.k_pre are rendered once and named without it (fake renders)."""
+    import numpy as np
+    import pandas as pd
+
+    import restirjax.reference
+    import restirjax.render
+    from ladder import runner
+
+    def fake_render(scene, cfg, spp, **kw):
+        img = np.full((cfg.height, cfg.width, 3), 0.5, np.float32)
+        stats = {"shaded": 64.0, "shadow_rays": 32.0, "vis_queries": 64.0, "rays": 160.0, "nonfinite": 0.0,
+                 "rays_traced_pct": 50.0, "shadow_rays_per_px": 0.5, "rays_per_px": 2.5, "pool_collisions": 0.0}
+        return restirjax.render.RenderResult(image=img, spp=spp, stats=stats, ms_per_frame=1.0, frame_ms=[1.0],
+                                             compile_s=0.0)
+
+    def fake_reference(scene, w, h, **kw):
+        z = np.full((h, w, 3), 0.5, np.float32)
+        return z, z, tmp_path / "ref.exr"
+
+    monkeypatch.setattr(restirjax.render, "render", fake_render)
+    monkeypatch.setattr(restirjax.reference, "ensure_reference", fake_reference)
+    cfg = make_cfg("step=5", "scene=cornell_1al", "res=8", "spp=[1]", "seeds=1", "warmup=0", "flip=false",
+                   "progress=false", "jax_cache=false", f"results_dir={tmp_path}", "name=b2", "pool.bayer_n=2")
+    s = runner.run_step(cfg, tmp_path / "out")
+    written = OmegaConf.load(tmp_path / "out" / "config.yaml")
+    assert dict(written.step.sweep) == {"pool.k_pre": [32, 64]} and written.pool.bayer_n == 2
+    df = pd.read_parquet(tmp_path / "out" / "metrics.parquet")
+    assert set(df["pool.bayer_n"]) == {2} and s["total"] == 3 * 2 + 2
+    assert df[df["variant"] == "no_prepass"]["pool.k_pre"].isna().all()
+    imgs = sorted(p.name for p in (tmp_path / "out" / "images").glob("*no_prepass*.exr"))
+    assert imgs == ["cornell_1al__no_prepass__x1.exr"]
