@@ -245,17 +245,16 @@ def test_missing_asset_runs_the_labelled_proxy(make_cfg, monkeypatch):
         runner.resolve_scenes(strict)
 
 
-def test_nonfinite_frame_fails_the_run_unless_allowed(make_cfg, monkeypatch, tmp_path):
-    """A NaN/Inf counted by the renderer marks the run failed (recorded, listed in tables.md)."""
+def _fake_rendering(monkeypatch, tmp_path, nonfinite: float = 0.0):
+    """Replace the renderer and the reference with constant images (the ladder's bookkeeping under test)."""
     import numpy as np
 
     import restirjax.reference
     import restirjax.render
-    from ladder import runner
 
     def fake_render(scene, cfg, spp, **kw):
         img = np.full((cfg.height, cfg.width, 3), 0.5, np.float32)
-        stats = {"shaded": 64.0, "shadow_rays": 32.0, "vis_queries": 64.0, "rays": 160.0, "nonfinite": 3.0,
+        stats = {"shaded": 64.0, "shadow_rays": 32.0, "vis_queries": 64.0, "rays": 160.0, "nonfinite": nonfinite,
                  "rays_traced_pct": 50.0, "shadow_rays_per_px": 0.5, "rays_per_px": 2.5, "pool_collisions": 0.0}
         return restirjax.render.RenderResult(image=img, spp=spp, stats=stats, ms_per_frame=1.0, frame_ms=[1.0],
                                              compile_s=0.0)
@@ -266,6 +265,13 @@ def test_nonfinite_frame_fails_the_run_unless_allowed(make_cfg, monkeypatch, tmp
 
     monkeypatch.setattr(restirjax.render, "render", fake_render)
     monkeypatch.setattr(restirjax.reference, "ensure_reference", fake_reference)
+
+
+def test_nonfinite_frame_fails_the_run_unless_allowed(make_cfg, monkeypatch, tmp_path):
+    """A NaN/Inf counted by the renderer marks the run failed (recorded, listed in tables.md)."""
+    from ladder import runner
+
+    _fake_rendering(monkeypatch, tmp_path, nonfinite=3.0)
     for allow, status, failed in (("false", "failed: 3 non-finite pixel values", 1), ("true", "ok", 0)):
         cfg = make_cfg("step=0", "scene=cornell_1al", "res=8", "spp=1", "seeds=1", "warmup=0", "flip=false",
                        "progress=false", "jax_cache=false", f"results_dir={tmp_path / allow}", "name=nan",
@@ -283,26 +289,11 @@ def test_nonfinite_frame_fails_the_run_unless_allowed(make_cfg, monkeypatch, tmp
 def test_sweep_replaced_on_the_command_line_is_what_config_yaml_and_rows_record(make_cfg, monkeypatch, tmp_path):
     """step 05 with pool.bayer_n=2: config.yaml's sweep has no bayer_n axis, every row says 2, the
     runs that do not consume pool.k_pre are rendered once and named without it (fake renders)."""
-    import numpy as np
     import pandas as pd
 
-    import restirjax.reference
-    import restirjax.render
     from ladder import runner
 
-    def fake_render(scene, cfg, spp, **kw):
-        img = np.full((cfg.height, cfg.width, 3), 0.5, np.float32)
-        stats = {"shaded": 64.0, "shadow_rays": 32.0, "vis_queries": 64.0, "rays": 160.0, "nonfinite": 0.0,
-                 "rays_traced_pct": 50.0, "shadow_rays_per_px": 0.5, "rays_per_px": 2.5, "pool_collisions": 0.0}
-        return restirjax.render.RenderResult(image=img, spp=spp, stats=stats, ms_per_frame=1.0, frame_ms=[1.0],
-                                             compile_s=0.0)
-
-    def fake_reference(scene, w, h, **kw):
-        z = np.full((h, w, 3), 0.5, np.float32)
-        return z, z, tmp_path / "ref.exr"
-
-    monkeypatch.setattr(restirjax.render, "render", fake_render)
-    monkeypatch.setattr(restirjax.reference, "ensure_reference", fake_reference)
+    _fake_rendering(monkeypatch, tmp_path)
     cfg = make_cfg("step=5", "scene=cornell_1al", "res=8", "spp=[1]", "seeds=1", "warmup=0", "flip=false",
                    "progress=false", "jax_cache=false", f"results_dir={tmp_path}", "name=b2", "pool.bayer_n=2")
     s = runner.run_step(cfg, tmp_path / "out")
