@@ -67,9 +67,24 @@ def main(argv=None) -> int:
         print(f"- metrics bit-identical: {same_m} / {len(both)}; first-seed images bit-identical: {same_i} / {n_img}")
         for v, keys in diff_m.items():
             print(f"- metrics differ: {v}: {len(keys)} runs, e.g. {keys[0]}")
-        for (v, c), vals in sorted(relabel.items()):
-            shown = "; ".join(f"{o} -> {n}" for o, n in sorted(vals, key=str)[:3])
-            print(f"- relabelled: {v} `{c}`: {shown}")
+        for v in sorted({v for v, _c in relabel}):
+            changed, dropped, added = [], [], []
+            for (vv, c), vals in sorted(relabel.items()):
+                if vv != v:
+                    continue
+                olds, news = {o for o, _n in vals}, {n for _o, n in vals}
+                if news == {"—"}:
+                    dropped.append(c)
+                elif olds == {"—"}:
+                    added.append(f"{c}={'/'.join(map(str, sorted(news, key=str)))}")
+                else:
+                    changed.append(f"`{c}` " + "; ".join(f"{o} -> {n}" for o, n in sorted(vals, key=str)[:3]))
+            if changed:
+                print(f"- {v}: relabelled (same image, corrected value): " + ", ".join(changed))
+            if dropped:
+                print(f"- {v}: no longer recorded (the integrator does not consume them): {', '.join(dropped)}")
+            if added:
+                print(f"- {v}: newly recorded (effective values): {', '.join(added)}")
         print()
     return 0
 
