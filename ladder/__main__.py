@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import sys
 
-from .config import has_override, normalize_overrides
+from .config import LadderConfigError, check_output_overrides, has_override, normalize_overrides
 
 DEFAULT_RUN = ["step=step_00", "scene=cornell_1al"]
 
@@ -51,6 +51,11 @@ def main(argv: list[str] | None = None) -> int | None:
     if not has_override(argv, "step"):
         argv = _insert_near_overrides(argv, [o for o in DEFAULT_RUN if not has_override(argv, o.split("=")[0])])
     msg = _check_steps(argv)
+    if not msg:
+        try:
+            check_output_overrides(argv)  # before Hydra creates any output folder
+        except LadderConfigError as e:
+            msg = f"ladder: config error: {e}"
     if msg:
         print(msg, file=sys.stderr)
         sys.exit(2)

@@ -2,11 +2,13 @@
 
 Reads every ``metrics.parquet`` under ``<dir>`` (a multirun's sweep dir, a step folder, or all of
 ``results/``), drops duplicate runs (same config hash), and writes ``<dir>/aggregate.parquet`` and
-``<dir>/aggregate.md`` (the step's tables over all the jobs, per step).
+``<dir>/aggregate.md`` (the step's tables over all the jobs, per step).  A ``metrics.parquet`` that
+cannot be read is skipped with a warning naming it.
 """
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from pathlib import Path
 
@@ -15,6 +17,7 @@ from omegaconf import OmegaConf
 
 from . import tables
 
+log = logging.getLogger("ladder.aggregate")
 DEFAULT_KINDS = ["metrics", "delta", "ratio", "timing", "equal_time"]
 
 
@@ -23,7 +26,15 @@ def collect(root) -> pd.DataFrame:
     files = sorted(p for p in root.rglob("metrics.parquet") if not p.name.startswith("."))
     if not files:
         return pd.DataFrame()
-    df = pd.concat([pd.read_parquet(p).assign(job_dir=str(p.parent)) for p in files], ignore_index=True)
+    frames = []
+    for p in files:
+        try:
+            frames.append(pd.read_parquet(p).assign(job_dir=str(p.parent)))
+        except Exception as e:  # truncated / garbage / not parquet: skip it, loudly, never crash
+            log.warning("%s: cannot read it (%s: %s); skipping it", p, type(e).__name__, e)
+    if not frames:
+        return pd.DataFrame()
+    df = pd.concat(frames, ignore_index=True)
     if "config_hash" in df:
         df = df.drop_duplicates("config_hash", keep="last").reset_index(drop=True)
     return df
@@ -73,6 +84,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m ladder.aggregate", description=__doc__.splitlines()[0])
     ap.add_argument("dir", help="a results folder (sweep dir, step folder or results/)")
     a = ap.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     out = write_aggregate(a.dir)
     if out is None:
         print(f"no metrics.parquet under {a.dir}", file=sys.stderr)

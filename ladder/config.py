@@ -19,6 +19,7 @@ import dataclasses
 import math
 import re
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Dict, List, Optional
 
 from omegaconf import MISSING, DictConfig, ListConfig, OmegaConf
@@ -255,6 +256,34 @@ def normalize_overrides(overrides: list[str]) -> list[str]:
     return out
 
 
+NAME_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.,=+@-]{0,199}")
+
+
+def check_output_names(name: Any = None, results_dir: Any = None) -> None:
+    """``name`` is one folder under ``results_dir/step_XX`` (never a path); ``results_dir`` is a real folder
+    (not empty, not the filesystem root).  Checked before Hydra creates any output folder."""
+    if name is not None and (not isinstance(name, str) or not NAME_RE.fullmatch(name) or ".." in name):
+        raise LadderConfigError("name", name, "a folder name: letters, digits and _ . , = + @ - (no '/', "
+                                "no '..', not starting with '.' or '-')")
+    if results_dir is not None:
+        r = str(results_dir).strip()
+        if not r or Path(r).expanduser().resolve() == Path(Path(r).anchor or "/"):
+            raise LadderConfigError("results_dir", results_dir, "a folder path (not empty, not the filesystem root)")
+
+
+def check_output_overrides(overrides: list[str]) -> None:
+    """``check_output_names`` on the command line's ``name=`` / ``results_dir=`` values (every value of a
+    ``-m`` comma list)."""
+    for o in overrides:
+        m = re.match(r"^(?:\+\+|\+)?(name|results_dir)=(.*)$", o)
+        if not m:
+            continue
+        key, val = m.groups()
+        vals = val.split(",") if key == "name" else [val]
+        for v in vals:
+            check_output_names(**{key: v.strip().strip("'\"")})
+
+
 def has_override(overrides: list[str], key: str) -> bool:
     return any(re.match(rf"^(\+\+|\+)?{re.escape(key)}=", o) for o in overrides)
 
@@ -296,6 +325,7 @@ def validate(cfg: DictConfig) -> None:
     from restirjax.render import MAX_RESOLUTION
     from restirjax.scene import SCENE_NAMES
 
+    check_output_names(cfg.name, cfg.results_dir)
     scenes = as_list(cfg.scene)
     if not scenes:
         raise LadderConfigError("scene", cfg.scene, f"a scene name or a non-empty list of: {', '.join(SCENE_NAMES)}")

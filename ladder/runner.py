@@ -280,6 +280,55 @@ def config_hash(run: RunSpec, scene, cfg, device: str = "") -> str:
 
 
 # ---------------------------------------------------------------------------------------------------
+# Run records: reused only when valid and ok; anything else is moved aside (never deleted) or re-run
+
+RECORD_KEYS = ("config_hash", "status", "err_pct", "scene_used", "variant", "spp", "seed")
+
+
+def record_problem(rec, h: str) -> str | None:
+    """Why ``rec`` (a parsed record) is not a usable record of run ``h``; None when it is."""
+    if not isinstance(rec, dict):
+        return f"not a run record (a JSON {type(rec).__name__})"
+    missing = [k for k in RECORD_KEYS if k not in rec]
+    if missing:
+        return f"not a run record (missing {', '.join(missing)})"
+    if rec["config_hash"] != h:
+        return f"not the record of run {h} (its config_hash is {rec['config_hash']!r})"
+    return None
+
+
+def load_record(path: Path, h: str, image: Path | None = None) -> dict | None:
+    """The record at ``path`` when it can be reused; else None (the run is rendered again).
+
+    An unreadable or invalid record (not JSON, not a record, missing keys, another run's hash) and an
+    unreadable first-seed image ``image`` are logged and moved aside (``<name>.corrupt-<timestamp>``);
+    a record whose status is not ``ok`` is logged and re-run (the new record replaces it atomically),
+    so a failure is never reported as a reused success.
+    """
+    from restirjax.io import move_aside, read_exr
+
+    try:
+        rec = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        move_aside(path, f"unreadable run record ({type(e).__name__}: {e})", logger=log)
+        return None
+    why = record_problem(rec, h)
+    if why is not None:
+        move_aside(path, why, logger=log)
+        return None
+    if rec["status"] != "ok":
+        log.warning("%s: run record has status %r: re-running it", path, rec["status"])
+        return None
+    if image is not None and image.exists():
+        try:
+            read_exr(image)
+        except Exception as e:
+            move_aside(image, f"unreadable run image ({type(e).__name__}: {e})", logger=log)
+            return None
+    return rec
+
+
+# ---------------------------------------------------------------------------------------------------
 # The job
 
 
@@ -334,13 +383,12 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
         h = config_hash(run, sc, cfg, env["device"])
         rec_path = rec_dir / f"{h}.json"
         if rec_path.exists() and not cfg.force:
-            try:
-                rows.append(json.loads(rec_path.read_text()))
+            rec = load_record(rec_path, h, rec_dir / f"{h}.exr" if run.seed == int(cfg.seed0) else None)
+            if rec is not None:
+                rows.append(rec)
                 skipped += 1
                 bar.update(1)
                 continue
-            except (OSError, ValueError):
-                log.warning("unreadable record %s: re-rendering", rec_path)
         t0 = time.perf_counter()
         akey = (run.scene_used, run.accel, run.bvh_compact, run.embree_threads)
         if akey not in accels:

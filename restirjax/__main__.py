@@ -3,6 +3,9 @@
 Renders with the vanilla integrator (or ``variant=`` a ReSTIR preset), writes the EXR and a PNG preview next to it, ensures the cached
 reference and prints every metric against it together with the cost (ms/frame, rays).
 
+Exit codes: 0 ok; 1 non-finite pixels in the render or a rejected reference; 2 a bad key or value
+(one line naming the key, the value and the allowed range).
+
 Keys (``key=value``): scene, spp, out, variant (vanilla | rtxdi_falcor | rtxdi_library | restir_2d |
 restir_3d; ReSTIR variants warm up 16 frames unless warmup= says otherwise), width, height (default 64; ``res=N`` sets both), sampler
 (uniform|power|light_bvh|pdf_mipmap), seed, warmup, reference_spp (default 4096), reference_sampler
@@ -12,6 +15,7 @@ results (default ./results), flip (1|0).
 from __future__ import annotations
 
 import logging
+import re
 import sys
 import time
 from pathlib import Path
@@ -21,38 +25,61 @@ DEFAULTS = {"scene": "cornell_1al", "variant": "vanilla", "spp": "64", "out": "r
             "assets": None, "results": "results", "flip": "1"}
 
 
+EXIT_CONFIG = 2  # a bad key or value: one line naming the key, the value and the allowed range
+
+
+def _fail(msg: str):
+    print(f"error: {msg}", file=sys.stderr)
+    raise SystemExit(EXIT_CONFIG)
+
+
 def _parse(argv):
     kv = dict(DEFAULTS)
     for a in argv:
         if "=" not in a:
-            raise SystemExit(f"error: expected key=value, got {a!r}; keys: {', '.join(DEFAULTS)}")
+            _fail(f"expected key=value, got {a!r}; keys: {', '.join(DEFAULTS)}")
         k, v = a.split("=", 1)
         if k not in DEFAULTS:
-            raise SystemExit(f"error: unknown key {k!r}; keys: {', '.join(DEFAULTS)}")
+            _fail(f"unknown key {k!r}; keys: {', '.join(DEFAULTS)}")
         kv[k] = v
     return kv
 
 
-def _int(kv, k, lo, hi=None):
-    try:
-        v = int(kv[k])
-    except (TypeError, ValueError):
-        raise SystemExit(f"error: {k}={kv[k]!r} must be an integer") from None
-    if v < lo or (hi is not None and v > hi):
-        rng = f"[{lo}, {hi}]" if hi is not None else f">= {lo}"
-        raise SystemExit(f"error: {k}={v} outside the allowed range {rng}")
+def _int(kv, k, lo, hi):
+    s = kv[k]
+    if s is None or not re.fullmatch(r"[0-9]+", str(s)):
+        _fail(f"{k}={s!r} is not allowed: an integer in [{lo}, {hi}]")
+    v = int(s)
+    if not lo <= v <= hi:
+        _fail(f"{k}={v} is not allowed: an integer in [{lo}, {hi}]")
     return v
 
 
+def _choice(kv, k, allowed):
+    if kv[k] not in allowed:
+        _fail(f"{k}={kv[k]!r} is not allowed: one of {list(allowed)}")
+    return kv[k]
+
+
 def render_main(argv) -> int:
+    from .lights.samplers import SAMPLERS
+    from .render import MAX_RESOLUTION, VARIANTS
+
     kv = _parse(argv)
-    res = _int(kv, "res", 1, 8192)
-    width = _int(kv, "width", 1, 8192) if kv["width"] else res
-    height = _int(kv, "height", 1, 8192) if kv["height"] else res
-    spp = _int(kv, "spp", 1)
+    res = _int(kv, "res", 1, MAX_RESOLUTION)
+    width = _int(kv, "width", 1, MAX_RESOLUTION) if kv["width"] else res
+    height = _int(kv, "height", 1, MAX_RESOLUTION) if kv["height"] else res
+    spp = _int(kv, "spp", 1, 1 << 20)
     seed = _int(kv, "seed", 0, 2**32 - 1)
-    warmup = _int(kv, "warmup", 0) if kv["warmup"] is not None else (0 if kv["variant"] == "vanilla" else 16)
-    ref_spp = _int(kv, "reference_spp", 1)
+    _choice(kv, "variant", VARIANTS)
+    _choice(kv, "sampler", SAMPLERS)
+    _choice(kv, "reference_sampler", SAMPLERS)
+    _choice(kv, "flip", ("0", "1"))
+    warmup = _int(kv, "warmup", 0, 1 << 20) if kv["warmup"] is not None else (0 if kv["variant"] == "vanilla" else 16)
+    ref_spp = _int(kv, "reference_spp", 1, 1 << 24)
+    out = Path(kv["out"])
+    if out.suffix.lower() != ".exr" or not out.stem:
+        _fail(f"out={kv['out']!r} is not allowed: a path ending in .exr (the PNG preview is written beside it)")
 
     from tqdm import tqdm
 
@@ -66,7 +93,7 @@ def render_main(argv) -> int:
         scene = load_scene(kv["scene"], assets_dir=kv["assets"])
         cfg = RenderConfig(variant=kv["variant"], sampler=kv["sampler"], width=width, height=height)
     except (SceneError, ConfigError) as e:
-        raise SystemExit(f"error: {e}") from None
+        _fail(str(e))
     from .accel import build_accel
     accel = build_accel(scene)
     print(f"scene {scene.label}: {scene.features.n_tris} triangles, {scene.features.n_lights} lights, "
@@ -81,7 +108,6 @@ def render_main(argv) -> int:
     print(f"reference: {ref_path} ({time.perf_counter() - t0:.1f} s)")
     with tqdm(total=spp, desc="render", unit="spp", leave=False, file=sys.stderr) as bar:
         r = render(scene, cfg, spp, seed=seed, warmup=warmup, accel=accel, progress=bar)
-    out = Path(kv["out"])
     write_exr(out, r.image)
     write_png(out.with_suffix(".png"), r.image, exposure=float(scene.exposure))
     m = compute_metrics(r.image, ref, exposure=float(scene.exposure), flip=kv["flip"] != "0")

@@ -8,9 +8,10 @@ can run (``code_files()``: all of ``restirjax`` but the ReSTIR-only, metrics and
 fresh reference instead of reusing a stale one.  Code is hashed as its abstract syntax tree with
 docstrings removed: comments, docstrings and formatting do not change a key, code does.
 
-A reference with NaN/Inf values (in the rendered mean, dropped from its frames, or in a cached file
-read back) or one that is entirely black or constant (a broken scene would otherwise score as
-perfect against it) raises :class:`InvalidReference`; such a render is never written to the cache.
+A rendered reference with NaN/Inf values (in the mean or dropped from its frames) or one that is
+entirely black or constant (a broken scene would otherwise score as perfect against it) raises
+:class:`InvalidReference`; such a render is never written to the cache.  A cached file that is
+unreadable or fails the same checks is moved aside (``<name>.corrupt-<timestamp>``) and rendered afresh.
 """
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ import ast
 import functools
 import hashlib
 import json
+import logging
 import os
 from pathlib import Path
 from typing import Iterable
@@ -26,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .accel import build_accel
-from .io import read_exr, write_exr
+from .io import move_aside, read_exr, write_exr
 from .lights.samplers import prepare_scene
 from .render import RenderConfig, accumulate, init_state, make_params
 
@@ -39,6 +41,9 @@ PACKAGE_ROOT = Path(__file__).resolve().parent
 # other module, including ones added later, is part of the reference key; tests/test_reference.py
 # traces a fresh reference render and checks that it runs no module outside ``code_files()``.
 REFERENCE_EXCLUDE = ("restir/", "integrators/rtxdi.py", "metrics/", "__main__.py")
+
+
+log = logging.getLogger("restirjax.reference")
 
 
 class InvalidReference(ValueError):
@@ -132,7 +137,7 @@ def check_reference(mean, var, what: str, *, dropped: int = 0, cached: bool = Fa
     every value finite, ``dropped`` (non-finite pixel samples left out of the frames) zero, and the
     mean neither all zeros nor (over more than one pixel) constant.  ``what`` names the reference."""
     mean, var = np.asarray(mean), np.asarray(var)
-    tail = ("delete the file to render it afresh" if cached else "nothing was cached")
+    tail = ("it is moved aside and rendered afresh" if cached else "nothing was cached")
     bad = int(np.count_nonzero(~np.all(np.isfinite(mean), axis=-1) | ~np.all(np.isfinite(var), axis=-1)))
     if bad or dropped:
         parts = [f"{bad} non-finite (NaN/Inf) pixel(s) of {mean.shape[0] * mean.shape[1]}"]
@@ -152,8 +157,7 @@ def _read_cached(scene, width, height, path, vpath, meta):
     mean, var = read_exr(path), read_exr(vpath)
     if mean.shape != (height, width, 3) or var.shape != (height, width, 3):
         raise InvalidReference(f"cached reference {path} for scene {scene.name!r} is {mean.shape[1]}x{mean.shape[0]} "
-                               f"(variance {var.shape[1]}x{var.shape[0]}), not {width}x{height}; delete the file "
-                               "to render it afresh")
+                               f"(variance {var.shape[1]}x{var.shape[0]}), not {width}x{height}")
     dropped = 0
     try:
         dropped = int(json.loads(meta.read_text()).get("nonfinite", 0))
@@ -169,16 +173,29 @@ def ensure_reference(scene, width: int, height: int, *, spp: int = DEFAULT_SPP, 
     """Return ``(mean (H,W,3), var (H,W,3), path)``, rendering and caching the reference if missing.
 
     Raises :class:`InvalidReference` (and caches nothing) when the rendered reference has NaN/Inf
-    pixels, dropped non-finite samples, or is all black or constant; a cached file that fails the same
-    checks when read back raises it too, naming the file.
+    pixels, dropped non-finite samples, or is all black or constant.  A cached reference that cannot
+    be used (unreadable: truncated, garbage or empty EXR; its variance or mean file missing; wrong size;
+    or one that reads but fails the same checks) is logged as a warning naming the file and why, moved
+    aside (``<name>.corrupt-<timestamp>``, with its ``.var.exr`` / ``.json``) and rendered afresh; a
+    fresh render that is still invalid raises :class:`InvalidReference`.
     """
     if spp <= 0:
         raise ValueError(f"reference spp={spp} must be > 0")
     key = reference_key(scene, width, height, spp, sampler)
     d = reference_dir(results_dir) / scene.name
     path, vpath, meta = d / f"{key}.exr", d / f"{key}.var.exr", d / f"{key}.json"
-    if path.exists() and vpath.exists():
-        return _read_cached(scene, width, height, path, vpath, meta)
+    if path.exists() or vpath.exists():
+        why = None
+        if not path.exists() or not vpath.exists():
+            why = f"incomplete cached reference ({(vpath if path.exists() else path).name} is missing)"
+        else:
+            try:
+                return _read_cached(scene, width, height, path, vpath, meta)
+            except Exception as e:  # unreadable (truncated, garbage, empty) or invalid: heal, never crash
+                why = f"unusable cached reference ({type(e).__name__}: {e})"
+        for p in (path, vpath, meta):
+            if p.exists():
+                move_aside(p, why, logger=log)
     cfg = RenderConfig(variant="vanilla", sampler=sampler, width=width, height=height)
     scene = prepare_scene(scene, sampler)
     accel = accel if accel is not None else build_accel(scene)
@@ -188,6 +205,9 @@ def ensure_reference(scene, width: int, height: int, *, spp: int = DEFAULT_SPP, 
     s2 = np.zeros_like(s1)
     nonfinite = 0
     done = 0
+    # ``accumulate``'s counters are int32 per call (one frame's count <= the pixel count): keep a chunk's
+    # sum below 2**31 and sum the chunks here in Python ints.
+    chunk = max(1, min(int(chunk), (2**31 - 1) // max(width * height, 1)))
     while done < spp:
         n = min(chunk, spp - done)
         state, a, a2, tot = accumulate(cfg, scene, accel, state, params, jnp.uint32(done), jnp.int32(n))

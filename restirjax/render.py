@@ -114,7 +114,8 @@ def make_params(seed: int = 0, cfg: RenderConfig | None = None, camera_orbit: fl
 
 @pytree_dataclass
 class FrameStats:
-    """Per-frame counters (int32 scalars) as ``render`` accumulates them."""
+    """Per-frame counters: int32 scalars on the device (one frame's counts fit int32); ``render`` sums
+    them across frames on the host in 64 bits (``sum_stats``), so long or large renders never wrap."""
 
     shaded: jax.Array  # pixels whose camera ray hit geometry
     shadow_rays: jax.Array  # shadow rays actually traced
@@ -126,6 +127,17 @@ class FrameStats:
     @staticmethod
     def zeros() -> "FrameStats":
         return FrameStats(*(jnp.int32(0),) * 6)
+
+
+STAT_FIELDS = ("shaded", "shadow_rays", "vis_queries", "rays", "nonfinite", "pool_collisions")
+
+
+def sum_stats(frames) -> FrameStats:
+    """Exact 64-bit host totals (numpy int64 fields) of a sequence of ``FrameStats`` (device int32 or
+    host values; fetched from the device in one ``device_get``)."""
+    frames = jax.device_get(list(frames))
+    return FrameStats(*(np.sum(np.asarray([getattr(f, k) for f in frames], np.int64).reshape(-1), dtype=np.int64)
+                        for k in STAT_FIELDS))
 
 
 def passes(cfg: RenderConfig) -> tuple:
@@ -171,7 +183,9 @@ frame = jax.jit(_frame, static_argnums=(0,))
 def _accumulate(cfg: RenderConfig, scene, accel, state, params, frame0, n_frames):
     """Sum and sum of squares of ``n_frames`` frames from ``frame0`` in one compiled loop.
 
-    Used for references and statistical tests. Returns (state, sum, sum_sq, stats totals).
+    Used for references and statistical tests. Returns (state, sum, sum_sq, stats totals).  The totals
+    are int32 (the device has no int64): callers keep ``n_frames`` x a frame's counts below 2**31 and
+    sum longer runs chunk by chunk on the host (``ensure_reference`` does).
     """
     def body(i, carry):
         st, acc, acc2, tot = carry
@@ -188,9 +202,8 @@ accumulate = jax.jit(_accumulate, static_argnums=(0,))
 
 
 @jax.jit
-def _add_frame(acc, total, L, s):
-    acc = acc + jnp.where(jnp.isfinite(L), L, 0.0)
-    return acc, jax.tree.map(lambda a, b: a + b, total, s)
+def _add_frame(acc, L):
+    return acc + jnp.where(jnp.isfinite(L), L, 0.0)
 
 
 @dataclasses.dataclass
@@ -204,11 +217,11 @@ class RenderResult:
 
 
 def stats_summary(total: FrameStats, cfg: RenderConfig, n_frames: int) -> dict[str, float]:
-    t = {k: float(np.asarray(getattr(total, k))) for k in ("shaded", "shadow_rays", "vis_queries", "rays", "nonfinite",
-                                                          "pool_collisions")}
+    """Totals (exact integers, as floats) and per-pixel rates from 64-bit totals (``sum_stats``)."""
+    t = {k: int(np.asarray(getattr(total, k), np.int64)) for k in STAT_FIELDS}
     n = cfg.n_pixels * max(n_frames, 1)
     return {
-        **t,
+        **{k: float(v) for k, v in t.items()},
         "rays_traced_pct": 100.0 * t["shadow_rays"] / t["vis_queries"] if t["vis_queries"] else 0.0,
         "shadow_rays_per_px": t["shadow_rays"] / n,
         "rays_per_px": t["rays"] / n,
@@ -239,7 +252,7 @@ def render(scene, cfg: RenderConfig, spp: int, *, seed: int = 0, warmup: int = 0
         state, L, s = frame(cfg, scene, accel, state, params, jnp.uint32(i))
     jax.block_until_ready((state, L))  # the first timed frame must not pay for the warm-up frames
     acc = jnp.zeros((cfg.height, cfg.width, 3), jnp.float32)
-    total = FrameStats.zeros()
+    per_frame = []  # each frame's int32 stats stay on the device; summed in 64 bits on the host at the end
     times = []
     for i in range(spp):
         t1 = time.perf_counter()
@@ -247,10 +260,12 @@ def render(scene, cfg: RenderConfig, spp: int, *, seed: int = 0, warmup: int = 0
         if timing:
             jax.block_until_ready(L)
             times.append(1e3 * (time.perf_counter() - t1))
-        acc, total = _add_frame(acc, total, L, s)
+        acc = _add_frame(acc, L)
+        per_frame.append(s)
         if progress is not None:
             progress.update(1)
     image = np.asarray(acc) / spp
+    total = sum_stats(per_frame)
     if not times:
         times = [float("nan")]
     return RenderResult(image=image.astype(np.float32), spp=spp, stats=stats_summary(total, cfg, spp),

@@ -18,6 +18,7 @@ import dataclasses
 import hashlib
 import logging
 import math
+import re
 from typing import Sequence
 
 import jax
@@ -178,6 +179,9 @@ def luminance(rgb) -> np.ndarray:
     return rgb[..., 0] * 0.2126 + rgb[..., 1] * 0.7152 + rgb[..., 2] * 0.0722
 
 
+SCENE_NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,127}")
+
+
 class SceneError(ValueError):
     """Bad scene input (empty mesh, NaN vertices, unknown scene, missing asset...)."""
 
@@ -226,6 +230,10 @@ def make_scene(
     NaN/Inf vertices are an error; degenerate (zero-area) triangles are removed, counted and logged.
     Faces whose material has non-zero emission become emissive triangle lights.
     """
+    if not isinstance(name, str) or not SCENE_NAME_RE.fullmatch(name) or ".." in name:
+        # the name becomes a folder of the reference cache: never a path
+        raise SceneError(f"scene name {name!r} is not allowed: letters, digits, '_', '-' and '.' "
+                         "(not '..'), starting with a letter or digit")
     v = np.asarray(vertices, np.float64)
     f = np.asarray(faces, np.int64)
     fm = np.asarray(face_material, np.int64)
