@@ -136,19 +136,21 @@ def setup_jax_cache(cache_dir: Path | None) -> None:
 def resolve_scenes(cfg) -> list[tuple[str, str, Any, list[str]]]:
     """``[(asked, used, Scene, notes)]``: asset scenes without their asset fall back to ``*_proxy``
     (when ``proxy_fallback``), loudly: the row is labelled "(proxy)" and tables.md says why."""
-    from restirjax.scene import SCENE_NAMES, SceneError, load_scene
+    from restirjax.scene import SCENE_NAMES, SceneAssetMissing, SceneError, load_scene
 
     out = []
     for name in as_list(cfg.scene):
         try:
             out.append((name, name, load_scene(name, cfg.assets_dir), []))
-        except SceneError as e:
+        except SceneAssetMissing as e:
             proxy = f"{name}_proxy"
             if cfg.proxy_fallback and proxy in SCENE_NAMES:
                 log.warning("%s: asset unavailable (%s); running the stand-in %s", name, e, proxy)
                 out.append((name, proxy, load_scene(proxy), [f"`{name}`: asset unavailable ({e}); ran `{proxy}` (proxy)."]))
             else:
                 raise LadderConfigError("scene", name, f"a scene whose assets are available: {e}") from None
+        except SceneError as e:  # the asset is there but broken: never replaced by a stand-in
+            raise LadderConfigError("scene", name, f"a renderable scene: {e}") from None
     return out
 
 

@@ -58,3 +58,61 @@ def test_render_cli_bad_values_exit_2(arg, key, tmp_path, monkeypatch, capsys):
     assert ei.value.code == 2, err
     assert key in err and "Traceback" not in err
     assert not (tmp_path / "r").exists() and not (tmp_path / "o.exr").exists()
+
+
+# ---------------------------------------------------------------------------------------------------
+# Broken scenes never score as perfect: refused before rendering
+
+_QUAD_V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+_QUAD_F = np.array([[0, 1, 2], [0, 2, 3]])
+_CAM = CameraSpec(origin=(0.5, 0.5, 2.0), target=(0.5, 0.5, 0.0))
+_LAMP = Material(albedo=(0.5, 0.5, 0.5), emission=(1, 1, 1))
+_GREY = Material(albedo=(0.5, 0.5, 0.5))
+
+
+@pytest.mark.parametrize("kw,match", [
+    (dict(materials=[_GREY]), "no light"),
+    (dict(camera=CameraSpec(origin=(0.5, 0.5, 2.0), target=(0.5, 0.5, 5.0))), "no geometry is in the camera's view"),
+    (dict(camera=CameraSpec(origin=(30.0, 0.5, 2.0), target=(40.0, 0.5, 2.0))), "no geometry is in the camera's view"),
+    (dict(materials=[Material(albedo=(0.5, 0.5, 0.5), emission=(1e38, 1e38, 1e38))]), "emission is non-finite or beyond"),
+    (dict(point_lights=[((0.5, 0.5, 1.0), (float("inf"), 1.0, 1.0))]), "point-light intensity"),
+    (dict(exposure=float("nan")), "exposure"),
+    (dict(exposure=0.0), "exposure"),
+    (dict(vertices=np.vstack([_QUAD_V, [[1e30, 0, 0], [1e30, 1, 0], [1e30, 0, 1]]]),
+          faces=np.vstack([_QUAD_F, [[4, 5, 6]]]), face_material=np.zeros(3, int)), "beyond"),
+])
+def test_broken_scene_refused(kw, match):
+    from restirjax.scene import check_renderable
+
+    args = dict(vertices=_QUAD_V, faces=_QUAD_F, face_material=np.zeros(len(kw.get("faces", _QUAD_F)), int),
+                materials=[_LAMP], camera=_CAM)
+    args.update(kw)
+    with pytest.raises(SceneError, match=match):
+        check_renderable(make_scene(args.pop("vertices"), args.pop("faces"), args.pop("face_material"),
+                                    args.pop("materials"), args.pop("camera"), name="broken", **args))
+
+
+def test_far_triangle_does_not_make_others_degenerate():
+    """Degeneracy is relative to each triangle's own size: a big far triangle removes nothing else."""
+    v = np.vstack([_QUAD_V * 1e-3, [[1e6, 0, 0], [1e6 + 1, 0, 0], [1e6, 1, 0]]])
+    f = np.vstack([_QUAD_F, [[4, 5, 6]]])
+    s = make_scene(v, f, np.zeros(3, int), [_LAMP], _CAM, name="far")
+    assert s.features.n_tris == 3
+    sliver = make_scene(np.vstack([_QUAD_V, [[0, 0, 1], [1, 0, 1], [2, 1e-13, 1]]]), np.vstack([_QUAD_F, [[4, 5, 6]]]),
+                        np.zeros(3, int), [_LAMP], _CAM, name="sliver")
+    assert sliver.features.n_tris == 2  # the collinear one is removed
+
+
+def test_broken_asset_is_an_error_not_a_stand_in(monkeypatch):
+    """A present but broken asset scene (here: no light) is a config error; only a missing asset runs the proxy."""
+    from omegaconf import OmegaConf
+
+    from ladder import runner
+    from ladder.config import LadderConfigError
+    from restirjax.scene import registry
+
+    dark = make_scene(_QUAD_V, _QUAD_F, np.zeros(2, int), [_GREY], _CAM, name="bistro_interior")
+    monkeypatch.setattr(registry, "_load_cached", lambda name, assets_dir: dark)
+    cfg = OmegaConf.create({"scene": ["bistro_interior"], "assets_dir": None, "proxy_fallback": True})
+    with pytest.raises(LadderConfigError, match=r"scene='bistro_interior' is not allowed: a renderable scene: .*no light"):
+        runner.resolve_scenes(cfg)

@@ -16,6 +16,7 @@ import ast
 import json
 import math
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -337,29 +338,56 @@ def test_valid_fake_render_is_cached_and_read_back(monkeypatch, results_dir):
     (np.zeros((4, 4, 3)), "entirely black"),
     (np.full((4, 4, 3), 2.0), "constant"),
 ], ids=["nan", "black", "constant"])
-def test_invalid_cached_reference_raises_naming_the_file(monkeypatch, results_dir, image, match):
-    from restirjax.io import write_exr
+def test_invalid_cached_reference_is_moved_aside_and_rendered_afresh(monkeypatch, results_dir, caplog, image,
+                                                                     match):
+    import logging
+
+    from restirjax.io import read_exr, write_exr
 
     scene = load_scene("cornell_1al")
     d = R.reference_dir(results_dir) / scene.name
     path = d / f"{R.reference_key(scene, 4, 4, 8)}.exr"
     write_exr(path, image.astype(np.float32))
     write_exr(path.with_suffix(".var.exr"), np.ones((4, 4, 3), np.float32))
-    monkeypatch.setattr(R, "accumulate", None)  # a cache hit never renders
-    with pytest.raises(R.InvalidReference, match=match) as e:
+    monkeypatch.setattr(R, "accumulate", _fake_accumulate(_ramp()))
+    caplog.set_level(logging.WARNING)
+    mean, _var, path2 = R.ensure_reference(scene, 4, 4, spp=8, results_dir=results_dir)
+    assert path2 == path
+    np.testing.assert_allclose(mean, _ramp(), rtol=1e-6)
+    (moved,) = d.glob(path.name + ".corrupt-*")
+    np.testing.assert_array_equal(read_exr(moved), image.astype(np.float32))  # kept, never deleted
+    msgs = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
+    assert any(str(path) in m and re.search(match, m) and "cornell_1al" in m and "4x4" in m for m in msgs), msgs
+
+
+def test_invalid_cached_reference_whose_fresh_render_is_invalid_raises(monkeypatch, results_dir):
+    from restirjax.io import write_exr
+
+    scene = load_scene("cornell_1al")
+    path = R.reference_dir(results_dir) / scene.name / f"{R.reference_key(scene, 4, 4, 8)}.exr"
+    write_exr(path, np.zeros((4, 4, 3), np.float32))
+    write_exr(path.with_suffix(".var.exr"), np.ones((4, 4, 3), np.float32))
+    monkeypatch.setattr(R, "accumulate", _fake_accumulate(0.25))
+    with pytest.raises(R.InvalidReference, match="constant.*nothing was cached"):
         R.ensure_reference(scene, 4, 4, spp=8, results_dir=results_dir)
-    assert str(path) in str(e.value) and "cornell_1al" in str(e.value) and "4x4" in str(e.value)
+    assert not path.exists() and list(path.parent.glob(path.name + ".corrupt-*"))
 
 
-def test_cached_reference_whose_frames_dropped_samples_is_rejected(monkeypatch, results_dir):
+def test_cached_reference_whose_frames_dropped_samples_is_rendered_afresh(monkeypatch, results_dir, caplog):
+    import logging
+
     monkeypatch.setattr(R, "accumulate", _fake_accumulate(_ramp()))
     scene = load_scene("cornell_1al")
     _, _, path = R.ensure_reference(scene, 4, 4, spp=8, results_dir=results_dir)
     meta = path.with_suffix(".json")
     meta.write_text(json.dumps({**json.loads(meta.read_text()), "nonfinite": 2}))  # e.g. an older writer's file
-    with pytest.raises(R.InvalidReference, match=r"2 non-finite pixel sample\(s\) dropped") as e:
-        R.ensure_reference(scene, 4, 4, spp=8, results_dir=results_dir)
-    assert str(path) in str(e.value)
+    caplog.set_level(logging.WARNING)
+    mean, _, path2 = R.ensure_reference(scene, 4, 4, spp=8, results_dir=results_dir)
+    assert path2 == path and json.loads(meta.read_text())["nonfinite"] == 0
+    np.testing.assert_allclose(mean, _ramp(), rtol=1e-6)
+    assert any(str(path) in r.getMessage() and re.search(r"2 non-finite pixel sample\(s\) dropped", r.getMessage())
+               for r in caplog.records)
+    assert len(list(path.parent.glob("*.corrupt-*"))) == 3  # mean, variance and settings file, all kept
 
 
 def test_check_reference_accepts_one_pixel_and_a_real_image():

@@ -18,7 +18,8 @@ import numpy as np
 
 from . import builtin, proxies
 from .loaders import load_mesh_data
-from .scene import CameraSpec, Environment, Material, Scene, SceneError, Sun, make_scene
+from .scene import (CameraSpec, Environment, Material, Scene, SceneAssetMissing, SceneError, Sun, check_renderable,
+                    make_scene)
 
 log = logging.getLogger(__name__)
 
@@ -66,7 +67,9 @@ def resolve_assets_dir(assets_dir=None) -> str | None:
 def load_scene(name: str, assets_dir=None) -> Scene:
     """Build scene ``name`` (cached per (name, assets_dir))."""
     _check_name(name)
-    return _load_cached(name, resolve_assets_dir(assets_dir) if name in _ASSET_YAML else None)
+    scene = _load_cached(name, resolve_assets_dir(assets_dir) if name in _ASSET_YAML else None)
+    check_renderable(scene)  # a broken scene is an error here, before anything renders
+    return scene
 
 
 @functools.lru_cache(maxsize=32)
@@ -116,7 +119,7 @@ def _mesh_candidates(spec, yaml_path: Path, assets_dir: str | None, name: str, s
         if "{assets}" in c:
             if assets_dir is None:
                 hint = f"; the built-in stand-in is `{stand_in}`" if stand_in else ""
-                raise SceneError(
+                raise SceneAssetMissing(
                     f"{name}: no assets directory (pass assets_dir or set $RESTIRJAX_ASSETS); expected "
                     f"{', '.join(str(x) for x in cands)} with {{assets}} = the assets directory{hint}")
             c = c.replace("{assets}", str(assets_dir))
@@ -162,7 +165,7 @@ def load_scene_file(path, assets_dir=None) -> Scene:
     mesh_path = next((c for c in cands if c.is_file()), None)
     if mesh_path is None:
         hint = f"; the built-in stand-in is `{stand_in}` (load_scene('{stand_in}'))" if stand_in else ""
-        raise SceneError(f"{name}: asset not found, expected {' or '.join(str(c) for c in cands)}"
+        raise SceneAssetMissing(f"{name}: asset not found, expected {' or '.join(str(c) for c in cands)}"
                          f" (assets dir: {assets_dir}){hint}")
     md = load_mesh_data(mesh_path)
     v = md.vertices * float(d.get("scale", 1.0))

@@ -179,6 +179,8 @@ def luminance(rgb) -> np.ndarray:
     return rgb[..., 0] * 0.2126 + rgb[..., 1] * 0.7152 + rgb[..., 2] * 0.0722
 
 
+MAX_COORD = 1e15  # |vertex coordinate|: squares stay far inside float32
+MAX_RADIANCE = 1e30  # emission, intensities, sky and light powers: products stay inside float32
 SCENE_NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,127}")
 
 
@@ -209,6 +211,40 @@ def make_camera(spec: CameraSpec) -> Camera:
     t = math.tan(math.radians(spec.vfov_deg) / 2)
     f32 = lambda a: jnp.asarray(a, dtype=jnp.float32)  # noqa: E731
     return Camera(origin=f32(o), forward=f32(f), right=f32(r), up=f32(u), tan_half_fov=f32(t))
+
+
+class SceneAssetMissing(SceneError):
+    """The scene's asset file is not there (the ladder may run its labelled stand-in instead); a broken
+    asset is a plain ``SceneError``."""
+
+
+def check_renderable(scene) -> None:
+    """Raise ``SceneError`` for a scene that would render black against a black reference and so score as
+    perfect: no light at all, or no geometry in the camera's view and no sky.  (The renderer itself
+    accepts such scenes: the numerical-extreme tests use them.)"""
+    f = scene.features
+    if f.n_lights == 0:
+        raise SceneError(f"{scene.name}: the scene has no light (no emissive triangle, point light, sun or sky): "
+                         "every estimator would render black and score as perfect against a black reference")
+    if not f.has_env and not _bounds_in_view(scene):
+        raise SceneError(f"{scene.name}: no geometry is in the camera's view and there is no sky: the image would "
+                         "be black; check the camera (origin, target, vfov)")
+
+
+def _bounds_in_view(scene) -> bool:
+    """Conservative: False only when the scene's bounding box lies entirely outside one plane of the
+    camera's view frustum (behind it, or beyond one side)."""
+    cam = scene.camera
+    lo, hi = np.asarray(scene.bounds_lo, np.float64), np.asarray(scene.bounds_hi, np.float64)
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    o, fwd = np.asarray(cam.origin, np.float64), np.asarray(cam.forward, np.float64)
+    right, up = np.asarray(cam.right, np.float64), np.asarray(cam.up, np.float64)
+    t = float(cam.tan_half_fov)
+    d = corners - o
+    z, x, y = d @ fwd, d @ right, d @ up
+    ta = t * 2.0  # generous: any aspect up to 2:1 and a margin
+    planes = (z, ta * z - x, ta * z + x, t * 1.5 * z - y, t * 1.5 * z + y)  # >= 0 inside
+    return not any(np.all(p < 0) for p in planes)
 
 
 def make_scene(
@@ -247,15 +283,22 @@ def make_scene(
         raise SceneError(f"{name}: face indices outside [0, {len(v)})")
     if not np.all(np.isfinite(v[np.unique(f)])):
         raise SceneError(f"{name}: {int((~np.isfinite(v)).any(1).sum())} vertices are NaN/Inf")
+    big = np.abs(v[np.unique(f)]).max(axis=1) > MAX_COORD
+    if big.any():
+        raise SceneError(f"{name}: {int(big.sum())} vertices have a coordinate beyond ±{MAX_COORD:g}: float32 ray "
+                         "arithmetic (squared distances) would overflow; rescale the mesh")
+    if not (isinstance(exposure, (int, float)) and math.isfinite(exposure) and exposure > 0):
+        raise SceneError(f"{name}: exposure={exposure!r} is not allowed: a finite number > 0")
     if len(materials) == 0 or fm.min() < 0 or fm.max() >= len(materials):
         raise SceneError(f"{name}: face materials must index the {len(materials)} materials")
 
     tv = v[f]  # (F, 3, 3)
     cr = np.cross(tv[:, 1] - tv[:, 0], tv[:, 2] - tv[:, 0])
     area2 = np.linalg.norm(cr, axis=1)
-    ext = np.ptp(tv.reshape(-1, 3), axis=0)
-    diag = float(np.linalg.norm(ext))
-    keep = area2 > (diag * 1e-9) ** 2
+    # Degenerate relative to the triangle's own size (a sliver whose doubled area is below 1e-12 of its longest
+    # edge squared, or zero), so one far-away triangle never makes the others degenerate.
+    e2 = np.max(np.stack([np.sum((tv[:, i] - tv[:, (i + 1) % 3]) ** 2, axis=1) for i in range(3)]), axis=0)
+    keep = (area2 > 0) & (area2 > 1e-12 * e2)
     n_bad = int((~keep).sum())
     if n_bad:
         log.warning("%s: removed %d degenerate triangles (of %d)", name, n_bad, len(f))
@@ -329,6 +372,13 @@ def make_scene(
         mean_l = luminance((env_z + 2 * env_h + env_g) / 4)
         powers.append(np.array([np.pi * r_scene**2 * 4 * np.pi * mean_l]))
     light_power = np.concatenate(powers) if powers else np.zeros(0)
+    for what, a in (("emission", emission), ("point-light intensity", pl_int), ("sun radiance", sun_rad),
+                    ("sky radiance", np.concatenate([np.ravel(env_z), np.ravel(env_h), np.ravel(env_g),
+                                                     np.ravel(env_map)])), ("light power", light_power)):
+        a = np.asarray(a, np.float64)
+        if a.size and (not np.all(np.isfinite(a)) or np.abs(a).max() > MAX_RADIANCE):
+            raise SceneError(f"{name}: {what} is non-finite or beyond {MAX_RADIANCE:g} (float32 overflow in the "
+                             "estimators); scale the scene's lights down")
 
     features = SceneFeatures(
         n_tris=int(len(fm)),
