@@ -417,8 +417,13 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
         rays_per_frame = res.stats["rays"] / run.spp
         nonfinite = int(res.stats["nonfinite"])
         status = "ok"
+        bad_metrics = [k for k in ("err_pct", "art5", "rmse", "relmse", "psnr") + (("flip",) if cfg.flip else ())
+                       if k in m and not np.isfinite(m[k])]  # flip=false records flip as NaN on purpose
         if nonfinite and not allow_nonfinite:
             status = f"failed: {nonfinite} non-finite pixel values"
+        elif bad_metrics:  # e.g. psnr inf: an image identical to its reference is a broken run, not a perfect one
+            status = "failed: non-finite metric " + ", ".join(f"{k}={m[k]}" for k in bad_metrics)
+        if status != "ok":
             failed += 1
         row = {
             "step": int(st.id), "step_title": st.title, "baseline": st.baseline,

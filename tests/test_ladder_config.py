@@ -245,15 +245,16 @@ def test_missing_asset_runs_the_labelled_proxy(make_cfg, monkeypatch):
         runner.resolve_scenes(strict)
 
 
-def _fake_rendering(monkeypatch, tmp_path, nonfinite: float = 0.0):
-    """Replace the renderer and the reference with constant images (the ladder's bookkeeping under test)."""
+def _fake_rendering(monkeypatch, tmp_path, nonfinite: float = 0.0, value: float = 0.45):
+    """Replace the renderer and the reference with constant images (the ladder's bookkeeping under test):
+    renders of ``value`` against a reference of 0.5."""
     import numpy as np
 
     import restirjax.reference
     import restirjax.render
 
     def fake_render(scene, cfg, spp, **kw):
-        img = np.full((cfg.height, cfg.width, 3), 0.5, np.float32)
+        img = np.full((cfg.height, cfg.width, 3), value, np.float32)
         stats = {"shaded": 64.0, "shadow_rays": 32.0, "vis_queries": 64.0, "rays": 160.0, "nonfinite": nonfinite,
                  "rays_traced_pct": 50.0, "shadow_rays_per_px": 0.5, "rays_per_px": 2.5, "pool_collisions": 0.0}
         return restirjax.render.RenderResult(image=img, spp=spp, stats=stats, ms_per_frame=1.0, frame_ms=[1.0],
@@ -304,3 +305,23 @@ def test_sweep_replaced_on_the_command_line_is_what_config_yaml_and_rows_record(
     assert df[df["variant"] == "no_prepass"]["pool.k_pre"].isna().all()
     imgs = sorted(p.name for p in (tmp_path / "out" / "images").glob("*no_prepass*.exr"))
     assert imgs == ["cornell_1al__no_prepass__x1.exr"]
+
+
+def test_nonfinite_metric_fails_the_run(make_cfg, monkeypatch, tmp_path):
+    """An image identical to its reference (psnr inf) or any NaN metric is a failed run, never a perfect one."""
+    import pandas as pd
+
+    import restirjax.metrics
+    from ladder import runner
+
+    _fake_rendering(monkeypatch, tmp_path, value=0.5)  # image == reference: psnr inf
+    cfg = make_cfg("step=0", "scene=cornell_1al", "res=8", "spp=1", "seeds=1", "warmup=0", "flip=false",
+                   "progress=false", "jax_cache=false", f"results_dir={tmp_path}", "name=inf")
+    s = runner.run_step(cfg, tmp_path / "out")
+    df = pd.read_parquet(tmp_path / "out" / "metrics.parquet")
+    assert s["failed"] == 1 and df["status"].iloc[0].startswith("failed: non-finite metric psnr=inf")
+    real = restirjax.metrics.compute_metrics
+    monkeypatch.setattr(restirjax.metrics, "compute_metrics", lambda *a, **k: {**real(*a, **k), "rmse": float("nan")})
+    cfg = make_cfg("step=0", "scene=cornell_1al", "res=8", "spp=1", "seeds=1", "warmup=0", "flip=false",
+                   "progress=false", "jax_cache=false", f"results_dir={tmp_path / 'n'}", "name=nan")
+    assert runner.run_step(cfg, tmp_path / "n" / "out")["failed"] == 1
