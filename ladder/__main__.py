@@ -6,7 +6,10 @@ parses it, so every other override still wins over the step file.
 """
 from __future__ import annotations
 
+import os
+import re
 import sys
+from pathlib import Path
 
 from .config import LadderConfigError, check_output_overrides, has_override, normalize_overrides
 
@@ -30,14 +33,87 @@ def _check_steps(argv: list[str]) -> str:
     known = {p.stem for p in step_files()}
     for a in argv:
         m = re.match(r"^(?:\+\+|\+)?step=(.*)$", a)
-        if not m or not re.fullmatch(r"[\w,\[\] ]+", m.group(1)):
-            continue
+        if not m or re.match(r"^\s*(glob|choice|range|interval|sort|shuffle|tag)\(", m.group(1)):
+            continue  # a sweep function: Hydra expands it
         for name in re.split(r"[,\[\] ]+", m.group(1)):
             if name and name not in known:
                 ids = ", ".join(k[5:] for k in sorted(known))
                 return (f"ladder: config error: step={name[5:] if name.startswith('step_') else name!r} is not "
                         f"allowed: a defined step (configs/step/step_XX.yaml): {ids}")
     return ""
+
+
+def app_exit_io() -> int:
+    from .app import EXIT_IO
+
+    return EXIT_IO
+
+
+def _jobs(argv: list[str]) -> list[list[str]]:
+    """Every job's overrides: one job, or each point of a ``-m`` sweep (Hydra's basic-sweeper expansion).
+    Hydra's own keys (``hydra.*``, ``hydra/launcher=``) are left out: they do not reach the ladder config."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    ov = [a for a in argv if not a.startswith("-") and not re.match(r"^[+~]*hydra[./]", a)]
+    if not ("-m" in argv or "--multirun" in argv):
+        return [ov]
+    parsed = OverridesParser.create().parse_overrides(ov)
+    return [job for batch in BasicSweeper.split_arguments(parsed, None) for job in batch]
+
+
+def prevalidate(argv: list[str]) -> tuple[int, str]:
+    """Compose, validate and plan every job before any job starts (a sweep with one bad value renders
+    nothing); a Hydra composition or type error becomes the one-line message.  Returns (exit code, message)
+    or (0, '')."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from omegaconf.errors import OmegaConfBaseException
+
+    from . import runner, steps
+    from .config import StepUnavailable, as_list, register_configs, validate
+
+    try:
+        jobs = _jobs(argv)
+    except Exception as e:  # noqa: BLE001 - Hydra's override grammar
+        return 2, f"ladder: config error: cannot parse the overrides: {str(e).splitlines()[0]}"
+    register_configs()
+    roots: list[str] = []
+    for job in jobs:
+        GlobalHydra.instance().clear()
+        try:
+            with initialize_config_dir(config_dir=str(steps.CONFIG_DIR), version_base="1.3"):
+                cfg = compose("ladder", overrides=job)
+            validate(cfg)
+            plan = steps.plan_variants(cfg.step, runner.select_variants(cfg), True)
+            if not plan.refusal:
+                runner.plan_runs(cfg, [(s, s, None, []) for s in as_list(cfg.scene)], plan.run, warn=False)
+        except LadderConfigError as e:
+            return 2, f"ladder: config error: {e}" + (f" (job {' '.join(job)})" if len(jobs) > 1 else "")
+        except StepUnavailable:
+            continue  # reported by the job itself (exit 3, or counted in a multirun)
+        except Exception as e:  # noqa: BLE001 - Hydra / OmegaConf composition and type errors
+            cause = e
+            while cause is not None and not isinstance(cause, OmegaConfBaseException):
+                cause = cause.__cause__ or cause.__context__
+            if cause is not None and getattr(cause, "full_key", None):
+                val = getattr(cause, "value", None)
+                why = str(cause).splitlines()[0]
+                return 2, f"ladder: config error: {cause.full_key}={val!r} is not allowed: {why}"
+            return 2, f"ladder: config error: {str(e).splitlines()[0]}"
+        finally:
+            GlobalHydra.instance().clear()
+        roots.append(str(cfg.results_dir))
+    for r in dict.fromkeys(roots):  # the results folder must be writable before a job creates anything in it
+        try:
+            root = Path(r).expanduser()
+            root.mkdir(parents=True, exist_ok=True)
+            probe = root / f".write-test-{os.getpid()}"
+            probe.write_text("")
+            probe.unlink()
+        except OSError as e:
+            return app_exit_io(), f"ladder: I/O error: results_dir={r!r} is not writable ({e.strerror or e})"
+    return 0, ""
 
 
 def main(argv: list[str] | None = None) -> int | None:
@@ -59,6 +135,10 @@ def main(argv: list[str] | None = None) -> int | None:
     if msg:
         print(msg, file=sys.stderr)
         sys.exit(2)
+    code, msg = prevalidate(argv)
+    if code:
+        print(msg, file=sys.stderr)
+        sys.exit(code)
     from hydra.core.global_hydra import GlobalHydra
 
     from . import app as app_mod

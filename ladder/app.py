@@ -19,6 +19,7 @@ log = logging.getLogger("ladder")
 EXIT_CONFIG = 2  # bad config value (names key, value, allowed range)
 EXIT_UNAVAILABLE = 3  # the step (or its baseline) is not implemented here
 EXIT_FAILED_RUNS = 1  # some run failed (e.g. non-finite pixels); its record says why
+EXIT_IO = 4  # an output (the results folder, a record, an image) cannot be written
 
 state = {"job_started": False, "refused": 0, "failed": 0}  # this process's jobs
 
@@ -47,6 +48,9 @@ def app(cfg: DictConfig):
     except LadderConfigError as e:
         print(f"ladder: config error: {e}", file=sys.stderr)
         sys.exit(EXIT_CONFIG)
+    except OSError as e:  # a read-only or full results folder: not a config error
+        print(f"ladder: I/O error: {e}", file=sys.stderr)
+        sys.exit(EXIT_IO)
     except StepUnavailable as e:
         print(f"ladder: {e}", file=sys.stderr)
         if multirun:  # one unavailable step (e.g. `-m step=glob(*)`) must not end the other jobs

@@ -186,7 +186,7 @@ def knob_axes(cfg, warn: bool = False) -> tuple[dict, dict]:
     return scalars, axes
 
 
-def plan_runs(cfg, scenes, variants) -> list[RunSpec]:
+def plan_runs(cfg, scenes, variants, warn: bool = True) -> list[RunSpec]:
     """Every run of the job, each with the knobs set for it and the effective values it renders with.
 
     Set knobs come from three places; later wins: a variant's ``params`` (and its ``sampler``), the
@@ -202,7 +202,7 @@ def plan_runs(cfg, scenes, variants) -> list[RunSpec]:
     reg = registry()
     w, h = resolution(cfg)
     st = cfg.step
-    scalars, axes = knob_axes(cfg, warn=True)
+    scalars, axes = knob_axes(cfg, warn=warn)
     keys = list(axes)
     combos = [dict(zip(keys, vals)) for vals in itertools.product(*(axes[k] for k in keys))] or [{}]
     consumed = {k: False for k in list(scalars) + keys}
@@ -215,8 +215,9 @@ def plan_runs(cfg, scenes, variants) -> list[RunSpec]:
             own["sampler"] = check_knob("sampler", v.sampler, where)
         for k in own:
             if k in scalars or k in axes:
-                log.warning("%s: %s from the top level / command line replaces the variant's own %s=%s",
-                            v.label, k, k, own[k])
+                if warn:
+                    log.warning("%s: %s from the top level / command line replaces the variant's own %s=%s",
+                                v.label, k, k, own[k])
         for combo in combos:
             want = {**own, **combo, **scalars}
             try:

@@ -116,3 +116,47 @@ def test_broken_asset_is_an_error_not_a_stand_in(monkeypatch):
     cfg = OmegaConf.create({"scene": ["bistro_interior"], "assets_dir": None, "proxy_fallback": True})
     with pytest.raises(LadderConfigError, match=r"scene='bistro_interior' is not allowed: a renderable scene: .*no light"):
         runner.resolve_scenes(cfg)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Every rejection happens before rendering: every job of a sweep is validated first
+
+@pytest.mark.parametrize("args,code,needle", [
+    (["step=-1"], 2, "step='-1' is not allowed"),
+    (["step=1.5"], 2, "step='1.5' is not allowed"),
+    (["-m", "step=00", "scene=cornell_1al", "res=16,0,24"], 2, "res=0 is not allowed: an integer in [1, 8192]"),
+    (["-m", "step=00", "scene=cornell_1al", "spp=4,-1"], 2, "spp=-1 is not allowed"),
+    (["-m", "step=00", "scene=cornell_1al", "pool.k_pool=8,9"], 2, "no variant of step 00"),
+    (["seeds=many"], 2, "seeds='many' is not allowed"),
+    (["res=1.5"], 2, "res=1.5 is not allowed"),
+    (["nosuchkey=3"], 2, "nosuchkey"),
+    (["step=00", "scene=cornell_1al", "RESULTS_UNDER_A_FILE"], 4, "I/O error: results_dir="),
+])
+def test_rejected_before_any_job_renders(args, code, needle, no_render, tmp_path, capsys):
+    from ladder.__main__ import main
+
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    args = [f"results_dir={blocker / 'sub'}" if a == "RESULTS_UNDER_A_FILE" else a for a in args]
+    if not any(a.startswith("results_dir=") for a in args):
+        args.append(f"results_dir={tmp_path / 'r'}")
+    with pytest.raises(SystemExit) as ei:
+        main(args + ["progress=false", "jax_cache=false"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert ei.value.code == code, err
+    assert len(err) == 1 and needle in err[0], err
+    assert not (tmp_path / "r").exists()
+
+
+@pytest.fixture
+def no_render(monkeypatch):
+    import restirjax.accel
+    import restirjax.reference
+    import restirjax.render
+
+    def boom(*a, **k):
+        raise AssertionError("rendered before every job was validated")
+
+    for mod, name in ((restirjax.render, "render"), (restirjax.reference, "ensure_reference"),
+                      (restirjax.accel, "build_accel")):
+        monkeypatch.setattr(mod, name, boom)
