@@ -57,7 +57,6 @@ class Knob:
     hi_field: str = ""  # a field of the resolved static config that bounds the value (cross-knob rule)
     capacity: str = ""  # a RestirStatic capacity field raised to hold the value (traced counts)
     clipped: bool = False  # the renderer clips a value above its capacity (direct API); configure raises it
-    presets: tuple = ()  # ((integrator, default), ...): a preset's own value where it differs
     follows: str = ""  # unset: derived from this other knob's value, when that one is set ...
     follow_map: tuple = ()  # ... mapped through ((value, derived), ...) (identity otherwise)
     doc: str = ""
@@ -105,9 +104,6 @@ class Knob:
             raise KnobError(key, value, self.allowed())
         return int(value) if self.kind == "int" else float(value)
 
-    def preset_value(self, integrator: str, default: Any) -> Any:
-        return dict(self.presets).get(integrator, default)
-
 
 def _num(x) -> str:
     return f"{x:g}" if isinstance(x, float) else str(x)
@@ -115,7 +111,7 @@ def _num(x) -> str:
 
 def knob(default: Any, key: str, kind: str, lo: float = -math.inf, hi: float = math.inf, *, presets=None, **kw):
     """A dataclass field whose metadata declares the knob ``key`` (``presets``: {integrator: default})."""
-    k = Knob(key=key, kind=kind, lo=lo, hi=hi, presets=tuple(sorted((presets or {}).items())), **kw)
+    k = Knob(key=key, kind=kind, lo=lo, hi=hi, **kw)
     return dataclasses.field(default=default, metadata={"knobs": (k,), "presets": dict(presets or {})})
 
 
@@ -176,23 +172,11 @@ def registry() -> dict[str, Knob]:
     return _REGISTRY
 
 
-def get(key: str) -> Knob:
-    k = registry().get(key)
-    if k is None:
-        raise KnobError(key, None, f"not a declared knob; known knobs: {', '.join(registry())}")
-    return k
-
-
 def consumes(k: Knob, integrator: str, st=None) -> bool:
     """Whether ``integrator`` (with resolved static config ``st``) consumes knob ``k``."""
     if integrator not in k.used_by:
         return False
     return k.when is None or st is None or bool(k.when(st))
-
-
-def used_by(integrator: str) -> list[Knob]:
-    """The knobs an integrator may consume (before its switches are known)."""
-    return [k for k in registry().values() if integrator in k.used_by]
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -309,6 +293,6 @@ def effective_values(rc, params) -> dict[str, Any]:
     return out
 
 
-__all__ = ["Knob", "KnobError", "Configured", "configure", "effective_values", "registry", "get", "consumes",
-           "used_by", "knob", "knobs", "preset", "preset_values", "PENDING", "RTXDI_PRESETS", "POOL_VARIANTS",
+__all__ = ["Knob", "KnobError", "Configured", "configure", "effective_values", "registry", "consumes",
+           "knob", "knobs", "preset", "preset_values", "PENDING", "RTXDI_PRESETS", "POOL_VARIANTS",
            "RESTIR_VARIANTS", "ALL_VARIANTS"]

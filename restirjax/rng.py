@@ -266,15 +266,6 @@ def uniform(stream: Stream, seed, frame, shape, i=0, *, bound: int | None = None
     return jax.random.uniform(key(stream, seed, frame, i, bound=bound), shape, dtype=jnp.float32)
 
 
-def uniforms(seed, frame, stage: int, shape) -> jax.Array:
-    """Uniform float32 in [0, 1) of ``shape`` from the direct stream of ``stage`` (compatibility: prefer
-    ``uniform(stream, ...)``)."""
-    direct = [s for s in STREAMS.values() if s.stage == stage and s.direct]
-    if not direct:
-        raise StreamError(f"rng stage {stage} has no declared direct stream")
-    return uniform(direct[0], seed, frame, shape)
-
-
 __all__ = ["CANDIDATE_CAPACITY", "CANDIDATE_STREAMS", "CandidateStreams", "STREAMS", "Stream", "StreamError",
-           "StreamLog", "check_disjoint", "declare", "key", "overlaps", "record_streams", "stage_key", "uniform",
-           "uniforms"] + [n for n, v in list(globals().items()) if isinstance(v, Stream)] + list(STAGES)
+           "StreamLog", "check_disjoint", "declare", "key", "overlaps", "record_streams", "stage_key", "uniform"] + \
+    [n for n, v in list(globals().items()) if isinstance(v, Stream)] + list(STAGES)

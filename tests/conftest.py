@@ -102,3 +102,19 @@ def assets_dir():
 @pytest.fixture
 def results_dir(tmp_path):
     return tmp_path / "results"
+
+
+@pytest.fixture
+def no_render(monkeypatch):
+    """Fail the test if anything renders, builds a reference or an acceleration structure (for checks that
+    must reject bad input before any rendering)."""
+    import restirjax.accel
+    import restirjax.reference
+    import restirjax.render
+
+    def boom(*a, **k):
+        raise AssertionError("rendered before validation finished")
+
+    for mod, name in ((restirjax.render, "render"), (restirjax.reference, "ensure_reference"),
+                      (restirjax.accel, "build_accel")):
+        monkeypatch.setattr(mod, name, boom)

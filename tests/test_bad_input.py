@@ -147,16 +147,3 @@ def test_rejected_before_any_job_renders(args, code, needle, no_render, tmp_path
     assert len(err) == 1 and needle in err[0], err
     assert not (tmp_path / "r").exists()
 
-
-@pytest.fixture
-def no_render(monkeypatch):
-    import restirjax.accel
-    import restirjax.reference
-    import restirjax.render
-
-    def boom(*a, **k):
-        raise AssertionError("rendered before every job was validated")
-
-    for mod, name in ((restirjax.render, "render"), (restirjax.reference, "ensure_reference"),
-                      (restirjax.accel, "build_accel")):
-        monkeypatch.setattr(mod, name, boom)

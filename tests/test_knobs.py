@@ -35,18 +35,8 @@ CASES = [(k.key, why, v) for k in K.registry().values() for why, v in _bad_value
 
 
 @pytest.fixture
-def no_rendering(monkeypatch, tmp_path):
-    """Fail the test if anything renders, builds a reference or an acceleration structure."""
-    import restirjax.accel
-    import restirjax.reference
-    import restirjax.render
-
-    def boom(*a, **k):
-        raise AssertionError("rendered before validation finished")
-
-    for mod, name in ((restirjax.render, "render"), (restirjax.reference, "ensure_reference"),
-                      (restirjax.accel, "build_accel")):
-        monkeypatch.setattr(mod, name, boom)
+def no_rendering(no_render, monkeypatch, tmp_path):
+    """``no_render`` (conftest) with the results folder in ``tmp_path``."""
     monkeypatch.setenv("RESTIRJAX_RESULTS", str(tmp_path))
     return tmp_path
 

@@ -128,17 +128,8 @@ class AccelBackend:
         """None when available, else what failed and how to fix it."""
         return None
 
-    @classmethod
-    def build(cls, tri_verts, options: AccelOptions, key: str = "", use_cache: bool = True) -> Accel:
-        raise NotImplementedError
-
-    @staticmethod
-    def closest_hit(accel: Accel, o, d, t_min, t_max) -> Hit:
-        raise NotImplementedError
-
-    @staticmethod
-    def occluded(accel: Accel, o, d, t_min, t_max) -> jax.Array:
-        raise NotImplementedError
+    # Each registered backend also defines ``build``, ``closest_hit`` and ``occluded`` (checked by
+    # ``register_backend``).
 
 
 BACKEND_REGISTRY: dict[str, type[AccelBackend]] = {}
@@ -148,6 +139,9 @@ def register_backend(cls: type[AccelBackend]) -> type[AccelBackend]:
     """Class decorator: add ``cls`` to ``BACKEND_REGISTRY`` under ``cls.name``."""
     if not cls.name or cls.name == "auto":
         raise ValueError(f"backend class {cls.__name__} needs a name other than 'auto'")
+    missing = [m for m in ("build", "closest_hit", "occluded") if not callable(getattr(cls, m, None))]
+    if missing:
+        raise TypeError(f"accel backend {cls.name!r} does not define {missing} (the AccelBackend interface)")
     old = BACKEND_REGISTRY.get(cls.name)
     if old is not None and (old.__module__, old.__qualname__) != (cls.__module__, cls.__qualname__):
         raise ValueError(f"accel backend {cls.name!r} is registered twice")

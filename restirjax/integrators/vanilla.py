@@ -18,7 +18,6 @@ import jax.numpy as jnp
 
 from .. import rayquery, rng
 from ..bsdf import bsdf_eval, bsdf_pdf, bsdf_sample
-from ..geometry import offset_origin, shadow_t_max  # noqa: F401 - re-exported (moved to geometry)
 from ..lights.lights import emitted, env_pdf, env_radiance, sample_li, triangle_light_pdf
 from ..lights.samplers import light_pmf, sample_light
 from ..pipeline import Counters
@@ -117,4 +116,4 @@ def nee_pass(cfg, fin, v):
     return v.replace(L=L, counters=v.counters + c)
 
 
-__all__ = ["masked_eval", "nee_pass", "offset_origin", "shade_vanilla", "shadow_t_max"]
+__all__ = ["masked_eval", "nee_pass", "shade_vanilla"]

@@ -175,10 +175,8 @@ class RestirParams:
                              rtxdi="brdfCandidateCount", doc="BRDF-ray candidates")
     m_cap: jax.Array = knobs(20.0,
                              Knob("restir.m_cap", "int", 1, 10**6, used_by=RTXDI,
-
                                   rtxdi="maxHistoryLength", doc="maxHistoryLength (temporal M clamp = m_cap * M_current)"),
-                             Knob("pool.m_cap", "int", 1, 10**6, used_by=POOLS, presets=((R2D, 5), (R3D, 5)),
-
+                             Knob("pool.m_cap", "int", 1, 10**6, used_by=POOLS,
                                   rtxdi="maxHistoryLength", doc="wsMCap: the cell-pool variants' pixel-reservoir history cap"),
                              presets={R2D: 5.0, R3D: 5.0})
     normal_threshold: jax.Array = knob(0.5, "restir.normal_threshold", "float", -1.0, 1.0, used_by=ALL,
