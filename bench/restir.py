@@ -4,9 +4,13 @@
                            [--res 256x256] [--frames 8] [--warmup 8] [--out file.md]
 
 A variant is a preset name with optional ``+switch`` suffixes: ``restir_3d+prepass`` (pool pre-pass
-on), ``+pool_only``, ``+bitterli`` (RIS at insert); ``vanilla`` gives the frame time of plain NEE
-(power sampler, 1 spp per frame) for the "restir_3d <= 2x vanilla" comparison.  The ``pool MB``
-column is the cell pool's and hash table's device memory.
+on), ``+pool_only``, ``+bitterli`` (RIS at insert), ``+cache`` (the visibility cache, skip mode, its
+defaults), ``+cache_cv`` (the cache in cv_rr mode); ``vanilla`` gives the frame time of plain NEE
+(power sampler, 1 spp per frame) for the "restir_3d <= 2x vanilla" comparison (``vanilla+cache``
+works too).  The cache always runs with diagnostics off (the timing mode).  The ``pool MB`` column
+is the cell pool's and hash table's device memory, ``vc MB`` the visibility cache table's;
+``rays%`` is all shadow rays traced per visibility query, ``vc traced%`` the cache-eligible queries
+traced (100 without a cache) — rays saved and ms are reported side by side, never one for the other.
 
 Whole frames come from ``render`` (the one jitted ``frame``, median device-synchronised ms after
 warm-up).  Stages are ``render.passes(cfg)`` — the same stages ``frame`` runs, in its order — each
@@ -55,6 +59,9 @@ def stage_times(scene, accel, cfg, state, params, frame_idx, repeats):
     return out
 
 
+CACHE_SWITCHES = {"cache": "skip", "cache_cv": "cv_rr"}
+
+
 SWITCHES = {"prepass": dict(prepass=True), "pool_only": dict(fresh=False), "bitterli": dict(insert="bitterli_ris")}
 
 
@@ -63,22 +70,32 @@ def variant_config(spec: str, w: int, h: int):
     from restirjax.render import RenderConfig
     from restirjax.restir.config import PRESETS
 
+    from restirjax.viscache.config import VisCacheStatic
+
     name, *flags = spec.split("+")
+    vc = None
+    for f in [f for f in flags if f in CACHE_SWITCHES]:
+        vc = VisCacheStatic(mode=CACHE_SWITCHES[f], diagnostics=False)
+    flags = [f for f in flags if f not in CACHE_SWITCHES]
     if name not in PRESETS:
         if flags:
             raise SystemExit(f"bench.restir: switches {flags} need a ReSTIR preset, not {name!r}")
-        return RenderConfig(variant=name, sampler="power", width=w, height=h)
+        return RenderConfig(variant=name, sampler="power", width=w, height=h, viscache=vc)
     st = PRESETS[name][0]
     for f in flags:
         if f not in SWITCHES:
-            raise SystemExit(f"bench.restir: unknown switch {f!r}; known: {sorted(SWITCHES)}")
+            raise SystemExit(f"bench.restir: unknown switch {f!r}; known: {sorted(SWITCHES) + sorted(CACHE_SWITCHES)}")
         st = dataclasses.replace(st, **SWITCHES[f])
-    return RenderConfig(variant=name, width=w, height=h, restir=st)
+    return RenderConfig(variant=name, width=w, height=h, restir=st, viscache=vc)
 
 
 def pool_mb(state) -> float:
     leaves = jax.tree.leaves((state.pool, state.keys))
     return sum(x.size * x.dtype.itemsize for x in leaves) / 2**20
+
+
+def vc_mb(state) -> float:
+    return sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(state.viscache)) / 2**20
 
 
 def main(argv=None) -> int:
@@ -97,8 +114,8 @@ def main(argv=None) -> int:
 
     w, h = resolution(a.res)
     lines = start_table([device_line(f"{w}x{h}"), ""], ["scene", "variant", "frame ms", "gbuffer", "initial",
-                                                        "temporal", "spatial", "shade", "compile s", "rays/px",
-                                                        "pool MB"])
+                                                        "temporal", "spatial", "shade", "viscache", "compile s",
+                                                        "rays/px", "rays%", "vc traced%", "pool MB", "vc MB"])
     for name in a.scenes.split(","):
         base = load_scene(name)
         for v in a.variants.split(","):
@@ -112,13 +129,14 @@ def main(argv=None) -> int:
             for i in range(a.warmup):
                 state, _, _ = frame(cfg, scene, accel, state, params, jnp.uint32(i))
             st = stage_times(scene, accel, cfg, state, params, a.warmup, a.repeats)
-            mb = pool_mb(state)
+            mb, vmb = pool_mb(state), vc_mb(state)
             if "nee" in st:  # vanilla's one shading stage sits in the initial column
                 st["initial"] = st.pop("nee")
             cell = lambda k: f"{st[k]:.2f}" if k in st else "—"  # noqa: E731
             row = (f"| {scene.label} | {v} | {r.ms_per_frame:.2f} | {cell('gbuffer')} | {cell('initial')} | "
-                   f"{cell('temporal')} | {cell('spatial')} | {cell('shade')} | {r.compile_s:.1f} | "
-                   f"{r.stats['rays_per_px']:.2f} | {mb:.0f} |")
+                   f"{cell('temporal')} | {cell('spatial')} | {cell('shade')} | {cell('viscache')} | "
+                   f"{r.compile_s:.1f} | {r.stats['rays_per_px']:.2f} | {r.stats['rays_traced_pct']:.1f} | "
+                   f"{r.stats['vc_traced_pct']:.1f} | {mb:.0f} | {vmb:.0f} |")
             add_row(lines, row)
     write(lines, a.out)
     return 0

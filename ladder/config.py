@@ -64,6 +64,8 @@ class TablesCfg:
     delta_metrics: List[str] = field(default_factory=lambda: ["err_pct", "art5", "rmse"])
     ratio_metrics: List[str] = field(default_factory=lambda: ["rays_traced_pct"])
     equal_time_metric: str = "err_pct"
+    identical_to: str = ""  # kind "identical": the reference variant (default: the baseline)
+    optimum_knobs: List[str] = field(default_factory=list)  # kind "optimum": the swept knobs (default: every one)
 
 
 @dataclass
@@ -77,6 +79,9 @@ class StepCfg:
     tables: TablesCfg = field(default_factory=TablesCfg)
     carries_in: List[str] = field(default_factory=list)  # knobs whose carried values this step uses
     carries_out: List[str] = field(default_factory=list)  # knobs this step decides
+    # how each carried-out knob is decided from this job's rows (ladder/carries.py):
+    # {key: {from: <variant label>}} or {key: {metric: err_pct, spp: 16, pick: best | smallest_at_parity}}
+    carry_rules: Dict[str, Any] = field(default_factory=dict)
     allow_partial: bool = True  # run the implemented subset (tables.md lists what was skipped)
     allow_nonfinite: bool = False
 
@@ -149,6 +154,8 @@ class _LadderBase:
     allow_partial: Optional[bool] = None  # None: the step's setting
     allow_nonfinite: Optional[bool] = None  # None: the step's setting
     force: bool = False  # re-render runs even if their records exist
+    timing_mode: bool = False  # diagnostics out of the compiled graph (viscache.diagnostics=false) for timing rows
+    carries: bool = True  # read the carried knob values earlier steps decided (<results_dir>/carries.json)
     flip: bool = True
     progress: bool = True
     jax_cache: bool = True  # persistent compilation cache (helps launcher subprocesses)
@@ -183,9 +190,10 @@ def register_configs() -> None:
 MAX_SPP = 1 << 20
 MAX_SEEDS = 1000
 MAX_WARMUP = 1 << 20
-TABLE_KINDS = ("metrics", "delta", "ratio", "timing", "equal_time", "parity")
+TABLE_KINDS = ("metrics", "delta", "ratio", "timing", "equal_time", "parity", "cache", "identical", "optimum")
 TABLE_METRICS = ("err_pct", "art5", "rmse", "relmse", "psnr", "flip", "bias_pct", "ms_per_frame", "rays_traced_pct",
-                 "shadow_rays_per_px", "rays_per_px", "mrays_per_s")
+                 "shadow_rays_per_px", "rays_per_px", "mrays_per_s", "vc_traced_pct", "vc_collision_pct",
+                 "vc_live_keys_mean", "vc_obs_per_key", "vc_halvings", "vc_flips")
 
 
 def knob_registry():
@@ -209,11 +217,16 @@ def knob_values(cfg) -> dict[str, Any]:
     """The knobs set in ``cfg`` (dotted key -> plain value, or a list of values: a sweep axis); unset
     knobs (``None``) are left out: the run's integrator then uses its own default."""
     out = {}
-    for key in knob_registry():
+    for key, k in knob_registry().items():
         v = OmegaConf.select(cfg, key)
         if v is None:
             continue
-        out[key] = list(v) if isinstance(v, (ListConfig, list, tuple)) else v
+        v = OmegaConf.to_container(v) if isinstance(v, ListConfig) else v
+        if k.kind == "subset" and isinstance(v, (list, tuple)) and all(isinstance(x, str) for x in v):
+            v = "+".join(v)  # a subset knob's list is one value (a list of lists is its sweep)
+        elif k.kind == "subset" and isinstance(v, (list, tuple)):
+            v = ["+".join(x) if isinstance(x, (list, tuple)) else x for x in v]
+        out[key] = list(v) if isinstance(v, (list, tuple)) else v
     return out
 
 
@@ -372,7 +385,8 @@ def validate(cfg: DictConfig) -> None:
             if f_ not in KNOWN_FEATURES:
                 raise LadderConfigError(f"{where}.features", f_, f"a list of {list(KNOWN_FEATURES)}")
         for key, val in v.params.items():
-            check_knob(key, val, where=f"{where}.params.")
+            check_knob(key, OmegaConf.to_container(val) if isinstance(val, ListConfig) else val,
+                       where=f"{where}.params.")
         if v.label in labels:
             raise LadderConfigError(f"{where}.label", v.label, "unique labels within a step")
         labels.append(v.label)
@@ -386,6 +400,12 @@ def validate(cfg: DictConfig) -> None:
             raise LadderConfigError(f"step.sweep.{key}", vals, "a non-empty list of values")
         for val in vals:
             check_knob(key, val, where="step.sweep.")
+    from .carries import CarryError, check_rules
+
+    try:
+        check_rules(st)
+    except CarryError as e:
+        raise LadderConfigError("step.carry_rules", "", str(e)) from None
     for k in st.tables.kinds:
         if k not in TABLE_KINDS:
             raise LadderConfigError("step.tables.kinds", k, f"a list of {list(TABLE_KINDS)}")
@@ -439,7 +459,7 @@ def to_runtime(run: RunSpec):
     from restirjax.knobs import KnobError, configure
 
     try:
-        c = configure(run.integrator, dict(run.applied), run.width, run.height, run.seed)
+        c = configure(run.integrator, dict(run.applied), run.width, run.height, run.seed, features=run.features)
     except KnobError as e:
         raise LadderConfigError(e.key, e.value, e.allowed) from None
     return c.cfg, c.params

@@ -199,10 +199,21 @@ def plan_runs(cfg, scenes, variants, warn: bool = True) -> list[RunSpec]:
     """
     from restirjax.knobs import KnobError, configure, registry
 
+    from . import carries as C
+
     reg = registry()
     w, h = resolution(cfg)
     st = cfg.step
     scalars, axes = knob_axes(cfg, warn=warn)
+    carried = {}
+    for k, x in C.carried_in(cfg, Path(str(cfg.results_dir)), set(scalars) | set(axes)).items():
+        try:
+            carried[k] = check_knob(k, x, "carries.json: ")
+        except LadderConfigError as e:
+            log.warning("carried %s ignored: %s", k, e)
+    if carried and warn:
+        log.info("carried in (from %s): %s", C.path(cfg.results_dir),
+                 ", ".join(f"{k}={v}" for k, v in carried.items()))
     keys = list(axes)
     combos = [dict(zip(keys, vals)) for vals in itertools.product(*(axes[k] for k in keys))] or [{}]
     consumed = {k: False for k in list(scalars) + keys}
@@ -218,10 +229,12 @@ def plan_runs(cfg, scenes, variants, warn: bool = True) -> list[RunSpec]:
                 if warn:
                     log.warning("%s: %s from the top level / command line replaces the variant's own %s=%s",
                                 v.label, k, k, own[k])
+        timing = {"viscache.diagnostics": False} if bool(cfg.get("timing_mode", False)) and "viscache" in v.features \
+            else {}
         for combo in combos:
-            want = {**own, **combo, **scalars}
+            want = {**{k: x for k, x in carried.items() if k not in own}, **own, **combo, **scalars, **timing}
             try:
-                c = configure(v.integrator, want, w, h, 0, strict=False)
+                c = configure(v.integrator, want, w, h, 0, strict=False, features=tuple(v.features))
                 mine = [k for k in c.unused if k in own and k not in combo and k not in scalars]
                 if mine:
                     k = mine[0]
@@ -231,7 +244,7 @@ def plan_runs(cfg, scenes, variants, warn: bool = True) -> list[RunSpec]:
                 applied = {k: x for k, x in want.items() if k not in c.unused}
                 unused = set(c.unused)
                 if c.unused:
-                    c = configure(v.integrator, applied, w, h, 0)
+                    c = configure(v.integrator, applied, w, h, 0, features=tuple(v.features))
             except KnobError as e:
                 src = (where + ("params." if e.key != "sampler" else "")) if e.key in own and e.key not in scalars \
                     and e.key not in combo else ""
@@ -284,6 +297,10 @@ def config_hash(run: RunSpec, scene, cfg, device: str = "") -> str:
 
 # ---------------------------------------------------------------------------------------------------
 # Run records: reused only when valid and ok; anything else is moved aside (never deleted) or re-run
+
+# The visibility cache's columns (viscache.md §4: every row has them; cache off: vc_traced_pct 100).
+VC_ROW_STATS = ("vc_queries", "vc_traced", "vc_traced_pct", "vc_collision_pct", "vc_live_keys_mean", "vc_obs_per_key",
+                "vc_halvings", "vc_flips", "vc_skip_vis", "vc_skip_occ", "vc_collisions")
 
 RECORD_KEYS = ("config_hash", "status", "err_pct", "scene_used", "variant", "spp", "seed")
 
@@ -372,6 +389,10 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
     # the resolved config, with the sweep axes as rendered (a top-level value replaces the step's axis)
     written = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))
     OmegaConf.update(written, "step.sweep", knob_axes(cfg)[1], merge=False)
+    from . import carries as C
+
+    scal, ax = knob_axes(cfg)
+    OmegaConf.update(written, "carried_in", C.carried_in(cfg, results_dir, set(scal) | set(ax)), merge=False)
     atomic_write_text(out_dir / "config.yaml", OmegaConf.to_yaml(written))
     env = environment()
     for lab, why in plan.skipped:
@@ -440,6 +461,8 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
             **{k: float(res.stats[k]) for k in ("shaded", "shadow_rays", "vis_queries", "rays",
                                                  "rays_traced_pct", "shadow_rays_per_px", "rays_per_px",
                                                  "pool_collisions")},
+            **{k: float(res.stats.get(k, float("nan"))) for k in VC_ROW_STATS},
+            "vc_margin": res.vc_margin, "image_hash": res.image_hash, "stats_hash": res.stats_hash,
             "nonfinite": nonfinite, "status": status, "config_hash": h, **env,
             "render_s": time.perf_counter() - t0,
             "timestamp": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
@@ -469,6 +492,16 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
                                                       f"device {env['device']}; commit {env['git_commit'][:10]}."]}
     if "parity" in meta["kinds"]:
         meta["parity"] = parity_meta(runs, st.baseline)
+    meta["identical_to"] = str(st.tables.get("identical_to", "") or "")
+    meta["optimum_knobs"] = list(st.tables.get("optimum_knobs", []) or [])
+    if len(df):
+        decided = C.decide(df, st)
+        meta["carries_out"] = {"decided": decided, "undecided": [k for k in st.carries_out if k not in decided]}
+        if decided and not cfg.variant:  # a filtered job (variant=) never decides the step's carries
+            with file_lock(results_dir / ".carries.lock"):
+                C.save(results_dir, int(st.id), decided, out_dir)
+            log.info("carries out -> %s: %s", C.path(results_dir),
+                     ", ".join(f"{k}={v['value']} ({v['rule']})" for k, v in decided.items()))
     atomic_write_text(out_dir / "tables.md", tables.render_tables_md(df, meta))
     # images: first seed of every scene × variant × spp (× knob values), and each reference
     img_dir = out_dir / "images"

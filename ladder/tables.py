@@ -26,12 +26,19 @@ LABELS = {
     "err_pct": "err%", "art5": "art5", "rmse": "rmse", "relmse": "relmse", "psnr": "psnr", "flip": "flip",
     "bias_pct": "bias%", "ms_per_frame": "ms", "rays_traced_pct": "rays%", "shadow_rays_per_px": "shadow rays/px",
     "rays_per_px": "rays/px", "mrays_per_s": "Mrays/s",
+    "vc_traced_pct": "vc traced%", "vc_collision_pct": "vc coll%", "vc_live_keys_mean": "live keys",
+    "vc_obs_per_key": "obs/key/frame", "vc_halvings": "halvings", "vc_flips": "flips", "vc_margin": "margin m",
 }
 DECIMALS = {
     "err_pct": 2, "art5": 2, "rmse": 4, "relmse": 4, "psnr": 2, "flip": 4, "bias_pct": 2, "ms_per_frame": 2,
     "rays_traced_pct": 2, "shadow_rays_per_px": 3, "rays_per_px": 3, "mrays_per_s": 2,
+    "vc_traced_pct": 2, "vc_collision_pct": 2, "vc_live_keys_mean": 0, "vc_obs_per_key": 2, "vc_halvings": 0,
+    "vc_flips": 0, "vc_margin": 4,
 }
-PERCENT_METRICS = ("err_pct", "art5", "rays_traced_pct")  # Δ in percentage points
+PERCENT_METRICS = ("err_pct", "art5", "rays_traced_pct", "vc_traced_pct")  # Δ in percentage points
+CACHE_TABLE_COLUMNS = ("vc_traced_pct", "rays_traced_pct", "vc_collision_pct", "vc_live_keys_mean", "vc_obs_per_key",
+                       "vc_halvings", "vc_flips")
+OPTIMUM_METRICS = ("err_pct", "art5", "rmse", "relmse", "psnr", "flip")
 HIGHER_IS_BETTER = ("psnr", "mrays_per_s")
 METRICS_TABLE_COLUMNS = ("err_pct", "art5", "rmse", "relmse", "psnr", "flip", "ms_per_frame",
                          "rays_traced_pct", "rays_per_px")
@@ -456,6 +463,83 @@ def quality_status_table(df: pd.DataFrame, ours: str, baseline: str, spp: int,
     return md_table(["Scene", *(f"{LABELS.get(m, m)} vs {baseline}" for m in metrics)], rows)
 
 
+def cache_table(df: pd.DataFrame) -> str:
+    """The visibility cache's own columns per scene × variant × spp (viscache.md §4): eligible rays traced,
+    all rays traced, collisions, live keys, observations per live key per frame, halvings, flips."""
+    d = df[df["features"].astype(str).str.contains("viscache")] if "features" in df else df
+    cols = [c for c in CACHE_TABLE_COLUMNS if c in df.columns]
+    return metrics_table(d if len(d) else df, cols)
+
+
+def identical_table(df: pd.DataFrame, ref: str) -> str:
+    """``| Scene | Variant | spp | identical to <ref> | seeds |``: a run is identical to the reference run
+    of the same scene, spp and seed when its image hash and its counters' hash both equal the
+    reference's (bit for bit, never eyeballed)."""
+    need = {"image_hash", "stats_hash"}
+    if not need <= set(df.columns) or ref not in set(df["variant"]):
+        return f"(no `{ref}` runs with image/stats hashes)"
+    R = df[df["variant"] == ref].set_index(["scene_label", "spp", "seed"])
+    rows = []
+    for (scene, v, spp), g in df.groupby(["scene_label", "variant", "spp"], sort=False):
+        if v == ref:
+            continue
+        same = n = 0
+        for r in g.itertuples():
+            k = (scene, spp, r.seed)
+            if k not in R.index:
+                continue
+            rr = R.loc[k]
+            rr = rr.iloc[0] if isinstance(rr, pd.DataFrame) else rr
+            n += 1
+            same += int(r.image_hash == rr["image_hash"] and r.stats_hash == rr["stats_hash"])
+        knobs = [c for c in knob_columns(df) if c in g and g[c].notna().any()]
+        label = v + ("" if not knobs else " · " + ", ".join(f"{c.split('.')[-1]}={_knob_value(g[c].iloc[0])}"
+                                                           for c in knobs))
+        verdict = "—" if n == 0 else ("yes" if same == n else ("no" if same == 0 else "partly"))
+        rows.append([scene, label, f"x{int(spp)}", verdict, f"{same}/{n}"])
+    return md_table(["Scene", "Variant", "spp", f"identical to {ref}", "seeds identical"], rows)
+
+
+def _spearman(a: Sequence[float], b: Sequence[float]) -> float:
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    ok = np.isfinite(a) & np.isfinite(b)
+    if ok.sum() < 3:
+        return math.nan
+    ra = pd.Series(a[ok]).rank().to_numpy()
+    rb = pd.Series(b[ok]).rank().to_numpy()
+    if ra.std() == 0 or rb.std() == 0:
+        return math.nan
+    return float(np.corrcoef(ra, rb)[0, 1])
+
+
+def optimum_table(df: pd.DataFrame, knob: str, metrics: Sequence[str] = OPTIMUM_METRICS) -> str:
+    """Per scene × spp: the value of the swept ``knob`` that is best for each metric family (mean over
+    seeds; psnr highest, the others lowest), and Spearman's ρ between the art5 and relmse means over the
+    knob's values (ρ < 0: the two metrics prefer opposite ends)."""
+    if knob not in df.columns:
+        return f"(no `{knob}` column)"
+    d = df[df[knob].notna()]
+    rows = []
+    for (scene, spp), g in d.groupby(["scene_label", "spp"], sort=False):
+        means = g.groupby(knob)[[m for m in metrics if m in g.columns]].mean(numeric_only=True)
+        if len(means) < 2:
+            continue
+        row = [scene, f"x{int(spp)}"]
+        for m in metrics:
+            if m not in means or means[m].isna().all():
+                row.append("—")
+                continue
+            col = means[m]
+            best = col.idxmax() if m in HIGHER_IS_BETTER else col.idxmin()
+            row.append(f"{_knob_value(best)} ({fmt(float(col[best]), m)})")
+        rho = _spearman(means["art5"], means["relmse"]) if {"art5", "relmse"} <= set(means.columns) else math.nan
+        row.append("—" if math.isnan(rho) else f"{rho:+.2f}".replace("-", MINUS))
+        rows.append(row)
+    name = knob.split(".")[-1]
+    return md_table(["Scene", "spp", *(f"best {name} for {LABELS.get(m, m)}" for m in metrics), "ρ(art5, relmse)"],
+                    rows)
+
+
 def render_tables_md(df: pd.DataFrame, meta: dict) -> str:
     """The step's tables.md: header, notes (skipped variants, proxies, failures), then each table.
 
@@ -509,8 +593,28 @@ def render_tables_md(df: pd.DataFrame, meta: dict) -> str:
                     parity_table(p["baseline_cfg"], p["ours_cfg"], f"{baseline}", p["ours"]), "",
                     f"## Quality status at x{hs} ({p['ours']} against {baseline})", "",
                     quality_status_table(ok, p["ours"], baseline, hs), ""]
+        elif kind == "cache":
+            out += [f"## Visibility cache (mean over {nseed} seed{'s' if nseed != 1 else ''}; observations per "
+                    "live key per frame)", "", cache_table(ok), ""]
+        elif kind == "identical":
+            ref = meta.get("identical_to") or baseline
+            out += [f"## Bit-identity against `{ref}` (image and counter hashes)", "", identical_table(ok, ref), ""]
+            if "vc_margin" in ok.columns:
+                mr = ok[ok["variant"] == ref]["vc_margin"].astype(float)
+                if len(mr):
+                    out += [f"Mixed-key margin m of `{ref}` (min over scenes, spp, seeds): {fmt(float(mr.min()), 'vc_margin')}"
+                            " — a gate sweep with vt < m is predicted bit-identical to it (viscache.md §1.6).", ""]
+        elif kind == "optimum":
+            for knob in meta.get("optimum_knobs") or knob_columns(ok):
+                out += [f"## Per-metric optimum of `{knob}`", "", optimum_table(ok, knob), ""]
         elif kind == "equal_time":
             m = meta.get("equal_time_metric", "err_pct")
             out += [f"## Equal time: {LABELS.get(m, m)} at equal ms budget (log-log interpolation over spp)", "",
                     equal_time_table(ok, m, baseline if has_base else None), ""]
+    co = meta.get("carries_out")
+    if co and (co.get("decided") or co.get("undecided")):
+        out += ["## Carries out", ""]
+        rows = [[f"`{k}`", _knob_value(v["value"]), v.get("rule", "")] for k, v in co.get("decided", {}).items()]
+        rows += [[f"`{k}`", "—", "no rule or no data in this job: not decided here"] for k in co.get("undecided", [])]
+        out += [md_table(["knob", "value", "decided by"], rows), ""]
     return "\n".join(out).rstrip() + "\n"

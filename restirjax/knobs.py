@@ -46,11 +46,12 @@ class Knob:
     """One knob's declaration (see the module docstring)."""
 
     key: str  # the user-facing dotted name
-    kind: str  # int | float | bool | choice
+    kind: str  # int | float | bool | choice | subset (a non-empty subset of ``choices``, as a tuple)
     lo: float = -math.inf
     hi: float = math.inf
     choices: tuple = ()
-    pow2: bool = False  # integers only: a power of two
+    pow2: bool = False  # integers only: a power of two (or 0 when ``lo`` is 0: "auto")
+    inf_ok: bool = False  # floats only: +inf is allowed (``.inf`` in YAML: "never")
     used_by: tuple = ()  # integrators that consume it
     when: Callable | None = None  # (resolved RestirStatic) -> bool: consumed only under this switch
     when_doc: str = ""  # the switch, for messages ("pool.prepass=true")
@@ -62,19 +63,22 @@ class Knob:
     doc: str = ""
     rtxdi: str = ""  # the RTXDI / Falcor option it corresponds to (the parameter-parity table's row)
     # filled in by the registry: where the knob lives
-    owner: str = ""  # "render" | "static" | "params"
+    owner: str = ""  # "render" | "static" | "params" | "vc_static" | "vc_params" | "pending"
     field: str = ""
     traced: bool = False
 
     def allowed(self) -> str:
         if self.kind == "choice":
             return f"one of {list(self.choices)}"
+        if self.kind == "subset":
+            return f"a non-empty list of {list(self.choices)}"
         if self.kind == "bool":
             return "true or false"
         what = "an integer" if self.kind == "int" else "a number"
         if self.pow2:
-            what = "a power of two"
-        return f"{what} in [{_num(self.lo)}, {_num(self.hi)}]"
+            what = "0 (auto) or a power of two" if self.lo == 0 else "a power of two"
+        hi = ".inf" if self.inf_ok and self.hi == math.inf else _num(self.hi)
+        return f"{what} in [{_num(self.lo)}, {hi}]"
 
     def consumers(self) -> str:
         """Who consumes it, for messages: ``restir_2d, restir_3d (with pool.prepass=true)``."""
@@ -88,19 +92,28 @@ class Knob:
             if value not in self.choices:
                 raise KnobError(key, value, self.allowed())
             return value
+        if self.kind == "subset":
+            items = value.replace("+", ",").split(",") if isinstance(value, str) else value
+            try:
+                items = [str(x).strip() for x in items]
+            except TypeError:
+                raise KnobError(key, value, self.allowed()) from None
+            if not items or len(set(items)) != len(items) or any(x not in self.choices for x in items):
+                raise KnobError(key, value, self.allowed())
+            return tuple(c for c in self.choices if c in items)
         if self.kind == "bool":
             if not isinstance(value, bool):
                 raise KnobError(key, value, self.allowed())
             return value
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise KnobError(key, value, self.allowed())
-        if not math.isfinite(float(value)):
+        if math.isnan(float(value)) or (math.isinf(float(value)) and not (self.inf_ok and float(value) > 0)):
             raise KnobError(key, value, self.allowed())
         if self.kind == "int" and not float(value).is_integer():
             raise KnobError(key, value, self.allowed())
         if not (self.lo <= value <= self.hi):
             raise KnobError(key, value, self.allowed())
-        if self.pow2 and (int(value) < 1 or int(value) & (int(value) - 1)):
+        if self.pow2 and not (self.lo == 0 and int(value) == 0) and (int(value) < 1 or int(value) & (int(value) - 1)):
             raise KnobError(key, value, self.allowed())
         return int(value) if self.kind == "int" else float(value)
 
@@ -133,14 +146,9 @@ def preset_values(cls, integrator: str) -> dict[str, Any]:
     return out
 
 
-# Declared knobs whose consumer is not implemented yet (the visibility cache, the path tracer): the
+# Declared knobs whose consumer is not implemented yet (the path tracer): the
 # ladder accepts them in step files so such steps can list themselves as unavailable.
 PENDING: tuple[Knob, ...] = (
-    Knob("viscache.ct", "float", 0.0, 1e9, doc="trust count before a cell may skip shadow rays"),
-    Knob("viscache.vt", "float", 0.0, 1.0, doc="visibility-variance threshold"),
-    Knob("viscache.decay_period", "int", 1, 1 << 20, doc="frames"),
-    Knob("viscache.accel_decay_disagree", "float", 0.0, 1.0, doc="half-decay on disagreement"),
-    Knob("viscache.wilson", "bool", doc="two-tier Wilson-interval ct"),
     Knob("pt.bounces", "int", 0, 64, doc="indirect bounces"),
 )
 
@@ -148,14 +156,17 @@ PENDING: tuple[Knob, ...] = (
 def _collect() -> dict[str, Knob]:
     from .render import RenderConfig
     from .restir.config import RestirParams, RestirStatic
+    from .viscache.config import VisCacheParams, VisCacheStatic
 
     reg: dict[str, Knob] = {}
-    for owner, cls in (("render", RenderConfig), ("static", RestirStatic), ("params", RestirParams)):
+    for owner, cls in (("render", RenderConfig), ("static", RestirStatic), ("params", RestirParams),
+                       ("vc_static", VisCacheStatic), ("vc_params", VisCacheParams)):
         for f in dataclasses.fields(cls):
             for k in f.metadata.get("knobs", ()):
                 if k.key in reg:
                     raise RuntimeError(f"knob {k.key} declared twice")
-                reg[k.key] = dataclasses.replace(k, owner=owner, field=f.name, traced=owner == "params")
+                reg[k.key] = dataclasses.replace(k, owner=owner, field=f.name,
+                                                 traced=owner in ("params", "vc_params"))
     for k in PENDING:
         reg[k.key] = dataclasses.replace(k, owner="pending", traced=k.kind in ("int", "float"))
     return reg
@@ -172,10 +183,16 @@ def registry() -> dict[str, Knob]:
     return _REGISTRY
 
 
-def consumes(k: Knob, integrator: str, st=None) -> bool:
-    """Whether ``integrator`` (with resolved static config ``st``) consumes knob ``k``."""
+VC_OWNERS = ("vc_static", "vc_params")
+
+
+def consumes(k: Knob, integrator: str, st=None, vc=None) -> bool:
+    """Whether ``integrator`` (with resolved static config ``st``; ``vc``: its ``VisCacheStatic``, None
+    without the ``viscache`` feature) consumes knob ``k``."""
     if integrator not in k.used_by:
         return False
+    if k.owner in VC_OWNERS:
+        return vc is not None and (k.when is None or bool(k.when(vc)))
     return k.when is None or st is None or bool(k.when(st))
 
 
@@ -192,17 +209,20 @@ class Configured:
 
 
 def configure(integrator: str, knob_values: dict[str, Any], width: int, height: int, seed: int = 0,
-              strict: bool = True, where: str = "") -> Configured:
+              strict: bool = True, where: str = "", features=()) -> Configured:
     """``(RenderConfig, Params)`` of ``integrator`` with ``knob_values`` (dotted key -> value) on top of its
     preset, and the effective value of every knob it consumes.
 
     Every value is range-checked (``KnobError`` names the key and the range).  ``strict``: a knob the
     integrator does not consume (or consumes only under a switch that is off) is an error naming the
-    integrators that do; otherwise such keys are returned in ``unused``.  Traced counts raise their
+    integrators that do; otherwise such keys are returned in ``unused``.  ``features``: the ladder
+    variant's features; ``viscache`` gives the integrator the visibility cache (``viscache.*`` knobs
+    are consumed only then).  Traced counts raise their
     static capacity field when they exceed the preset's; cross-knob bounds are checked on the result.
     """
     from .render import VARIANTS, Params, RenderConfig, make_params
     from .restir.config import PRESETS, RestirConfigError, RestirParams
+    from .viscache import config as vcc
 
     if integrator not in VARIANTS:
         raise KnobError(f"{where}integrator", integrator, f"one of {list(VARIANTS)}")
@@ -223,14 +243,20 @@ def configure(integrator: str, knob_values: dict[str, Any], width: int, height: 
     render_kw = {"variant": integrator, "width": int(width), "height": int(height)}
     static_kw: dict[str, Any] = {}
     param_kw: dict[str, Any] = {}
+    vc_static_kw: dict[str, Any] = {}
+    vc_param_kw: dict[str, Any] = {}
+    has_vc = "viscache" in tuple(features or ())
+    if has_vc and integrator not in vcc.HOSTS:
+        raise KnobError(where + "features", list(features), f"the viscache feature with one of {list(vcc.HOSTS)}")
     if integrator in PRESETS:
         st0, p0 = PRESETS[integrator]
         static_kw, param_kw = dataclasses.asdict(st0), dict(p0)
     for key, v in vals.items():
         k = reg[key]
-        if integrator not in k.used_by:
+        if integrator not in k.used_by or (k.owner in VC_OWNERS and not has_vc):
             continue
-        {"render": render_kw, "static": static_kw, "params": param_kw}[k.owner][k.field] = v
+        {"render": render_kw, "static": static_kw, "params": param_kw, "vc_static": vc_static_kw,
+         "vc_params": vc_param_kw}[k.owner][k.field] = v
     # capacities follow the traced counts (a count above the preset's capacity raises it)
     if integrator in PRESETS:
         for k in reg.values():
@@ -238,21 +264,30 @@ def configure(integrator: str, knob_values: dict[str, Any], width: int, height: 
                 static_kw[k.capacity] = max(int(static_kw[k.capacity]), int(param_kw[k.field]))
     try:
         st = type(PRESETS[integrator][0])(**static_kw) if integrator in PRESETS else None
-        rc = RenderConfig(restir=st, **render_kw)
+        vc = vcc.VisCacheStatic(**vc_static_kw) if has_vc else None
+        rc = RenderConfig(restir=st, viscache=vc, **render_kw)
+    except vcc.VisCacheConfigError as e:
+        key = str(e).split("=", 1)[0]
+        raise KnobError(where + key, knob_values.get(key, ""), str(e).split(" ", 1)[1] if " " in str(e) else str(e)) \
+            from None
     except (RestirConfigError, ValueError) as e:
         raise KnobError(where + "config", "", str(e)) from None
     # consumption (switches are known now) and cross-knob bounds
     unused = []
     for key in knob_values:
         k = reg[key]
-        if not consumes(k, integrator, st):
+        if not consumes(k, integrator, st, vc):
             if strict:
-                why = (f"{integrator} consumes it only with {k.when_doc}" if integrator in k.used_by
-                       else f"{integrator} does not consume it")
+                if k.owner in VC_OWNERS and integrator in k.used_by and vc is None:
+                    why = f"{integrator} consumes it only with features: [viscache]"
+                elif integrator in k.used_by:
+                    why = f"{integrator} consumes it only with {k.when_doc}"
+                else:
+                    why = f"{integrator} does not consume it"
                 raise KnobError(where + key, knob_values[key], f"{why}; it is consumed by {k.consumers()}")
             unused.append(key)
     for k in reg.values():
-        if k.hi_field and consumes(k, integrator, st):
+        if k.hi_field and consumes(k, integrator, st, vc):
             src = param_kw if k.owner == "params" else static_kw
             bound = getattr(st, k.hi_field)
             if src.get(k.field) is not None and src[k.field] > bound:
@@ -263,6 +298,8 @@ def configure(integrator: str, knob_values: dict[str, Any], width: int, height: 
                                                if st is not None else {}))
     except ValueError as e:
         raise KnobError(where + "config", "", str(e)) from None
+    if vc is not None:
+        params = params.replace(viscache=vcc.make_params(**vc_param_kw))
     return Configured(cfg=rc, params=params, effective=effective_values(rc, params), unused=tuple(unused))
 
 
@@ -272,18 +309,23 @@ def effective_values(rc, params) -> dict[str, Any]:
 
     out = {}
     st = rc.restir
+    vc = getattr(rc, "viscache", None)
     for k in registry().values():
-        if k.owner == "pending" or not consumes(k, rc.variant, st):
+        if k.owner == "pending" or not consumes(k, rc.variant, st, vc):
             continue
         if k.owner == "render":
             v = getattr(rc, k.field)
         elif k.owner == "static":
             v = getattr(st, k.field)
+        elif k.owner == "vc_static":
+            v = getattr(vc, k.field)
         else:
-            a = np.asarray(getattr(params.restir, k.field))
+            a = np.asarray(getattr(params.restir if k.owner == "params" else params.viscache, k.field))
             # float32 leaves read back as the shortest decimal that round-trips (0.2, not 0.2000000029)
             v = float(str(a.astype(np.float32))) if a.dtype.kind == "f" else a.item()
-        if k.kind == "int":
+        if k.kind == "subset":
+            v = "+".join(v)  # a table cell: nee+candidate+final
+        elif k.kind == "int":
             v = int(v)
         elif k.kind == "float":
             v = float(v)

@@ -45,11 +45,23 @@ class Counters:
     vis_queries: jax.Array  # visibility queries the estimator would issue with no early-out / cache
     bsdf_rays: jax.Array  # BSDF (closest-hit) rays traced besides the camera rays
     pool_collisions: jax.Array  # restir_3d pool writers dropped because another cell owns their bucket
+    # the visibility cache (viscache.md §1.8; all 0 without it)
+    vc_queries: jax.Array  # cache-eligible live queries
+    vc_traced: jax.Array  # of those, traced
+    vc_skip_vis: jax.Array  # skipped as visible
+    vc_skip_occ: jax.Array  # skipped as occluded
+    vc_probes: jax.Array  # traced at trusted keys (skip: probe_rate; cv_rr: the roulette's survivors)
+    vc_obs: jax.Array  # lanes that carried an observation into the update
+    vc_collisions: jax.Array  # observations dropped: no slot in their key's probe window
+    vc_claims: jax.Array  # slots claimed by new keys
+    vc_halvings: jax.Array  # keys halved by the accelerated decay on disagreement
+    vc_live_keys: jax.Array  # occupied slots after the update
+    vc_flips: jax.Array  # keys whose trust changed (diagnostics)
 
     @staticmethod
     def zeros() -> "Counters":
         z = jnp.int32(0)
-        return Counters(shaded=z, shadow_rays=z, vis_queries=z, bsdf_rays=z, pool_collisions=z)
+        return Counters(**{f.name: z for f in dataclasses.fields(Counters)})
 
     def __add__(self, other: "Counters") -> "Counters":
         return jax.tree.map(lambda a, b: a + b, self, other)
@@ -67,13 +79,17 @@ class FrameState:
     """What persists from one frame to the next (``None``: the integrator keeps none of it).
 
     ``res``/``surf``: last frame's pixel reservoirs and their surfaces (temporal reuse);
-    ``has_prev``: whether they exist; ``pool``: the cell pool; ``keys``: restir_3d's hash-grid keys."""
+    ``has_prev``: whether they exist; ``pool``: the cell pool; ``keys``: restir_3d's hash-grid keys;
+    ``viscache``: the visibility cache's table; ``vc_aov``: its diagnostics AOVs of the frame
+    (``viscache.stage.Aov``; outputs only, never read by the next frame)."""
 
     res: Any = None
     surf: Any = None
     has_prev: Any = None
     pool: Any = None
     keys: Any = None
+    viscache: Any = None
+    vc_aov: Any = None
 
 
 @pytree_dataclass
@@ -98,6 +114,8 @@ class FrameVars:
     s: Any = None  # restir.bridge.Surface of the primary hits
     r: Any = None  # pixel reservoirs (ReSTIR)
     L: Any = None  # (N, 3) radiance
+    vc: tuple = ()  # viscache lane records of the stages so far (the update after the last stage eats them)
+    vc_aov: Any = None  # viscache diagnostics AOVs of the primary nee/final queries
 
     @staticmethod
     def start(state: FrameState) -> "FrameVars":

@@ -15,6 +15,11 @@ Queries (N lanes; non-live lanes are not traced: their t_max is 0, they count 0 
 - ``closest(accel, scene, x, n, wi, live) -> (Hit, rays)``: the first surface along ``wi`` from the
   surface point (a BSDF / BRDF-candidate ray; t_max = inf on live lanes).
 - ``camera(accel, o, d) -> (Hit, rays)``: primary rays from the camera (every lane is traced).
+- ``shadow_cached(qr, stage, vertex, accel, scene, x, n, light, wi, dist, live) -> VisAnswer``: a
+  shadow query the visibility cache may answer (``restirjax.viscache``; ``qr`` None or a stage the
+  cache does not answer: exactly ``shadow``).  The answer carries the value the estimator uses
+  (``value``: V, or the cache's V̂), the binary answer (``visible``: for discards and MIS weights), the
+  rays traced, the lane records for the frame's cache update and the cache counters.
 
 Where things plug in:
 
@@ -33,6 +38,7 @@ import jax.numpy as jnp
 
 from .accel import Hit
 from .accel import closest_hit as _closest_hit
+from .types import pytree_dataclass
 from .accel import occluded as _occluded
 from .geometry import offset_origin, shadow_t_max
 
@@ -69,4 +75,48 @@ def camera(accel, o, d) -> tuple[Hit, jax.Array]:
     return h, jnp.int32(lanes)
 
 
-__all__ = ["camera", "closest", "shadow"]
+@pytree_dataclass
+class VisAnswer:
+    value: jax.Array  # (N,) f32 the visibility the estimator multiplies by (V, or the cache's V̂)
+    visible: jax.Array  # (N,) bool binary answer (traced V, or the trusted verdict where skipped)
+    rays: jax.Array  # () int32 shadow rays traced
+    counters: object  # pipeline.Counters: shadow_rays and the cache's vc_* query counters
+    rec: object = None  # viscache.table.Records (None: no cache)
+    query: object = None  # viscache.query.Query (None: no cache)
+
+
+def shadowed(ans: VisAnswer, F, live):
+    """``F`` (N, C) times the answer's visibility on ``live`` lanes, 0 elsewhere.  Lanes the cache does not
+    trust get exactly ``where(V, F, 0)`` (selection, never arithmetic: a cache that trusts nothing is bit
+    for bit no cache); trusted lanes get ``F * V̂``."""
+    plain = jnp.where((live & ans.visible)[:, None], F, 0.0)
+    if ans.query is None:
+        return plain
+    return jnp.where((live & ans.query.trusted)[:, None], F * ans.value[:, None], plain)
+
+
+def shadow_cached(qr, stage: str, vertex: int, accel, scene, x, n, light, wi, dist, live) -> VisAnswer:
+    """A shadow query (``stage`` in nee / candidate / final / bias, path vertex ``vertex``) that the
+    visibility cache ``qr`` (a ``viscache.query.Querier`` or None) may answer without tracing.  Only the
+    lanes the cache decides to trace are traced; ``rays`` counts them."""
+    from .pipeline import Counters
+
+    if qr is None or not qr.vc.answers(stage):
+        vis, rays = shadow(accel, scene, x, n, wi, dist, live)
+        return VisAnswer(value=vis.astype(jnp.float32), visible=vis, rays=rays,
+                         counters=Counters.zeros().set(shadow_rays=rays))
+    from .viscache import query as vq
+
+    qy = vq.ask(qr, stage, vertex, scene, x, n, light, wi, dist, live)
+    vis, rays = shadow(accel, scene, x, n, wi, dist, qy.traced)
+    value = vq.estimate(qr, qy, vis, stage)
+    visible = jnp.where(qy.traced | ~live, vis, qy.vis)  # skipped lanes are trusted: their verdict
+    skipped = live & ~qy.traced
+    c = Counters.zeros().set(shadow_rays=rays, vc_queries=jnp.sum(live), vc_traced=jnp.sum(qy.traced),
+                             vc_skip_vis=jnp.sum(skipped & qy.vis), vc_skip_occ=jnp.sum(skipped & ~qy.vis),
+                             vc_probes=jnp.sum(qy.trusted & qy.traced))
+    rec = vq.record(qr, qy, vis & qy.traced)
+    return VisAnswer(value=value, visible=visible, rays=rays, counters=c, rec=rec, query=qy)
+
+
+__all__ = ["VisAnswer", "camera", "closest", "shadow", "shadow_cached", "shadowed"]

@@ -24,8 +24,11 @@ from .lights.samplers import SAMPLERS, prepare_scene
 from .pipeline import Counters, FrameIn, FrameState, FrameVars, Screen, run_stages
 from .restir.config import PRESETS, RestirConfigError, RestirParams, RestirStatic, check_params, make_restir_params
 from .types import pytree_dataclass
+from .viscache import stage as vc_stage
+from .viscache.config import VisCacheParams, VisCacheStatic
 
 VARIANTS = ("vanilla",) + tuple(PRESETS)
+FEATURES = ("viscache",)  # ladder variant features the renderer implements
 MAX_RESOLUTION = 8192
 
 
@@ -40,6 +43,7 @@ class RenderConfig:
     ``variant``: ``vanilla`` or a ReSTIR preset (``rtxdi_falcor``, ``rtxdi_library``); ``restir`` (static
     ReSTIR structure) defaults to the preset's and may be replaced to change capacities or modes.
     ``sampler`` is the vanilla integrator's light sampler (ReSTIR presets name their own).
+    ``viscache``: the visibility cache's static structure (None: no cache; ``restirjax/viscache/``).
     """
 
     variant: str = "vanilla"
@@ -48,6 +52,7 @@ class RenderConfig:
     width: int = 64
     height: int = 64
     restir: RestirStatic | None = None
+    viscache: VisCacheStatic | None = None
 
     def __post_init__(self):
         if self.variant not in VARIANTS:
@@ -60,6 +65,8 @@ class RenderConfig:
             v = getattr(self, k)
             if not isinstance(v, int) or not (1 <= v <= MAX_RESOLUTION):
                 raise ConfigError(f"{k}={v!r} must be an integer in [1, {MAX_RESOLUTION}]")
+        if self.viscache is not None and not isinstance(self.viscache, VisCacheStatic):
+            raise ConfigError(f"viscache={self.viscache!r} must be a VisCacheStatic or None")
 
     @property
     def n_pixels(self) -> int:
@@ -88,10 +95,14 @@ class Params:
     seed: jax.Array  # () uint32
     camera_orbit: jax.Array  # () amplitude of the animated camera path (0 = static camera)
     restir: RestirParams | None = None
+    viscache: VisCacheParams | None = None
 
 
-def make_params(seed: int = 0, cfg: RenderConfig | None = None, camera_orbit: float = 0.0, **restir) -> Params:
-    """Traced parameters; for a ReSTIR variant, its preset's knobs with ``restir`` overrides applied."""
+def make_params(seed: int = 0, cfg: RenderConfig | None = None, camera_orbit: float = 0.0, viscache=None,
+                **restir) -> Params:
+    """Traced parameters; for a ReSTIR variant, its preset's knobs with ``restir`` overrides applied.
+    ``viscache``: a ``VisCacheParams`` or a dict of its fields (the declared defaults when None and
+    ``cfg`` has a cache)."""
     if not (0 <= int(seed) < 2**32):
         raise ConfigError(f"seed={seed} must be in [0, 2**32)")
     rp = None
@@ -108,8 +119,15 @@ def make_params(seed: int = 0, cfg: RenderConfig | None = None, camera_orbit: fl
             raise ConfigError(str(e)) from None
     elif restir:
         raise ConfigError(f"restir knobs {sorted(restir)} given for variant without ReSTIR")
+    vp = None
+    if cfg is not None and cfg.viscache is not None:
+        from .viscache.config import make_params as vc_params
+
+        vp = viscache if isinstance(viscache, VisCacheParams) else vc_params(**dict(viscache or {}))
+    elif viscache:
+        raise ConfigError("viscache knobs given for a config without a visibility cache (RenderConfig.viscache)")
     return Params(seed=jnp.asarray(seed, dtype=jnp.uint32), camera_orbit=jnp.asarray(camera_orbit, dtype=jnp.float32),
-                  restir=rp)
+                  restir=rp, viscache=vp)
 
 
 @pytree_dataclass
@@ -123,13 +141,26 @@ class FrameStats:
     rays: jax.Array  # all rays: camera + shadow + BSDF
     nonfinite: jax.Array  # NaN/Inf pixel values in this frame's radiance
     pool_collisions: jax.Array  # restir_3d pool writers dropped because another cell owns their bucket
+    # the visibility cache's counters (pipeline.Counters; 0 without a cache)
+    vc_queries: jax.Array
+    vc_traced: jax.Array
+    vc_skip_vis: jax.Array
+    vc_skip_occ: jax.Array
+    vc_probes: jax.Array
+    vc_obs: jax.Array
+    vc_collisions: jax.Array
+    vc_claims: jax.Array
+    vc_halvings: jax.Array
+    vc_live_keys: jax.Array
+    vc_flips: jax.Array
 
     @staticmethod
     def zeros() -> "FrameStats":
-        return FrameStats(*(jnp.int32(0),) * 6)
+        return FrameStats(*(jnp.int32(0),) * len(STAT_FIELDS))
 
 
-STAT_FIELDS = ("shaded", "shadow_rays", "vis_queries", "rays", "nonfinite", "pool_collisions")
+STAT_FIELDS = tuple(f.name for f in dataclasses.fields(FrameStats))
+VC_FIELDS = tuple(k for k in STAT_FIELDS if k.startswith("vc_"))
 
 
 def sum_stats(frames) -> FrameStats:
@@ -144,15 +175,21 @@ def passes(cfg: RenderConfig) -> tuple:
     """The frame's stages in order, ``((name, stage), ...)``: the one place each integrator's pass order
     is written (``frame`` runs it; ``bench.restir`` times it stage by stage)."""
     if cfg.restir is None:
-        return (("gbuffer", gbuffer_pass), ("nee", nee_pass))
-    return (("gbuffer", gbuffer_pass),) + rtxdi.passes(cfg.restir)
+        out = (("gbuffer", gbuffer_pass), ("nee", nee_pass))
+    else:
+        out = (("gbuffer", gbuffer_pass),) + rtxdi.passes(cfg.restir)
+    if vc_stage.enabled(cfg):
+        out = out + (("viscache", vc_stage.update_pass),)
+    return out
 
 
 def init_state(cfg: RenderConfig, scene) -> FrameState:
-    """Persistent per-frame state (vanilla: none; ReSTIR: last reservoirs and surfaces, the cell pool)."""
-    if cfg.restir is not None:
-        return rtxdi.init_state(cfg.restir, scene, cfg.screen)
-    return FrameState()
+    """Persistent per-frame state (vanilla: none; ReSTIR: last reservoirs and surfaces, the cell pool;
+    with a visibility cache: its empty table)."""
+    state = rtxdi.init_state(cfg.restir, scene, cfg.screen) if cfg.restir is not None else FrameState()
+    if vc_stage.enabled(cfg):
+        state = state.replace(viscache=vc_stage.init(cfg, scene))
+    return state
 
 
 def prepare(scene, cfg: RenderConfig):
@@ -167,7 +204,7 @@ def frame_stats(cfg: RenderConfig, c: Counters, L) -> FrameStats:
     return FrameStats(shaded=c.shaded, shadow_rays=c.shadow_rays, vis_queries=c.vis_queries,
                       rays=(cfg.n_pixels + c.shadow_rays + c.bsdf_rays).astype(jnp.int32),
                       nonfinite=jnp.sum(jnp.any(~jnp.isfinite(L), axis=-1)).astype(jnp.int32),
-                      pool_collisions=c.pool_collisions)
+                      pool_collisions=c.pool_collisions, **{k: getattr(c, k) for k in VC_FIELDS})
 
 
 def _frame(cfg: RenderConfig, scene, accel, state, params, frame_index):
@@ -214,6 +251,23 @@ class RenderResult:
     ms_per_frame: float  # median device-synchronised time per measured frame
     frame_ms: list[float]
     compile_s: float
+    vc_margin: float = float("nan")  # the cache's mixed-key margin after the last frame (diagnostics; NaN: none)
+    state: Any = None  # the FrameState after the last frame
+
+    @property
+    def image_hash(self) -> str:
+        """Identity of the image's bits (sha256 prefix): "identical to R" columns compare these."""
+        import hashlib
+
+        return hashlib.sha256(np.ascontiguousarray(self.image).tobytes()).hexdigest()[:16]
+
+    @property
+    def stats_hash(self) -> str:
+        """Identity of the integer counters (totals) of the measured frames."""
+        import hashlib
+
+        blob = ",".join(f"{k}={int(self.stats[k])}" for k in STAT_FIELDS if k in self.stats)
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
 def stats_summary(total: FrameStats, cfg: RenderConfig, n_frames: int) -> dict[str, float]:
@@ -225,6 +279,12 @@ def stats_summary(total: FrameStats, cfg: RenderConfig, n_frames: int) -> dict[s
         "rays_traced_pct": 100.0 * t["shadow_rays"] / t["vis_queries"] if t["vis_queries"] else 0.0,
         "shadow_rays_per_px": t["shadow_rays"] / n,
         "rays_per_px": t["rays"] / n,
+        # the cache (cache off: 100 % of its (zero) eligible queries traced)
+        "vc_traced_pct": 100.0 * t["vc_traced"] / t["vc_queries"] if t["vc_queries"] else 100.0,
+        "vc_collision_pct": 100.0 * t["vc_collisions"] / (t["vc_obs"] + t["vc_collisions"])
+        if t["vc_obs"] + t["vc_collisions"] else 0.0,
+        "vc_live_keys_mean": t["vc_live_keys"] / max(n_frames, 1),
+        "vc_obs_per_key": t["vc_obs"] / t["vc_live_keys"] if t["vc_live_keys"] else 0.0,
     }
 
 
@@ -268,5 +328,9 @@ def render(scene, cfg: RenderConfig, spp: int, *, seed: int = 0, warmup: int = 0
     total = sum_stats(per_frame)
     if not times:
         times = [float("nan")]
+    margin = float("nan")
+    if getattr(state, "viscache", None) is not None and cfg.viscache.diagnostics:
+        margin = float(np.asarray(state.viscache.margin))
     return RenderResult(image=image.astype(np.float32), spp=spp, stats=stats_summary(total, cfg, spp),
-                        ms_per_frame=float(np.median(times)), frame_ms=times, compile_s=compile_s)
+                        ms_per_frame=float(np.median(times)), frame_ms=times, compile_s=compile_s,
+                        vc_margin=margin, state=state)

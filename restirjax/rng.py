@@ -45,10 +45,12 @@ RESTIR_SPATIAL = 6  # per iteration: start index + per neighbour 1 selection
 RESTIR_POOL = 8  # pool reads: slot choice + selection, 2 x k_max per pixel
 RESTIR_PREPASS = 9  # pool pre-pass: candidate streams as RESTIR_INITIAL, at the Bayer phase's writers
 RESTIR_POOL_INSERT = 10  # Bitterli RIS at insert: 2 selections per writer
+VISCACHE = 11  # visibility cache: one trace decision per query, per (cache stage, path vertex)
 
 STAGES = {"CAMERA": CAMERA, "NEE": NEE, "BSDF": BSDF, "RESTIR_TILES": RESTIR_TILES, "RESTIR_INITIAL": RESTIR_INITIAL,
           "RESTIR_TEMPORAL": RESTIR_TEMPORAL, "RESTIR_SPATIAL": RESTIR_SPATIAL, "RESTIR_POOL": RESTIR_POOL,
-          "RESTIR_PREPASS": RESTIR_PREPASS, "RESTIR_POOL_INSERT": RESTIR_POOL_INSERT}
+          "RESTIR_PREPASS": RESTIR_PREPASS, "RESTIR_POOL_INSERT": RESTIR_POOL_INSERT,
+          "VISCACHE": VISCACHE}
 
 _FOLD_MAX = 2**32  # fold_in data is a uint32
 
@@ -172,6 +174,8 @@ RESTIR_SPATIAL_PASS = declare("restir.spatial.pass", RESTIR_SPATIAL, 0, 16,
                               "(kmax + 2, N) per spatial iteration: start offset, centre and neighbour selections")
 RESTIR_POOL_READ = declare("restir.pool.read", RESTIR_POOL, None, draws="(2, k_max, N): slot choice, selection")
 RESTIR_POOL_RIS = declare("restir.pool.insert_ris", RESTIR_POOL_INSERT, None, draws="(2, N): RIS at insert")
+VISCACHE_TRACE = declare("viscache.trace", VISCACHE, 0, 4 * 64,
+                         "(Q,) per (cache stage s, vertex k) at index 64 s + k: the query's trace decision")
 
 
 # ---- Keys ----------------------------------------------------------------------------------------

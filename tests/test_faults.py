@@ -223,13 +223,13 @@ NEAR = 2**31 - 1
 def test_sum_stats_is_exact_past_int32():
     import jax.numpy as jnp
 
-    from restirjax.render import FrameStats, sum_stats
+    from restirjax.render import STAT_FIELDS, FrameStats, sum_stats
 
-    frames = [FrameStats(*(jnp.int32(NEAR - i),) * 6) for i in range(5)]
+    frames = [FrameStats(*(jnp.int32(NEAR - i),) * len(STAT_FIELDS)) for i in range(5)]
     t = sum_stats(frames)
     want = sum(NEAR - i for i in range(5))
     assert want > 2**32
-    for k in ("shaded", "shadow_rays", "vis_queries", "rays", "nonfinite", "pool_collisions"):
+    for k in STAT_FIELDS:
         assert int(getattr(t, k)) == want and np.asarray(getattr(t, k)).dtype == np.int64
 
 
@@ -241,8 +241,9 @@ def test_render_totals_do_not_wrap(monkeypatch):
     from restirjax.scene import load_scene
 
     def fake_frame(cfg, scene, accel, state, params, i):
-        s = RR.FrameStats(shaded=jnp.int32(NEAR), shadow_rays=jnp.int32(NEAR - 1), vis_queries=jnp.int32(NEAR),
-                          rays=jnp.int32(NEAR), nonfinite=jnp.int32(0), pool_collisions=jnp.int32(NEAR))
+        s = RR.FrameStats.zeros().replace(shaded=jnp.int32(NEAR), shadow_rays=jnp.int32(NEAR - 1),
+                                          vis_queries=jnp.int32(NEAR), rays=jnp.int32(NEAR),
+                                          pool_collisions=jnp.int32(NEAR))
         return state, jnp.ones((cfg.height, cfg.width, 3), jnp.float32), s
 
     monkeypatch.setattr(RR, "frame", fake_frame)

@@ -61,12 +61,15 @@ def test_registry_declarations_are_complete():
     """Each knob has one home: a field of a renderer config type (or the pending list), consumers,
     a range or choices; traced knobs are the Params leaves."""
     from restirjax.restir.config import RestirParams
+    from restirjax.viscache.config import VisCacheParams
 
     reg = K.registry()
     assert len(reg) == len(set(reg))
     fields = {f for f in RestirParams.__dataclass_fields__}
     for k in reg.values():
-        assert k.owner in ("render", "static", "params", "pending"), k
+        assert k.owner in ("render", "static", "params", "vc_static", "vc_params", "pending"), k
+        if k.owner == "vc_params":
+            assert k.traced and k.field in VisCacheParams.__dataclass_fields__
         if k.owner != "pending":
             assert k.used_by, k.key
         if k.kind == "choice":
@@ -74,6 +77,7 @@ def test_registry_declarations_are_complete():
         if k.owner == "params":
             assert k.traced and k.field in fields
     assert {k.field for k in reg.values() if k.owner == "params"} == fields  # every traced field is a knob
+    assert {k.field for k in reg.values() if k.owner == "vc_params"} == set(VisCacheParams.__dataclass_fields__)
 
 
 @pytest.mark.parametrize("preset", K.RTXDI_PRESETS)

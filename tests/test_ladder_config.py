@@ -79,7 +79,7 @@ BAD = [
     ("height=9000", "height=9000", "[1, 8192]"),
     ("viscache.vt=1.5", "viscache.vt=1.5", "[0, 1]"),
     ("viscache.vt=-0.01", "viscache.vt=-0.01", "[0, 1]"),
-    ("viscache.ct=-1", "viscache.ct=-1", "[0, 1e+09]"),
+    ("viscache.ct=-1", "viscache.ct=-1", "[0, .inf]"),
     ("pool.k_pool=5000", "pool.k_pool=5000", "[0, 4096]"),
     ("pool.slots_per_cell=0", "pool.slots_per_cell=0", "[1, 4096]"),
     ("pool.m_cap=0", "pool.m_cap=0", "[1, 1000000]"),

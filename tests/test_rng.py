@@ -147,6 +147,14 @@ def _max_configs():
     v, cfg = next((v, c) for v, c in out if c.restir is not None and c.restir.pool)
     out.append((v + "+bitterli_ris", dataclasses.replace(cfg, restir=dataclasses.replace(cfg.restir,
                                                                                           insert="bitterli_ris"))))
+    # the visibility cache's trace decisions, at every stage it can answer (rtxdi_library: ray-traced
+    # temporal bias correction) and at vanilla's nee
+    from restirjax.viscache.config import VisCacheStatic
+
+    vc = VisCacheStatic(mode="skip", stages=("nee", "candidate", "final", "bias"))
+    for v in ("vanilla", "rtxdi_library"):
+        cfg = next(c for n, c in out if n == v)
+        out.append((v + "+viscache", dataclasses.replace(cfg, viscache=vc)))
     return out
 
 

@@ -79,7 +79,7 @@ def gbuffer_at(points):
 @jax.jit(static_argnums=(2,))
 def _shade_many(scene, accel, sampler, g, seed):
     def one(fi):
-        L, _ = shade_vanilla(scene, accel, g, sampler, seed, fi)
+        L, _, _ = shade_vanilla(scene, accel, g, sampler, seed, fi)
         return L
     return jax.lax.map(one, jnp.arange(K, dtype=jnp.uint32), batch_size=256)
 

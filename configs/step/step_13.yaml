@@ -1,5 +1,5 @@
 # @package _global_
-# Step 13 — see LADDER.md.  Runs once its variants are implemented (python -m ladder --list).
+# Step 13 — SPONZA_VT: the band half-width vt against every metric family (viscache.md §4).
 step:
   id: 13
   title: "vt sweep (SPONZA_VT)"
@@ -9,12 +9,16 @@ step:
     - {label: cache_off, integrator: restir_3d}
     - {label: cache_on, integrator: restir_3d, features: [viscache]}
   baseline: cache_off
-  sweep: 
+  sweep:
     viscache.vt: [0.001, 0.01, 0.1, 0.3]
   tables:
-    kinds: [metrics, delta, timing]
+    kinds: [metrics, delta, optimum, cache, timing]
+    delta_metrics: [err_pct, art5, rmse, relmse]
+    optimum_knobs: [viscache.vt]
   carries_in: [viscache.ct]
   carries_out: [viscache.vt]
+  carry_rules:
+    viscache.vt: {metric: err_pct, spp: 16, pick: best}
 scene: [sponza]
 spp: [4, 16]
 seeds: 3

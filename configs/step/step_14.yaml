@@ -1,5 +1,7 @@
 # @package _global_
-# Step 14 — see LADDER.md.  Runs once its variants are implemented (python -m ladder --list).
+# Step 14 — SPONZA_CT: ct and the trust gates (viscache.md §1.6, §4).  R (vt 0, gates off, ct 2,
+# diagnostics on) gives the mixed-key margin m; the gate rows at ct 2 (vt = the carried value) are
+# predicted bit-identical to R whenever vt < m.  "identical to R" compares image and counter hashes.
 step:
   id: 14
   title: "ct and trust gates (SPONZA_CT)"
@@ -7,14 +9,30 @@ step:
     Is ct the bottleneck (bit-identical under gate sweeps)?
   variants:
     - {label: cache_off, integrator: restir_3d}
-    - {label: cache_on, integrator: restir_3d, features: [viscache]}
+    - {label: R, integrator: restir_3d, features: [viscache], params: {viscache.ct: 2.0, viscache.vt: 0.0}}
+    - {label: ct2, integrator: restir_3d, features: [viscache], params: {viscache.ct: 2.0}}
+    - {label: ct4, integrator: restir_3d, features: [viscache], params: {viscache.ct: 4.0}}
+    - {label: ct8, integrator: restir_3d, features: [viscache], params: {viscache.ct: 8.0}}
+    - {label: vt_0.01, integrator: restir_3d, features: [viscache], params: {viscache.ct: 2.0, viscache.vt: 0.01}}
+    - {label: se_0.05, integrator: restir_3d, features: [viscache], params: {viscache.ct: 2.0, viscache.se: 0.05}}
+    - {label: se_0.1, integrator: restir_3d, features: [viscache], params: {viscache.ct: 2.0, viscache.se: 0.1}}
+    - {label: fd_4, integrator: restir_3d, features: [viscache], params: {viscache.ct: 2.0, viscache.fd: 4}}
+    - {label: fd_16, integrator: restir_3d, features: [viscache], params: {viscache.ct: 2.0, viscache.fd: 16}}
+    - {label: cwf_0.25, integrator: restir_3d, features: [viscache], params: {viscache.ct: 2.0, viscache.cwf: 0.25}}
+    - {label: cwf_0.5, integrator: restir_3d, features: [viscache], params: {viscache.ct: 2.0, viscache.cwf: 0.5}}
+    - {label: posb_1, integrator: restir_3d, features: [viscache], params: {viscache.ct: 2.0, viscache.posb_quant: 1}}
+    - {label: posb_2, integrator: restir_3d, features: [viscache], params: {viscache.ct: 2.0, viscache.posb_quant: 2}}
+    - {label: bayer, integrator: restir_3d, features: [viscache], params: {viscache.ct: 2.0, viscache.writers: bayer}}
   baseline: cache_off
-  sweep: 
-    viscache.ct: [2, 4, 8]
+  sweep: {}
   tables:
-    kinds: [metrics, delta, timing]
+    kinds: [metrics, delta, identical, cache, timing]
+    delta_metrics: [art5, err_pct, rmse]
+    identical_to: R
   carries_in: [viscache.vt]
   carries_out: [viscache.ct]
+  carry_rules:
+    viscache.ct: {metric: art5, spp: 4, pick: smallest_at_parity, variants: [ct2, ct4, ct8]}
 scene: [sponza]
 spp: [4, 16]
 seeds: 3

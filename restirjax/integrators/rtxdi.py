@@ -17,13 +17,14 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from .. import rng
+from .. import rayquery, rng
 from ..restir import hashgrid, pool
 from ..restir import reservoir as rs
-from ..restir.bridge import Surface, empty_surface, evaluate, surface_of, visible
-from ..restir.initial import initial_sampling
+from ..restir.bridge import Surface, empty_surface, evaluate, surface_of
+from ..restir.initial import candidate_visibility, initial_sampling
 from ..pipeline import Counters, FrameIn, FrameState, FrameVars
 from ..restir.reuse import boiling_filter, spatial, temporal
+from ..viscache import stage as vc_stage
 from .gbuffer import camera_at, project
 
 
@@ -100,8 +101,8 @@ def pool_pass(st, scene, accel, state: FrameState, rp, fresh: rs.Reservoir, s: S
         sw = sw.replace(hit=sw.hit & valid)
         st_pre = dataclasses.replace(st, local_sampler=st.prepass_sampler, max_local=st.max_k_pre,
                                      presampled_tiles=False, candidate_visibility=False)
-        pre, cpre = initial_sampling(scene, accel, st_pre, rp.replace(n_local=rp.k_pre), sw, screen, seed,
-                                     frame, stage=rng.RESTIR_PREPASS)
+        pre, cpre, _ = initial_sampling(scene, accel, st_pre, rp.replace(n_local=rp.k_pre), sw, screen, seed,
+                                        frame, stage=rng.RESTIR_PREPASS)
         pdf_pre = evaluate(scene, sw, pre.light, pre.uv)[2].pdf if st.read_convention == "conv_b_writer_pdf" else None
         P = pool.insert_at(P, dest(lane, sw.hit, S // 2 if st.cell_space == "screen" else 1), pre, sw, pdf_pre)
         n_pre = cpre.vis_queries
@@ -131,25 +132,27 @@ def pool_pass(st, scene, accel, state: FrameState, rp, fresh: rs.Reservoir, s: S
     return r, P, keys, counters
 
 
-def initial_stage(st, scene, accel, state: FrameState, rp, s: Surface, frame, screen, seed, cam):
+def initial_stage(st, scene, accel, state: FrameState, rp, s: Surface, frame, screen, seed, cam, qr=None):
     """Initial RIS (+ the pool merge and insert for the cell-pool variants, + candidate visibility).
 
-    Returns (reservoir, the next frame's pool and hash keys (None without a pool), ``Counters``).
+    ``qr``: the frame's visibility cache (may answer the candidate-visibility ray).  Returns (reservoir,
+    the next frame's pool and hash keys (None without a pool), ``Counters``, the candidate visibility's
+    ``rayquery.VisAnswer`` or None).  restir_3d inserts the fresh winners into the pool before the
+    candidate test, so the pool never sees a cache decision.
     """
     if not st.pool:
-        r, c = initial_sampling(scene, accel, st, rp, s, screen, seed, frame)
-        return r, None, None, c
+        r, c, ans = initial_sampling(scene, accel, st, rp, s, screen, seed, frame, qr=qr)
+        return r, None, None, c, ans
     # Fresh K-RIS first (no visibility), the pool merge, then candidate visibility on the result.
-    fresh, c = initial_sampling(scene, accel, dataclasses.replace(st, candidate_visibility=False), rp, s,
-                                screen, seed, frame)
+    fresh, c, _ = initial_sampling(scene, accel, dataclasses.replace(st, candidate_visibility=False), rp, s,
+                                   screen, seed, frame)
     r, new_pool, keys, cp = pool_pass(st, scene, accel, state, rp, fresh, s, frame, screen, seed, cam)
     c = c + cp
+    ans = None
     if st.candidate_visibility:
-        F, ph, ls, live = evaluate(scene, s, r.light, r.uv)
-        vis, rays = visible(scene, accel, s, ls, live)
-        r = rs.discard(r, live & ~vis)
-        c = c.set(shadow_rays=rays)
-    return r, new_pool, keys, c
+        r, ans = candidate_visibility(scene, accel, s, r, qr)
+        c = c + ans.counters
+    return r, new_pool, keys, c, ans
 
 
 def reprojection(scene, camera_orbit, s: Surface, frame, screen, has_prev):
@@ -162,12 +165,13 @@ def reprojection(scene, camera_orbit, s: Surface, frame, screen, has_prev):
     return jnp.where(inside[:, None], xy, -1), dist
 
 
-def shade(scene, accel, s: Surface, r: rs.Reservoir, Le):
-    """Final shading: Le + W * F * V with one visibility ray.  Returns (radiance, shadow rays)."""
+def shade(scene, accel, s: Surface, r: rs.Reservoir, Le, qr=None):
+    """Final shading: Le + W * F * V with one visibility ray (the cache ``qr`` may answer it, stage
+    ``final``: V̂ instead of V).  Returns (radiance, ``rayquery.VisAnswer``)."""
     F, ph, ls, live = evaluate(scene, s, r.light, r.uv)
     live = live & (r.W > 0)
-    vis, rays = visible(scene, accel, s, ls, live)
-    return Le + jnp.where((live & vis)[:, None], r.W[:, None] * F, 0.0), rays
+    ans = rayquery.shadow_cached(qr, "final", 0, accel, scene, s.x, s.n, r.light, ls.wi, ls.dist, live)
+    return Le + rayquery.shadowed(ans, r.W[:, None] * F, live), ans
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -178,9 +182,10 @@ def initial_pass(cfg, fin: FrameIn, v: FrameVars) -> FrameVars:
     """Stage: initial RIS at the primary hits (+ the cell pool's read and fill, + candidate visibility)."""
     st, p = cfg.restir, fin.params
     s = surface_of(v.g)
-    r, new_pool, keys, c = initial_stage(st, fin.scene, fin.accel, fin.state, p.restir, s, fin.frame, cfg.screen,
-                                         p.seed, v.cam)
+    r, new_pool, keys, c, ans = initial_stage(st, fin.scene, fin.accel, fin.state, p.restir, s, fin.frame,
+                                              cfg.screen, p.seed, v.cam, vc_stage.querier(cfg, fin, v))
     nxt = v.next.replace(pool=new_pool, keys=keys) if new_pool is not None else v.next
+    v = vc_stage.take(cfg, v, ans)
     return v.replace(s=s, r=r, next=nxt, counters=v.counters + c)
 
 
@@ -188,10 +193,11 @@ def temporal_pass(cfg, fin: FrameIn, v: FrameVars) -> FrameVars:
     """Stage: temporal reuse against last frame's reservoirs (reprojected), then the boiling filter."""
     st, p, state = cfg.restir, fin.params, fin.state
     xy, dist = reprojection(fin.scene, p.camera_orbit, v.s, fin.frame, cfg.screen, state.has_prev)
-    r, rays = temporal(fin.scene, fin.accel, st, p.restir, v.r, v.s, state.res, state.surf, xy, dist, cfg.screen,
-                       p.seed, fin.frame)
+    r, c, ans = temporal(fin.scene, fin.accel, st, p.restir, v.r, v.s, state.res, state.surf, xy, dist, cfg.screen,
+                         p.seed, fin.frame, vc_stage.querier(cfg, fin, v))
     r = boiling_filter(r, p.restir.boiling_strength, cfg.screen, st.boiling_group)
-    return v.replace(r=r, counters=v.counters.add(shadow_rays=rays))
+    v = vc_stage.take(cfg, v, ans)
+    return v.replace(r=r, counters=v.counters + c)
 
 
 def spatial_pass(cfg, fin: FrameIn, v: FrameVars) -> FrameVars:
@@ -203,9 +209,10 @@ def spatial_pass(cfg, fin: FrameIn, v: FrameVars) -> FrameVars:
 
 def shade_pass(cfg, fin: FrameIn, v: FrameVars) -> FrameVars:
     """Stage: final shading with one visibility ray; the reservoirs and surfaces become the next state."""
-    L, rays = shade(fin.scene, fin.accel, v.s, v.r, v.g.Le)
+    L, ans = shade(fin.scene, fin.accel, v.s, v.r, v.g.Le, vc_stage.querier(cfg, fin, v))
     nxt = v.next.replace(res=v.r, surf=v.s, has_prev=jnp.asarray(True))
-    return v.replace(L=L, next=nxt, counters=v.counters.add(shadow_rays=rays))
+    v = vc_stage.take(cfg, v, ans, aov=True)
+    return v.replace(L=L, next=nxt, counters=v.counters + ans.counters)
 
 
 def passes(st) -> tuple:

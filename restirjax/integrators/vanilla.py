@@ -22,6 +22,7 @@ from ..lights.lights import emitted, env_pdf, env_radiance, sample_li, triangle_
 from ..lights.samplers import light_pmf, sample_light
 from ..pipeline import Counters
 from ..sampling import dot, luminance, power_heuristic, safe_div
+from ..viscache import stage as vc_stage
 from .gbuffer import GBuffer
 
 
@@ -44,15 +45,19 @@ def masked_eval(fn, mask, cap: int, *args):
     return jax.lax.cond(jnp.sum(mask) <= cap, compact, full, None)
 
 
-def shade_vanilla(scene, accel, g: GBuffer, sampler: str, seed, frame):
+def shade_vanilla(scene, accel, g: GBuffer, sampler: str, seed, frame, qr=None, vertex: int = 0):
     """Direct lighting at the G-buffer surfaces. Returns (radiance (N, 3), ``Counters`` of its rays and
-    visibility queries)."""
+    visibility queries, the shadow query's ``rayquery.VisAnswer`` or None).
+
+    ``qr``: the frame's visibility cache (``viscache.query.Querier``; None: none).  It may answer the
+    light sample's shadow ray (stage ``nee`` at path vertex ``vertex``): the light term is then
+    unshadowed * MIS * V̂; the BSDF-sampled term is untouched."""
     f = scene.features
     n_px = g.hit.shape[0]
     zero3 = jnp.zeros((n_px, 3), jnp.float32)
     counters = Counters.zeros().set(vis_queries=jnp.sum(g.hit))
     if f.n_lights == 0:
-        return g.Le, counters
+        return g.Le, counters, None
 
     # ---- Light sample: pick a light, a point on it, trace one shadow ray ----
     u_l = rng.uniform(rng.NEE_SAMPLE, seed, frame, (n_px, 3))
@@ -63,14 +68,14 @@ def shade_vanilla(scene, accel, g: GBuffer, sampler: str, seed, frame):
     p_light = pmf * ls.pdf
     unshadowed = ls.L * fs * safe_div(jnp.maximum(cos_x, 0.0), p_light)[:, None]
     live = g.hit & ls.valid & (cos_x > 0) & (p_light > 0) & (luminance(unshadowed) > 0)
-    vis, n_shadow = rayquery.shadow(accel, scene, g.x, g.n, ls.wi, ls.dist, live)
-    counters = counters.set(shadow_rays=n_shadow)
+    ans = rayquery.shadow_cached(qr, "nee", vertex, accel, scene, g.x, g.n, idx, ls.wi, ls.dist, live)
+    counters = counters + ans.counters
     mis_l = jnp.ones(n_px)
     if f.n_emissive > 0 or f.has_env:
         mis_able = (~ls.delta) & ((idx < f.n_emissive) | (f.has_env & (idx == f.env_index)))
         p_b = bsdf_pdf(scene, g.mat, g.n, g.wo, ls.wi)
         mis_l = jnp.where(mis_able, power_heuristic(p_light, p_b), 1.0)
-    L_light = jnp.where((live & vis)[:, None], unshadowed * mis_l[:, None], zero3)
+    L_light = rayquery.shadowed(ans, unshadowed * mis_l[:, None], live)
 
     # ---- BSDF sample: only emitters that a ray can hit (area lights, sky) ----
     L_bsdf = zero3
@@ -107,12 +112,14 @@ def shade_vanilla(scene, accel, g: GBuffer, sampler: str, seed, frame):
         L_bsdf = jnp.where(ok[:, None], contrib * weight, zero3)
 
     L = g.Le + jnp.where(g.hit[:, None], L_light + L_bsdf, zero3)
-    return L, counters
+    return L, counters, ans
 
 
 def nee_pass(cfg, fin, v):
     """Stage: vanilla NEE + BSDF sampling at the G-buffer (the radiance and its ray counts)."""
-    L, c = shade_vanilla(fin.scene, fin.accel, v.g, cfg.sampler, fin.params.seed, fin.frame)
+    L, c, ans = shade_vanilla(fin.scene, fin.accel, v.g, cfg.sampler, fin.params.seed, fin.frame,
+                              vc_stage.querier(cfg, fin, v))
+    v = vc_stage.take(cfg, v, ans, aov=True)
     return v.replace(L=L, counters=v.counters + c)
 
 

@@ -25,7 +25,7 @@ from ..lights.lights import env_uv_of_direction
 from ..lights.samplers import light_pmf, sample_light
 from ..sampling import dot, safe_div
 from . import reservoir as rs
-from .bridge import Surface, evaluate, visible
+from .bridge import Surface, evaluate
 
 SCREEN_TILE = 16  # RTXDI_TILE_SIZE_IN_PIXELS: coherent choices are shared by 16x16 pixel blocks
 
@@ -60,9 +60,14 @@ def _uv_of_triangle_point(b1, b2):
     return jnp.stack([jnp.clip(s * s, 0.0, 1.0 - 2.0**-24), jnp.clip(safe_div(b2, s), 0.0, 1.0 - 2.0**-24)], -1)
 
 
-def initial_sampling(scene, accel, st, p, s: Surface, screen, seed, frame, stage: int = rng.RESTIR_INITIAL):
+def initial_sampling(scene, accel, st, p, s: Surface, screen, seed, frame, stage: int = rng.RESTIR_INITIAL,
+                     qr=None):
     """Returns (reservoir after initial RIS (+ visibility), ``Counters``: shadow rays, BRDF-candidate
-    rays, and the visibility queries an estimator testing every candidate would issue).
+    rays, and the visibility queries an estimator testing every candidate would issue, the candidate
+    visibility's ``rayquery.VisAnswer`` (None without candidate visibility)).
+
+    ``qr``: the frame's visibility cache, which may answer the candidate-visibility ray (stage
+    ``candidate``: a skipped lane is discarded iff its key's verdict is occluded).
 
     Each candidate stream loops over its traced count (at most its static capacity), so a count below
     the capacity costs only what it draws.
@@ -176,10 +181,18 @@ def initial_sampling(scene, accel, st, p, s: Surface, screen, seed, frame, stage
     r = r.replace(M=jnp.where(s.hit, 1.0, 0.0), w_sum=jnp.zeros(n))
 
     # ---- Candidate visibility: one shadow ray to the winner ----
-    shadow = jnp.int32(0)
+    c = Counters.zeros()
+    ans = None
     if st.candidate_visibility:
-        F, ph, ls, live = evaluate(scene, s, r.light, r.uv)
-        vis, shadow = visible(scene, accel, s, ls, live)
-        r = rs.discard(r, live & ~vis)
+        r, ans = candidate_visibility(scene, accel, s, r, qr)
+        c = ans.counters
     n_cand = jnp.sum(s.hit) * (n_l + n_i + n_e + n_b)
-    return r, Counters.zeros().set(shadow_rays=shadow, bsdf_rays=brdf_rays, vis_queries=n_cand)
+    return r, c.set(bsdf_rays=brdf_rays, vis_queries=n_cand), ans
+
+
+def candidate_visibility(scene, accel, s: Surface, r: rs.Reservoir, qr=None):
+    """One shadow ray to the reservoir's sample (RTXDI's testCandidateVisibility); discard it if occluded.
+    Returns (reservoir, ``rayquery.VisAnswer``)."""
+    F, ph, ls, live = evaluate(scene, s, r.light, r.uv)
+    ans = rayquery.shadow_cached(qr, "candidate", 0, accel, scene, s.x, s.n, r.light, ls.wi, ls.dist, live)
+    return rs.discard(r, live & ~ans.visible), ans

@@ -17,10 +17,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import rng
+from .. import rayquery, rng
+from ..pipeline import Counters
 from ..sampling import dot
 from . import reservoir as rs
-from .bridge import Surface, evaluate, take, visible
+from .bridge import Surface, evaluate, take
 
 N_OFFSETS = 8192
 TEMPORAL_TRIES = 9
@@ -69,22 +70,24 @@ def _reflect(c, size):
     return jnp.clip(c, 0, size - 1)
 
 
-def _eval_at(scene, accel, s: Surface, light, uv, raytraced: bool):
-    """Target of (light, uv) at surface s, times visibility from s when ``raytraced``. Returns (p_hat, rays)."""
+def _eval_at(scene, accel, s: Surface, light, uv, raytraced: bool, qr=None):
+    """Target of (light, uv) at surface s, times visibility from s when ``raytraced`` (the cache ``qr`` may
+    answer it: stage ``bias``, binary).  Returns (p_hat, ``rayquery.VisAnswer`` or None)."""
     _, ph, ls, live = evaluate(scene, s, light, uv)
     if not raytraced:
-        return ph, jnp.int32(0)
-    v, rays = visible(scene, accel, s, ls, live)
-    return jnp.where(v, ph, 0.0), rays
+        return ph, None
+    ans = rayquery.shadow_cached(qr, "bias", 0, accel, scene, s.x, s.n, light, ls.wi, ls.dist, live)
+    return jnp.where(ans.visible, ph, 0.0), ans
 
 
 def temporal(scene, accel, st, p, cur: rs.Reservoir, s: Surface, prev: rs.Reservoir, prev_s: Surface,
-             prev_xy, prev_depth, screen, seed, frame):
+             prev_xy, prev_depth, screen, seed, frame, qr=None):
     """Temporal resampling of ``cur`` with the previous frame's reservoir at the reprojected pixel.
 
     ``prev_xy (N, 2) int32``: reprojected pixel (x, y) of each current surface in the previous frame
     (-1 if it falls outside); ``prev_depth``: the current point's distance from the previous camera.
-    Returns (reservoir, shadow rays traced).
+    ``qr``: the frame's visibility cache (may answer the RayTraced bias correction's ray, stage ``bias``).
+    Returns (reservoir, ``Counters`` of its shadow rays, the bias ray's ``rayquery.VisAnswer`` or None).
     """
     width, height = screen.width, screen.height
     n = cur.light.shape[0]
@@ -116,18 +119,18 @@ def temporal(scene, accel, st, p, cur: rs.Reservoir, s: Surface, prev: rs.Reserv
     u_sel = rng.uniform(rng.RESTIR_TEMPORAL_SELECT, seed, frame, (n,))
     state = rs.combine(rs.empty(n), cur, cur.p_hat, jnp.full((n,), 0.5))
     state, from_prev = rs.combine(state, pr, ph_cur, u_sel, return_take=True)
-    rays = jnp.int32(0)
+    ans = None
     if st.bias_temporal == "off":
         out = rs.finalize(state, 1.0, state.M)
     else:
         # Basic / RayTraced: p_hat of the selected sample at the previous surface (visibility-tested for
         # raytraced; the current domain is the canonical one and is not).
-        ph_prev, rays = _eval_at(scene, accel, ps, jnp.where(found, state.light, -1), state.uv,
-                                 st.bias_temporal == "raytraced")
+        ph_prev, ans = _eval_at(scene, accel, ps, jnp.where(found, state.light, -1), state.uv,
+                                st.bias_temporal == "raytraced", qr)
         pi = jnp.where(from_prev, ph_prev, state.p_hat)
         pi_sum = state.p_hat * cur.M + ph_prev * pr.M
         out = rs.finalize(state, pi, pi_sum)
-    return out, rays
+    return out, (ans.counters if ans is not None else Counters.zeros()), ans
 
 
 def boiling_filter(r: rs.Reservoir, strength, screen, group: int):
@@ -240,7 +243,9 @@ def spatial_pass(scene, accel, st, p, res: rs.Reservoir, s: Surface, screen, key
     def mis_step(carry, xs):
         pi, pi_sum, rays = carry
         q, ok, i = xs
-        ph_i, r_i = _eval_at(scene, accel, take(s, q), jnp.where(ok, state.light, -1), state.uv, raytraced)
+        # (the visibility cache does not answer the spatial passes' bias rays: they are always traced)
+        ph_i, a_i = _eval_at(scene, accel, take(s, q), jnp.where(ok, state.light, -1), state.uv, raytraced)
+        r_i = a_i.rays if a_i is not None else jnp.int32(0)
         pi = jnp.where(src == i, ph_i, pi)
         pi_sum = pi_sum + jnp.where(ok, ph_i * res.M[q], 0.0)
         return (pi, pi_sum, rays + r_i), None
