@@ -51,24 +51,46 @@ def _step_meta(root: Path, step_id: int, df: pd.DataFrame) -> dict:
             meta.update(title=c.step.title, question=c.step.question, baseline=c.step.baseline,
                         kinds=list(c.step.tables.kinds), delta_metrics=list(c.step.tables.delta_metrics),
                         ratio_metrics=list(c.step.tables.ratio_metrics),
-                        equal_time_metric=c.step.tables.equal_time_metric)
+                        equal_time_metric=c.step.tables.equal_time_metric,
+                        identical_to=str(c.step.tables.get("identical_to", "") or ""),
+                        optimum_knobs=list(c.step.tables.get("optimum_knobs", []) or []))
+            if c.step.get("carries_out"):
+                from . import carries as C
+
+                decided = C.decide(df, c.step)
+                meta["carries_out"] = {"decided": decided,
+                                       "undecided": [k for k in c.step.carries_out if k not in decided]}
+                meta["results_dir"] = str(c.get("results_dir", ""))
             break
         except Exception:
             continue
     return meta
 
 
-def aggregate_md(df: pd.DataFrame, root) -> str:
+def aggregate_md(df: pd.DataFrame, root, save_carries: bool = False) -> str:
+    """The tables of every step under ``root`` over all its jobs; ``save_carries``: also merge the
+    carries the aggregate decides (``step.carry_rules`` over every job's rows) into the results
+    folder's carries.json (a multirun's split sweep decides its carries only here)."""
     root = Path(root)
     parts = [f"# Aggregate over {df['job_dir'].nunique() if 'job_dir' in df else 1} job(s) under `{root}`", ""]
     for sid, d in df.groupby("step", sort=True):
         meta = _step_meta(root, int(sid), d)
+        co = meta.get("carries_out") or {}
+        if save_carries and co.get("decided") and meta.get("results_dir"):
+            from . import carries as C
+            from .runner import file_lock
+
+            rd = Path(meta["results_dir"])
+            with file_lock(rd / ".carries.lock"):
+                C.save(rd, int(sid), co["decided"], root)
+            log.warning("carries of step %s saved to %s: %s", sid, C.path(rd),
+                        ", ".join(f"{k}={v['value']}" for k, v in co["decided"].items()))
         meta["notes"] = [f"{len(d)} runs from {d['job_dir'].nunique() if 'job_dir' in d else 1} job(s)."]
         parts.append(tables.render_tables_md(d.drop(columns=["job_dir"], errors="ignore"), meta))
     return "\n".join(parts).rstrip() + "\n"
 
 
-def write_aggregate(root):
+def write_aggregate(root, save_carries: bool = False):
     from .runner import atomic_write_parquet, atomic_write_text
 
     root = Path(root)
@@ -76,16 +98,18 @@ def write_aggregate(root):
     if df.empty:
         return None
     pq = atomic_write_parquet(root / "aggregate.parquet", df)
-    md = atomic_write_text(root / "aggregate.md", aggregate_md(df, root))
+    md = atomic_write_text(root / "aggregate.md", aggregate_md(df, root, save_carries))
     return pq, md
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m ladder.aggregate", description=__doc__.splitlines()[0])
     ap.add_argument("dir", help="a results folder (sweep dir, step folder or results/)")
+    ap.add_argument("--save-carries", action="store_true",
+                    help="merge the carries the aggregate decides into the results folder's carries.json")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    out = write_aggregate(a.dir)
+    out = write_aggregate(a.dir, a.save_carries)
     if out is None:
         print(f"no metrics.parquet under {a.dir}", file=sys.stderr)
         return 1

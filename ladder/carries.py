@@ -99,8 +99,8 @@ def decide(df, step) -> dict[str, dict]:
             sub = sub[sub["spp"] == int(r["spp"])]
         m = r["metric"]
         vals = _values(sub, key)
-        if len(vals) < 1 or m not in sub:
-            continue
+        if len(vals) < 2 or m not in sub:
+            continue  # a choice needs at least two values (a multirun's split sweep: decide on its aggregate)
         hib = m in HIGHER_IS_BETTER
         groups = {v: sub[sub[key] == v][m].astype(float).tolist() for v in vals}
         means = {v: float(np.nanmean(g)) if len(g) else math.nan for v, g in groups.items()}

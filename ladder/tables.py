@@ -615,6 +615,8 @@ def render_tables_md(df: pd.DataFrame, meta: dict) -> str:
     if co and (co.get("decided") or co.get("undecided")):
         out += ["## Carries out", ""]
         rows = [[f"`{k}`", _knob_value(v["value"]), v.get("rule", "")] for k, v in co.get("decided", {}).items()]
-        rows += [[f"`{k}`", "—", "no rule or no data in this job: not decided here"] for k in co.get("undecided", [])]
+        rows += [[f"`{k}`", "—", "not decided here (no rule, or fewer than two values of it in these runs: for a "
+                  "multirun's split sweep run `python -m ladder.aggregate <sweep dir> --save-carries`)"]
+                 for k in co.get("undecided", [])]
         out += [md_table(["knob", "value", "decided by"], rows), ""]
     return "\n".join(out).rstrip() + "\n"

@@ -267,9 +267,7 @@ def configure(integrator: str, knob_values: dict[str, Any], width: int, height: 
         vc = vcc.VisCacheStatic(**vc_static_kw) if has_vc else None
         rc = RenderConfig(restir=st, viscache=vc, **render_kw)
     except vcc.VisCacheConfigError as e:
-        key = str(e).split("=", 1)[0]
-        raise KnobError(where + key, knob_values.get(key, ""), str(e).split(" ", 1)[1] if " " in str(e) else str(e)) \
-            from None
+        raise KnobError(where + e.key, knob_values.get(e.key, e.value), e.allowed) from None
     except (RestirConfigError, ValueError) as e:
         raise KnobError(where + "config", "", str(e)) from None
     # consumption (switches are known now) and cross-knob bounds

@@ -30,7 +30,11 @@ HOSTS = ("vanilla", "rtxdi_falcor", "rtxdi_library", "restir_2d", "restir_3d")
 
 
 class VisCacheConfigError(ValueError):
-    pass
+    """A bad visibility-cache setting; names the key, the value and what is allowed."""
+
+    def __init__(self, key: str, value, allowed: str):
+        self.key, self.value, self.allowed = key, value, allowed
+        super().__init__(f"{key}={value!r} is not allowed: {allowed}")
 
 
 def _on(vc) -> bool:
@@ -64,7 +68,7 @@ def canonical_stages(value) -> tuple:
     value = [str(s).strip() for s in value]
     bad = [s for s in value if s not in STAGES]
     if bad or not value or len(set(value)) != len(value):
-        raise VisCacheConfigError(f"viscache.stages={list(value)!r} must be a non-empty subset of {list(STAGES)}")
+        raise VisCacheConfigError("viscache.stages", list(value), f"a non-empty list of {list(STAGES)}")
     return tuple(s for s in STAGES if s in value)
 
 
@@ -97,20 +101,20 @@ class VisCacheStatic:
 
     def __post_init__(self):
         if self.mode not in MODES:
-            raise VisCacheConfigError(f"viscache.mode={self.mode!r} is not one of {list(MODES)}")
+            raise VisCacheConfigError("viscache.mode", self.mode, f"one of {list(MODES)}")
         st = DEFAULT_STAGES[self.mode] if self.stages is None else canonical_stages(self.stages)
         object.__setattr__(self, "stages", st)
         if self.mode == "cv_rr":
             bad = [s for s in st if s not in CV_STAGES]
             if bad:
                 raise VisCacheConfigError(
-                    f"viscache.stages={list(st)} is not allowed with viscache.mode=cv_rr: a subset of {list(CV_STAGES)} "
-                    f"(candidate discards and ray-traced MIS weights are nonlinear in V; {bad} can only be skipped)")
+                    "viscache.stages", list(st), f"with viscache.mode=cv_rr, a subset of {list(CV_STAGES)} (candidate "
+                    f"discards and ray-traced MIS weights are nonlinear in V: {bad} can only be answered by skip)")
         c = self.capacity
         if not (isinstance(c, int) and (c == 0 or (1 <= c <= 1 << MAX_CAPACITY_LOG2 and c & (c - 1) == 0))):
-            raise VisCacheConfigError(f"viscache.capacity={c!r} must be 0 (auto) or a power of two in [1, 2**26]")
+            raise VisCacheConfigError("viscache.capacity", c, "0 (auto) or a power of two in [1, 2**26]")
         if not (isinstance(self.bucket_slots, int) and 1 <= self.bucket_slots <= 32):
-            raise VisCacheConfigError(f"viscache.bucket_slots={self.bucket_slots!r} must be an integer in [1, 32]")
+            raise VisCacheConfigError("viscache.bucket_slots", self.bucket_slots, "an integer in [1, 32]")
 
     @property
     def on(self) -> bool:
@@ -183,7 +187,7 @@ def make_params(**values) -> VisCacheParams:
     fields = {f.name: f for f in dataclasses.fields(VisCacheParams)}
     unknown = set(values) - set(fields)
     if unknown:
-        raise VisCacheConfigError(f"unknown viscache knob(s) {sorted(unknown)}; known: {sorted(fields)}")
+        raise VisCacheConfigError("viscache", sorted(unknown), f"known traced knobs: {sorted(fields)}")
     out = {}
     for name, f in fields.items():
         v = values.get(name, f.default)
