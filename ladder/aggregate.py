@@ -52,7 +52,8 @@ def _step_meta(root: Path, step_id: int, df: pd.DataFrame) -> dict:
                         kinds=list(c.step.tables.kinds), delta_metrics=list(c.step.tables.delta_metrics),
                         ratio_metrics=list(c.step.tables.ratio_metrics),
                         equal_time_metric=c.step.tables.equal_time_metric,
-                        identical_to=str(c.step.tables.get("identical_to", "") or ""),
+                        identical_to=(lambda x: x if isinstance(x, str) else [str(y) for y in x])(
+                            c.step.tables.get("identical_to", "") or ""),
                         optimum_knobs=list(c.step.tables.get("optimum_knobs", []) or []))
             if c.step.get("carries_out"):
                 from . import carries as C

@@ -64,7 +64,7 @@ class TablesCfg:
     delta_metrics: List[str] = field(default_factory=lambda: ["err_pct", "art5", "rmse"])
     ratio_metrics: List[str] = field(default_factory=lambda: ["rays_traced_pct"])
     equal_time_metric: str = "err_pct"
-    identical_to: str = ""  # kind "identical": the reference variant (default: the baseline)
+    identical_to: Any = ""  # kind "identical": the reference variant(s), a label or a list (default: the baseline)
     optimum_knobs: List[str] = field(default_factory=list)  # kind "optimum": the swept knobs (default: every one)
 
 

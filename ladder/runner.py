@@ -492,7 +492,8 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
                                                       f"device {env['device']}; commit {env['git_commit'][:10]}."]}
     if "parity" in meta["kinds"]:
         meta["parity"] = parity_meta(runs, st.baseline)
-    meta["identical_to"] = str(st.tables.get("identical_to", "") or "")
+    ident = st.tables.get("identical_to", "") or ""
+    meta["identical_to"] = ident if isinstance(ident, str) else [str(x) for x in ident]
     meta["optimum_knobs"] = list(st.tables.get("optimum_knobs", []) or [])
     if len(df):
         decided = C.decide(df, st)

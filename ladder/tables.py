@@ -597,13 +597,17 @@ def render_tables_md(df: pd.DataFrame, meta: dict) -> str:
             out += [f"## Visibility cache (mean over {nseed} seed{'s' if nseed != 1 else ''}; observations per "
                     "live key per frame)", "", cache_table(ok), ""]
         elif kind == "identical":
-            ref = meta.get("identical_to") or baseline
-            out += [f"## Bit-identity against `{ref}` (image and counter hashes)", "", identical_table(ok, ref), ""]
-            if "vc_margin" in ok.columns:
-                mr = ok[ok["variant"] == ref]["vc_margin"].astype(float)
-                if len(mr):
-                    out += [f"Mixed-key margin m of `{ref}` (min over scenes, spp, seeds): {fmt(float(mr.min()), 'vc_margin')}"
-                            " — a gate sweep with vt < m is predicted bit-identical to it (viscache.md §1.6).", ""]
+            refs = meta.get("identical_to") or baseline
+            for ref in ([refs] if isinstance(refs, str) else list(refs)):
+                out += [f"## Bit-identity against `{ref}` (image and counter hashes)", "", identical_table(ok, ref), ""]
+                rr = ok[ok["variant"] == ref]
+                # the theorem's R: vt = 0 and no gate (its margin bounds the vt of identical gate sweeps)
+                if "vc_margin" in ok.columns and "viscache.vt" in ok.columns and (rr["viscache.vt"] == 0).all():
+                    mr = rr["vc_margin"].astype(float)
+                    if len(mr) and np.isfinite(mr).any():
+                        out += [f"Mixed-key margin m of `{ref}` (min over scenes, spp, seeds): "
+                                f"{fmt(float(mr.min()), 'vc_margin')} — a gate sweep at this ct with vt < m is "
+                                "predicted bit-identical to it (viscache.md §1.6).", ""]
         elif kind == "optimum":
             for knob in meta.get("optimum_knobs") or knob_columns(ok):
                 out += [f"## Per-metric optimum of `{knob}`", "", optimum_table(ok, knob), ""]

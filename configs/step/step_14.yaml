@@ -1,7 +1,9 @@
 # @package _global_
 # Step 14 — SPONZA_CT: ct and the trust gates (viscache.md §1.6, §4).  R (vt 0, gates off, ct 2,
-# diagnostics on) gives the mixed-key margin m; the gate rows at ct 2 (vt = the carried value) are
-# predicted bit-identical to R whenever vt < m.  "identical to R" compares image and counter hashes.
+# diagnostics on) gives the mixed-key margin m; a gate row at ct 2 is predicted bit-identical to R
+# whenever its vt < m (viscache.md §1.6).  The gate rows run at the carried vt (the operating point, as
+# the notebook's); "identical to R" and "identical to ct2" (the same vt, no gate) compare image and
+# counter hashes.
 step:
   id: 14
   title: "ct and trust gates (SPONZA_CT)"
@@ -28,7 +30,7 @@ step:
   tables:
     kinds: [metrics, delta, identical, cache, timing]
     delta_metrics: [art5, err_pct, rmse]
-    identical_to: R
+    identical_to: [R, ct2]
   carries_in: [viscache.vt]
   carries_out: [viscache.ct]
   carry_rules:
