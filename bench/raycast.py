@@ -1,16 +1,24 @@
 """Ray-cast throughput of the accel backends (Mrays/s), as a Markdown table.
 
-    python -m bench.raycast [--backends brute bvh embree] [--scenes ...] [--n-rays N] [--out file.md]
+    python -m bench.raycast [--backends brute bvh embree pallas] [--scenes ...] [--n-rays N] [--out file.md]
+                            [--calls K] [--pallas-configs NAME:key=value,...] [--check N]
 
 Per scene and backend: closest hit and occlusion, for coherent primary rays (a square grid of camera
 rays) and incoherent random rays (origins uniform in the bounds, directions uniform on the sphere;
 occlusion rays end at 0.5 x scene diagonal).  Each timing is the median of ``--repeats`` jitted calls
-after a warm-up, synchronised with ``block_until_ready``.  For Embree it also times embreex called
-directly (one serial ``run`` on the same numpy rays) and prints jit / direct.
+after a warm-up, synchronised with ``block_until_ready``; ``--calls K`` times K back-to-back calls per
+sample (one synchronisation), so a GPU's ~0.5 ms dispatch and sync is amortised.  For Embree it also
+times embreex called directly (one serial ``run`` on the same numpy rays) and prints jit / direct.
+``--pallas-configs`` adds rows for Pallas kernel variants (``PallasConfig`` fields, e.g.
+``k4:k_reg=4,node_vec=1``); ``--check N`` compares every row's hits on the first N rays of each set
+with the JAX BVH's (without compaction; triangle and occlusion mismatches, largest relative t
+difference).
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import functools
 import os
 import statistics
 import sys
@@ -23,6 +31,7 @@ import numpy as np
 
 from restirjax.accel import AccelOptions, build_accel, closest_hit, get_backend, occluded, resolve_embree_threads
 from restirjax.accel import embree as embree_mod
+from restirjax.accel import pallas as pallas_mod
 from restirjax.scene.scene import CameraSpec, Material, make_scene
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -112,18 +121,53 @@ def random_rays(scene, n, seed=0):
             np.full(n, 0.5 * float(scene.scale), np.float32))
 
 
-def _time(fn, repeats):
-    fn()  # warm-up (compile)
+def _time(fn, repeats, calls=1):
+    """Median seconds per call of ``fn`` over ``repeats`` samples of ``calls`` back-to-back calls."""
+    jax.block_until_ready(fn())  # warm-up (compile)
     ts = []
     for _ in range(repeats):
         t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
+        for _ in range(calls):
+            r = fn()
+        jax.block_until_ready(r)
+        ts.append((time.perf_counter() - t) / calls)
     return statistics.median(ts)
+
+
+def _pallas_config(spec):
+    """``NAME:key=value,...`` -> (NAME, PallasConfig)."""
+    name, _, kv = spec.partition(":")
+    fields = {f.name: f.type for f in dataclasses.fields(pallas_mod.PallasConfig)}
+    kw = {}
+    for item in filter(None, kv.split(",")):
+        k, _, v = item.partition("=")
+        if k not in fields:
+            raise SystemExit(f"--pallas-configs: unknown PallasConfig field {k!r} (fields: {sorted(fields)})")
+        d = getattr(pallas_mod.DEFAULT_CONFIG, k)
+        kw[k] = bool(int(v)) if isinstance(d, bool) else type(d)(v)
+    return name, dataclasses.replace(pallas_mod.DEFAULT_CONFIG, **kw)
+
+
+def _check(ref, got, n):
+    """Mismatches of ``got`` against ``ref`` ((Hit, occluded) pairs) on the first n rays."""
+    (hr, orf), (hg, og) = [(jax.tree.map(lambda x: np.asarray(x)[:n], h), np.asarray(o)[:n]) for h, o in (ref, got)]
+    both = (hr.tri >= 0) & (hg.tri >= 0)
+    diff = hr.tri != hg.tri
+    # a different triangle at the same t (to float32 rounding) is a tie (shared edge / vertex)
+    tie = diff & both & (np.abs(hr.t - hg.t) <= 1e-6 * np.abs(hr.t) + 1e-7)
+    rel = np.abs(hr.t - hg.t)[both & ~diff] / np.maximum(np.abs(hr.t[both & ~diff]), 1e-30)
+    return dict(tri=int(diff.sum()), tri_not_tie=int((diff & ~tie).sum()), occ=int((orf != og).sum()),
+                rel_t=float(rel.max()) if rel.size else 0.0)
 
 
 _ch = jax.jit(closest_hit)
 _oc = jax.jit(occluded)
+
+
+@functools.lru_cache(maxsize=None)
+def _pallas_fns(cfg):
+    return (jax.jit(functools.partial(pallas_mod.closest_hit, cfg=cfg)),
+            jax.jit(functools.partial(pallas_mod.occluded, cfg=cfg)))
 
 
 def main(argv=None):
@@ -136,8 +180,15 @@ def main(argv=None):
     ap.add_argument("--compact", default=None, metavar="MIN_BATCH,FACTOR,MIN_LANES",
                     help="JAX BVH ray compaction (AccelOptions.bvh_compact*; 0 as MIN_BATCH turns it off)")
     ap.add_argument("--embree-threads", type=int, default=0, help="Embree query threads (0: min(2, cores))")
+    ap.add_argument("--calls", type=int, default=1, help="back-to-back jitted calls per timed sample")
+    ap.add_argument("--pallas-configs", nargs="*", default=[], metavar="NAME:key=value,...",
+                    help="extra rows: Pallas kernel variants (PallasConfig fields)")
+    ap.add_argument("--check", type=int, default=0, metavar="N",
+                    help="compare each row's hits with the JAX BVH's on the first N rays of each set")
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
+    variants = [(b, b, None) for b in a.backends]
+    variants += [(f"pallas[{nm}]", "pallas", cfg) for nm, cfg in map(_pallas_config, a.pallas_configs)]
     opts = AccelOptions(embree_threads=a.embree_threads)
     if a.compact:
         mb, fac, ml = (int(x) for x in a.compact.split(","))
@@ -148,17 +199,30 @@ def main(argv=None):
 
     lines = [f"device: `{jax.devices()[0].device_kind}` ({jax.default_backend()}), jax {jax.__version__}, "
              f"{os.cpu_count()} CPU cores; rays per batch: {a.n_rays}"
+             + (f"; {a.calls} back-to-back calls per timed sample" if a.calls > 1 else "")
              + (f" (JAX BVH: {a.n_rays_bvh})" if a.n_rays_bvh else "")
              + "; Mrays/s, median of repeats; build s: BVH from the disk cache when present", "",
              "| scene | tris | backend | build s | primary closest | primary occluded | random closest | random occluded |",
              "|---|---:|---|---:|---:|---:|---:|---:|"]
     direct = ["", f"Embree inside jit (pure_callback, {threads} threads) vs embreex called directly (one serial `run`), Mrays/s:", "",
               "| scene | rays | query | direct | in jit | jit / direct |", "|---|---|---|---:|---:|---:|"]
+    checks = ["", f"Hits against the JAX BVH on the first {a.check} rays of each set (tri: other triangle; "
+              "not tie: other triangle at another t; occ: occlusion differs; rel t: largest relative t "
+              "difference where the triangle is the same):", "",
+              "| scene | backend | rays | tri | not tie | occ | rel t |", "|---|---|---|---:|---:|---:|---:|"]
     for sname in a.scenes:
         t = time.perf_counter()
         scene = procedural_1m() if sname == "procedural_1m" else load(sname)
         print(f"[{sname}] loaded {scene.features.n_tris} tris in {time.perf_counter() - t:.1f}s", file=sys.stderr)
-        for b in a.backends:
+        ray_sets = (("primary", primary_rays(scene, a.n_rays)), ("random", random_rays(scene, a.n_rays)))
+        refs = {}
+        if a.check:  # the reference: the JAX BVH without compaction (same hits, much faster to compile)
+            ref_acc = build_accel(scene, backend="bvh", options=dataclasses.replace(opts, bvh_compact=False))
+            for kind, rays in ray_sets:
+                rj = tuple(jnp.asarray(x) for x in rays)
+                refs[kind] = (_ch(ref_acc, *rj), _oc(ref_acc, *rj))
+        accs = {}
+        for label, b, cfg in variants:
             if b == "brute" and scene.features.n_tris > BRUTE_MAX_TRIS:
                 lines.append(f"| {scene.label} | {scene.features.n_tris} | brute | – | – | – | – | – |")
                 continue
@@ -166,17 +230,27 @@ def main(argv=None):
                 print(f"[{sname}] skipped: {get_backend(b).why_unavailable()}", file=sys.stderr)
                 continue
             t = time.perf_counter()
-            acc = build_accel(scene, backend=b, options=opts)
-            jax.block_until_ready(acc)
+            if b not in accs:
+                accs[b] = build_accel(scene, backend=b, options=opts)
+                jax.block_until_ready(accs[b])
+            acc = accs[b]
             tb = time.perf_counter() - t
             n = a.n_rays_bvh if (b == "bvh" and a.n_rays_bvh) else a.n_rays
+            fns = _pallas_fns(cfg) if cfg is not None else (_ch, _oc)
             row = []
-            for kind, rays in (("primary", primary_rays(scene, n)), ("random", random_rays(scene, n))):
-                rj = tuple(jnp.asarray(x) for x in rays)
-                m = rj[0].shape[0]
-                for q, f in (("closest", _ch), ("occluded", _oc)):
-                    dt = _time(lambda: jax.block_until_ready(f(acc, *rj)), a.repeats)
-                    row.append(m / dt / 1e6)
+            try:
+                for kind, rays in ((k, r if n == a.n_rays else (primary_rays(scene, n) if k == "primary"
+                                                                 else random_rays(scene, n))) for k, r in ray_sets):
+                    rj = tuple(jnp.asarray(x) for x in rays)
+                    m = rj[0].shape[0]
+                    if a.check and kind in refs and m == refs[kind][1].shape[0]:
+                        c = _check(refs[kind], (fns[0](acc, *rj), fns[1](acc, *rj)), a.check)
+                        checks.append(f"| {scene.label} | {label} | {kind} | {c['tri']} | {c['tri_not_tie']} | "
+                                      f"{c['occ']} | {c['rel_t']:.2e} |")
+                        print(f"[{sname}] {label} {kind} check: {c}", file=sys.stderr)
+                    for q, f in (("closest", fns[0]), ("occluded", fns[1])):
+                        dt = _time(lambda: f(acc, *rj), a.repeats, a.calls)
+                        row.append(m / dt / 1e6)
                     if b == "embree":
                         sc = embree_mod.scene_of(acc.embree_id)
                         o, d, t0, t1 = (np.ascontiguousarray(x) for x in rays)
@@ -188,10 +262,13 @@ def main(argv=None):
                             g = lambda: sc.run(oo, d, dists=dist, query="OCCLUDED")  # noqa: E731
                         dd = m / _time(g, a.repeats) / 1e6
                         direct.append(f"| {scene.label} | {kind} | {q} | {dd:.2f} | {row[-1]:.2f} | {row[-1] / dd:.2f}x |")
-                    print(f"[{sname}] {b} {kind} {q}: {row[-1]:.3f} Mrays/s", file=sys.stderr)
-            lines.append(f"| {scene.label} | {scene.features.n_tris} | {b} | {tb:.2f} | "
+                        print(f"[{sname}] {label} {kind} {q}: {row[-1]:.3f} Mrays/s", file=sys.stderr)
+            except Exception as e:  # noqa: BLE001 - one failing variant must not lose the others' rows
+                print(f"[{sname}] {label} FAILED: {type(e).__name__}: {str(e)[:2000]}", file=sys.stderr)
+                row += [float("nan")] * (4 - len(row))
+            lines.append(f"| {scene.label} | {scene.features.n_tris} | {label} | {tb:.2f} | "
                          + " | ".join(f"{x:.3f}" if x < 1 else f"{x:.2f}" for x in row) + " |")
-    text = "\n".join(lines + (direct if "embree" in a.backends else [])) + "\n"
+    text = "\n".join(lines + (direct if "embree" in a.backends else []) + (checks if a.check else [])) + "\n"
     print(text)
     if a.out:
         Path(a.out).write_text(text)

@@ -107,6 +107,7 @@ def main(argv=None) -> int:
     ap.add_argument("--warmup", type=int, default=8)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--out", default=None)
+    ap.add_argument("--accel", default="auto", help="ray-query backend (auto | brute | bvh | embree | ...)")
     a = ap.parse_args(argv)
     from restirjax.accel import build_accel
     from restirjax.render import frame, init_state, make_params, prepare, render
@@ -121,7 +122,7 @@ def main(argv=None) -> int:
         for v in a.variants.split(","):
             cfg = variant_config(v, w, h)
             scene = prepare(base, cfg)
-            accel = build_accel(scene)
+            accel = build_accel(scene, backend=a.accel)
             params = make_params(0, cfg)
             r = render(scene, cfg, a.frames, seed=0, warmup=a.warmup, accel=accel, params=params)
             st, mb = {}, 0.0

@@ -263,13 +263,13 @@ def test_bvh_compaction_levels_match_the_single_loop(accels, rays, mesh, monkeyp
 
 
 def test_backend_registry():
-    assert BACKENDS == ("auto", "brute", "bvh", "embree")
-    assert set(BACKEND_REGISTRY) == {"brute", "bvh", "embree"}
+    assert BACKENDS == ("auto", "brute", "bvh", "embree", "pallas")
+    assert set(BACKEND_REGISTRY) == {"brute", "bvh", "embree", "pallas"}
     for name, cls in BACKEND_REGISTRY.items():
         assert issubclass(cls, AccelBackend) and cls.name == name and get_backend(name) is cls
         for m in ("build", "closest_hit", "occluded", "available", "why_unavailable"):
             assert callable(getattr(cls, m)), (name, m)
-    for name in ("brute", "bvh"):  # pure JAX: always available
+    for name in ("brute", "bvh", "pallas"):  # pure JAX (pallas: interpret mode off the GPU): always available
         assert BACKEND_REGISTRY[name].available() and BACKEND_REGISTRY[name].why_unavailable() is None
     assert BACKEND_REGISTRY["embree"].available() == embree_mod.HAVE_EMBREE
     with pytest.raises(ValueError, match="unknown accel backend"):

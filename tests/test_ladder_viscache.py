@@ -121,16 +121,20 @@ def test_identical_and_optimum_tables():
 
 
 @pytest.mark.slow
-def test_multirun_vt_sweep_joblib_aggregate_and_carries(tmp_path):
-    """``python -m ladder -m step=13 viscache.vt=0.01,0.3`` with the joblib launcher: one job per vt, the
-    aggregate holds both, and ``ladder.aggregate --save-carries`` decides step 13's vt from all jobs."""
-    pytest.importorskip("hydra_plugins.hydra_joblib_launcher")
+@pytest.mark.parametrize("launcher", ["basic", "joblib"])
+def test_multirun_vt_sweep_aggregate_and_carries(tmp_path, launcher):
+    """``python -m ladder -m step=13 viscache.vt=0.01,0.3 spp=[16]`` (basic and joblib launchers; step 13 decides
+    its vt at x16): one job per vt,
+    the aggregate holds both, and ``ladder.aggregate --save-carries`` decides step 13's vt from all jobs."""
+    if launcher == "joblib":
+        pytest.importorskip("hydra_plugins.hydra_joblib_launcher")
     env = dict(os.environ, PYTHONPATH=str(ROOT), RESTIRJAX_RESULTS=str(tmp_path))
     env.pop("RESTIRJAX_ASSETS", None)
-    cmd = [sys.executable, "-m", "ladder", "-m", "step=13", "scene=cornell_1pl", "viscache.vt=0.01,0.3", "spp=[2]",
+    cmd = [sys.executable, "-m", "ladder", "-m", "step=13", "scene=cornell_1pl", "viscache.vt=0.01,0.3", "spp=[16]",
            "seeds=2", "res=12", "warmup=4", "reference.spp=32", "flip=false", "progress=false", "name=vt",
-           "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", f"results_dir={tmp_path}",
-           f"jax_cache_dir={tmp_path / 'jc'}"]
+           f"results_dir={tmp_path}", f"jax_cache_dir={tmp_path / 'jc'}"]
+    if launcher == "joblib":
+        cmd += ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"]
     p = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, p.stderr[-3000:]
     sweep = tmp_path / "step_13" / "multirun_vt"

@@ -3,17 +3,20 @@
 - ``brute``:  every ray against every triangle (tiny scenes, e.g. Cornell boxes).
 - ``bvh``:    host-built binned-SAH BVH (cached on disk) traversed in JAX (the GPU path).
 - ``embree``: Embree via embreex behind ``jax.pure_callback`` (the CPU path).
+- ``pallas``: the same BVH traversed by a Pallas (Triton) kernel (the NVIDIA GPU path; elsewhere it runs
+  in Pallas interpret mode, for tests only).
 
 Each backend is a subclass of ``AccelBackend`` registered in ``BACKEND_REGISTRY`` (name -> class with
 ``build``, ``closest_hit``, ``occluded``, ``available`` and ``why_unavailable``).  Integrators never call
 these queries themselves: they go through ``restirjax.rayquery``.
 
 ``build_accel(scene, backend="auto", options=None)`` picks brute force when ``not
-scene.features.use_bvh``, else Embree on CPU and the JAX BVH elsewhere; ``auto`` on a CPU without
-embreex warns (``AccelFallbackWarning``) that the much slower JAX BVH is used.  A backend chosen by name
-that cannot run raises ``AccelUnavailableError`` naming the backend and the fix.  Static options
-(``AccelOptions``: BVH ray compaction, Embree threads) travel in the ``Accel`` and are what its traversal
-reads; ``accel_info(accel)`` reports the backend and options actually used, for a results row.
+scene.features.use_bvh``, else Embree on CPU and the JAX BVH elsewhere (the Pallas kernel on NVIDIA
+GPUs once ``AUTO_PALLAS`` is on: it has not been compiled or timed on a GPU yet, so it is opt-in); ``auto`` on a CPU without embreex warns (``AccelFallbackWarning``) that the much slower JAX
+BVH is used.  A backend chosen by name that cannot run raises ``AccelUnavailableError`` naming the
+backend and the fix.  Static options (``AccelOptions``: BVH ray compaction, Embree threads) travel in
+the ``Accel`` and are what its traversal reads; ``accel_info(accel)`` reports the backend and options
+actually used, for a results row.
 ``d`` need not be unit length; ``t`` is in units of |d|.  Hits count only for t_min < t < t_max.
 """
 from __future__ import annotations
@@ -24,11 +27,14 @@ import warnings
 import jax
 import numpy as np
 
-from . import brute, bvh, embree  # noqa: F401 - importing a backend module registers it
+from . import brute, bvh, embree, pallas  # noqa: F401 - importing a backend module registers it
 from .base import (BACKEND_REGISTRY, Accel, AccelBackend, AccelOptions, AccelUnavailableError, Hit,
                    register_backend, resolve_embree_threads)
 
-BACKENDS = ("auto",) + tuple(BACKEND_REGISTRY)  # ("auto", "brute", "bvh", "embree")
+BACKENDS = ("auto",) + tuple(BACKEND_REGISTRY)  # ("auto", "brute", "bvh", "embree", "pallas")
+# ``auto`` picks the Pallas kernel on NVIDIA GPUs only once it has been compiled, checked and timed on
+# one (issue 13): until then it is opt-in (``accel=pallas``) and ``auto`` keeps the JAX BVH there.
+AUTO_PALLAS = False
 
 __all__ = ["Accel", "AccelBackend", "AccelFallbackWarning", "AccelOptions", "AccelUnavailableError", "BACKENDS",
            "BACKEND_REGISTRY", "Hit", "accel_info", "build_accel", "build_accel_from_tris", "closest_hit",
@@ -74,6 +80,9 @@ def resolve_backend(backend: str, use_bvh: bool = True, warn: bool = True) -> st
             warnings.warn(f"accel=auto on CPU: {embree.unavailable_reason()}, so the pure-JAX BVH (accel=bvh) is "
                           f"used, 50-100x slower than Embree on a CPU; {embree.FIX} for the fast CPU path",
                           AccelFallbackWarning, stacklevel=3)
+        return "bvh"
+    if AUTO_PALLAS and pallas.on_nvidia_gpu():
+        return "pallas"
     return "bvh"
 
 
