@@ -188,7 +188,7 @@ def init_state(cfg: RenderConfig, scene) -> FrameState:
     with a visibility cache: its empty table)."""
     state = rtxdi.init_state(cfg.restir, scene, cfg.screen) if cfg.restir is not None else FrameState()
     if vc_stage.enabled(cfg):
-        state = state.replace(viscache=vc_stage.init(cfg, scene))
+        state = state.replace(viscache=vc_stage.init(cfg, scene), vc_aov=vc_stage.init_aov(cfg))
     return state
 
 

@@ -27,6 +27,16 @@ def init(cfg, scene=None) -> T.Table:
     return T.empty(capacity_of(vc, cfg.width, cfg.height), vc.gate_stats, vc.diagnostics)
 
 
+def init_aov(cfg):
+    """The diagnostics AOVs before the first frame (zeros; None without diagnostics): the state has the
+    same structure on every frame, so ``frame`` compiles once."""
+    if not (enabled(cfg) and cfg.viscache.diagnostics):
+        return None
+    n = cfg.width * cfg.height
+    return Aov(tier=jnp.zeros((n,), jnp.int8), mu=jnp.zeros((n,), jnp.float32), n=jnp.zeros((n,), jnp.float32),
+               key=jnp.zeros((n,), jnp.uint32))
+
+
 def querier(cfg, fin, v):
     """The frame-start cache of this frame (None without a cache)."""
     if not enabled(cfg):
@@ -69,8 +79,11 @@ def update_pass(cfg, fin, v):
                            vc_halvings=us.halvings, vc_live_keys=us.live_keys, vc_flips=us.flips)
     else:
         c = v.counters.set(vc_live_keys=jnp.sum(t.key != 0))
-    nxt = v.next.replace(viscache=t, vc_aov=v.vc_aov if cfg.viscache.diagnostics else None)
+    aov = None
+    if cfg.viscache.diagnostics:
+        aov = v.vc_aov if v.vc_aov is not None else init_aov(cfg)
+    nxt = v.next.replace(viscache=t, vc_aov=aov)
     return v.replace(next=nxt, counters=c, vc=())
 
 
-__all__ = ["Aov", "enabled", "init", "querier", "take", "update_pass"]
+__all__ = ["Aov", "enabled", "init", "init_aov", "querier", "take", "update_pass"]
