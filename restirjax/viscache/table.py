@@ -233,10 +233,16 @@ def update(t: Table, rec: Records, p, vc, frame) -> tuple[Table, UpdateStats]:
     mu_old = jnp.where(N_old > 0, S_old / jnp.where(N_old > 0, N_old, 1.0), 0.0)
     m_lane = mu_old[b] >= 0.5
     V = rec.V.astype(jnp.int32)
-    n_b = _seg(idx, jnp.ones_like(V), C)
-    s_b = _seg(idx, V, C)
-    x_lane = (V == 1) != m_lane
-    x_b = jnp.where(N_old > 0, _seg(idx, x_lane, C), ((s_b > 0) & (s_b < n_b)).astype(jnp.int32))
+    x_lane = ((V == 1) != m_lane).astype(jnp.int32)
+    # one int32 scatter-add of every per-lane field (columns: 1, V, x, and with gate stats u, V u, beta,
+    # beta V): one pass over the lanes instead of one per field
+    cols = [jnp.ones_like(V), V, x_lane]
+    if vc.gate_stats:
+        cols += [rec.u[:, 0], rec.u[:, 1], rec.u[:, 2], rec.u[:, 0] * V, rec.u[:, 1] * V, rec.u[:, 2] * V,
+                 rec.beta, rec.beta * V]
+    sums = _seg(idx, jnp.stack(cols, axis=1), C)
+    n_b, s_b = sums[:, 0], sums[:, 1]
+    x_b = jnp.where(N_old > 0, sums[:, 2], ((s_b > 0) & (s_b < n_b)).astype(jnp.int32))
     # 3. decay, 4. accelerated decay on disagreement
     d = jnp.exp2(-1.0 / p.decay_period.astype(jnp.float32))
     nb_f = n_b.astype(jnp.float32)
@@ -256,11 +262,7 @@ def update(t: Table, rec: Records, p, vc, frame) -> tuple[Table, UpdateStats]:
     t_dis = jnp.where(x_b > 0, f, t.t_dis)
     out = t.replace(key=keys, S=S, N=N, t_dis=t_dis)
     if vc.gate_stats:
-        u = rec.u
-        u_b = _seg(idx, u, C)
-        y_b = _seg(idx, u * V[:, None], C)
-        n1_b = _seg(idx, rec.beta, C)
-        s1_b = _seg(idx, rec.beta * V, C)
+        u_b, y_b, n1_b, s1_b = sums[:, 3:6], sums[:, 6:9], sums[:, 9], sums[:, 10]
         out = out.replace(U=dec(t.U) + u_b.astype(jnp.float32), Y=dec(t.Y) + y_b.astype(jnp.float32),
                           N1=dec(t.N1) + n1_b.astype(jnp.float32), S1=dec(t.S1) + s1_b.astype(jnp.float32))
     flips = jnp.int32(0)
