@@ -272,6 +272,14 @@ def plan_runs(cfg, scenes, variants, warn: bool = True) -> list[RunSpec]:
     return runs
 
 
+def reference_of(run: RunSpec) -> tuple[str, int]:
+    """The reference a run is scored against: direct illumination for the DI integrators, the converged
+    ``pt`` image at the run's own b for the path tracer (every error and bias% of a pt row uses it)."""
+    if run.integrator == "pt":
+        return "pt", int(dict(run.knobs)["pt.bounces"])
+    return "vanilla", 0
+
+
 def parity_meta(runs, baseline: str):
     """Effective knob values of the baseline and of the first other ReSTIR variant, for the parity table."""
     base = next((r for r in runs if r.variant == baseline), None)
@@ -418,13 +426,15 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
         if akey not in accels:
             accels[akey] = make_accel(sc, run)
         accel = accels[akey]
-        rkey = (run.scene_used, run.width, run.height)
+        integ, b = reference_of(run)
+        rkey = (run.scene_used, run.width, run.height, integ, b)
         if rkey not in refs:
             with file_lock(results_dir / "references" / f".{run.scene_used}.lock"):
-                rbar = _progress(cfg.reference.spp, f"reference {run.scene_used}", cfg.progress, 1, False)
+                what = f"reference {run.scene_used}" + (f" pt b={b}" if integ == "pt" else "")
+                rbar = _progress(cfg.reference.spp, what, cfg.progress, 1, False)
                 refs[rkey] = ensure_reference(sc, run.width, run.height, spp=int(cfg.reference.spp),
                                               sampler=cfg.reference.sampler, results_dir=results_dir,
-                                              progress=rbar, accel=accel)
+                                              progress=rbar, accel=accel, integrator=integ, bounces=b)
                 rbar.close()
         ref_mean = refs[rkey][0]
         rc, params = to_runtime(run)
@@ -520,10 +530,11 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
         exp = float(np.asarray(scene_of[r["scene_used"]].exposure))
         write_exr(img_dir / f"{stem}.exr", img)
         write_png(img_dir / f"{stem}.png", img, exposure=exp)
-    for (used, _w, _h), (mean, _var, _p) in refs.items():
+    for (used, _w, _h, integ, b), (mean, _var, _p) in refs.items():
         exp = float(np.asarray(scene_of[used].exposure))
-        write_exr(img_dir / f"{used}__reference.exr", mean)
-        write_png(img_dir / f"{used}__reference.png", mean, exposure=exp)
+        stem = f"{used}__reference" + (f"_pt_b{b}" if integ == "pt" else "")
+        write_exr(img_dir / f"{stem}.exr", mean)
+        write_png(img_dir / f"{stem}.png", mean, exposure=exp)
     ok = df[df["status"] == "ok"] if len(df) else df
     hs = tables.headline_spp(ok["spp"].unique()) if len(ok) else None
     headline = float(ok[ok["spp"] == hs]["err_pct"].mean()) if len(ok) else float("nan")

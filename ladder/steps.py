@@ -67,6 +67,12 @@ def variant_availability(v, sweep=None) -> tuple[bool, str]:
     for f in v.features:
         if f not in implemented_features():
             return False, f"feature {f!r} not implemented"
+        if f == "viscache":
+            from restirjax.viscache.config import HOSTS
+
+            if v.integrator not in HOSTS:
+                return False, (f"feature 'viscache' not implemented for integrator {v.integrator!r} (the cache at "
+                               "path vertices: issue 18)")
     return knob_availability(list(params) + list(dict(sweep or {})))
 
 

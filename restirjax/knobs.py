@@ -6,7 +6,10 @@ Its declaration sits on the field of the renderer's own config type that it sets
 * ``RenderConfig`` (static, ``restirjax/render.py``): ``sampler``;
 * ``RestirStatic`` (static: changing it recompiles, ``restirjax/restir/config.py``): switches, modes,
   capacities such as ``pool.slots_per_cell``;
-* ``RestirParams`` (traced: a sweep never recompiles): counts, caps, radii, strengths.
+* ``RestirParams`` (traced: a sweep never recompiles): counts, caps, radii, strengths;
+* ``VisCacheStatic`` / ``VisCacheParams`` (``restirjax/viscache/config.py``): the visibility cache;
+* ``PTStatic`` / ``PTParams`` (``restirjax/integrators/pt.py``): the path tracer (``pt.max_bounces`` static,
+  ``pt.bounces`` and the roulette traced; b > pt.max_bounces is a ``KnobError`` naming both).
 
 The declaration (``knob(...)``) holds the name, the type, the range (with power-of-two and cross-knob
 bounds), which integrators consume it (and under which switch, e.g. ``pool.k_pre`` only with
@@ -63,7 +66,7 @@ class Knob:
     doc: str = ""
     rtxdi: str = ""  # the RTXDI / Falcor option it corresponds to (the parameter-parity table's row)
     # filled in by the registry: where the knob lives
-    owner: str = ""  # "render" | "static" | "params" | "vc_static" | "vc_params" | "pending"
+    owner: str = ""  # "render" | "static" | "params" | "vc_static" | "vc_params" | "pt_static" | "pt_params" | "pending"
     field: str = ""
     traced: bool = False
 
@@ -146,27 +149,27 @@ def preset_values(cls, integrator: str) -> dict[str, Any]:
     return out
 
 
-# Declared knobs whose consumer is not implemented yet (the path tracer): the
-# ladder accepts them in step files so such steps can list themselves as unavailable.
-PENDING: tuple[Knob, ...] = (
-    Knob("pt.bounces", "int", 0, 64, doc="indirect bounces"),
-)
+# Declared knobs whose consumer is not implemented yet: the ladder accepts them in step files so such
+# steps can list themselves as unavailable.  (``pt.bounces`` lives on ``PTParams`` since the path tracer.)
+PENDING: tuple[Knob, ...] = ()
 
 
 def _collect() -> dict[str, Knob]:
     from .render import RenderConfig
     from .restir.config import RestirParams, RestirStatic
     from .viscache.config import VisCacheParams, VisCacheStatic
+    from .integrators.pt import PTParams, PTStatic
 
     reg: dict[str, Knob] = {}
     for owner, cls in (("render", RenderConfig), ("static", RestirStatic), ("params", RestirParams),
-                       ("vc_static", VisCacheStatic), ("vc_params", VisCacheParams)):
+                       ("vc_static", VisCacheStatic), ("vc_params", VisCacheParams),
+                       ("pt_static", PTStatic), ("pt_params", PTParams)):
         for f in dataclasses.fields(cls):
             for k in f.metadata.get("knobs", ()):
                 if k.key in reg:
                     raise RuntimeError(f"knob {k.key} declared twice")
                 reg[k.key] = dataclasses.replace(k, owner=owner, field=f.name,
-                                                 traced=owner in ("params", "vc_params"))
+                                                 traced=owner in TRACED_OWNERS)
     for k in PENDING:
         reg[k.key] = dataclasses.replace(k, owner="pending", traced=k.kind in ("int", "float"))
     return reg
@@ -184,6 +187,8 @@ def registry() -> dict[str, Knob]:
 
 
 VC_OWNERS = ("vc_static", "vc_params")
+PT_OWNERS = ("pt_static", "pt_params")
+TRACED_OWNERS = ("params", "vc_params", "pt_params")
 
 
 def consumes(k: Knob, integrator: str, st=None, vc=None) -> bool:
@@ -193,6 +198,8 @@ def consumes(k: Knob, integrator: str, st=None, vc=None) -> bool:
         return False
     if k.owner in VC_OWNERS:
         return vc is not None and (k.when is None or bool(k.when(vc)))
+    if k.owner in PT_OWNERS:
+        return k.when is None
     return k.when is None or st is None or bool(k.when(st))
 
 
@@ -223,6 +230,7 @@ def configure(integrator: str, knob_values: dict[str, Any], width: int, height: 
     from .render import VARIANTS, Params, RenderConfig, make_params
     from .restir.config import PRESETS, RestirConfigError, RestirParams
     from .viscache import config as vcc
+    from .integrators import pt as ptm
 
     if integrator not in VARIANTS:
         raise KnobError(f"{where}integrator", integrator, f"one of {list(VARIANTS)}")
@@ -245,6 +253,8 @@ def configure(integrator: str, knob_values: dict[str, Any], width: int, height: 
     param_kw: dict[str, Any] = {}
     vc_static_kw: dict[str, Any] = {}
     vc_param_kw: dict[str, Any] = {}
+    pt_static_kw: dict[str, Any] = {}
+    pt_param_kw: dict[str, Any] = {}
     has_vc = "viscache" in tuple(features or ())
     if has_vc and integrator not in vcc.HOSTS:
         raise KnobError(where + "features", list(features), f"the viscache feature with one of {list(vcc.HOSTS)}")
@@ -256,7 +266,7 @@ def configure(integrator: str, knob_values: dict[str, Any], width: int, height: 
         if integrator not in k.used_by or (k.owner in VC_OWNERS and not has_vc):
             continue
         {"render": render_kw, "static": static_kw, "params": param_kw, "vc_static": vc_static_kw,
-         "vc_params": vc_param_kw}[k.owner][k.field] = v
+         "vc_params": vc_param_kw, "pt_static": pt_static_kw, "pt_params": pt_param_kw}[k.owner][k.field] = v
     # capacities follow the traced counts (a count above the preset's capacity raises it)
     if integrator in PRESETS:
         for k in reg.values():
@@ -265,8 +275,9 @@ def configure(integrator: str, knob_values: dict[str, Any], width: int, height: 
     try:
         st = type(PRESETS[integrator][0])(**static_kw) if integrator in PRESETS else None
         vc = vcc.VisCacheStatic(**vc_static_kw) if has_vc else None
-        rc = RenderConfig(restir=st, viscache=vc, **render_kw)
-    except vcc.VisCacheConfigError as e:
+        pts = ptm.PTStatic(**pt_static_kw) if integrator == "pt" else None
+        rc = RenderConfig(restir=st, viscache=vc, pt=pts, **render_kw)
+    except (vcc.VisCacheConfigError, ptm.PTConfigError) as e:
         raise KnobError(where + e.key, knob_values.get(e.key, e.value), e.allowed) from None
     except (RestirConfigError, ValueError) as e:
         raise KnobError(where + "config", "", str(e)) from None
@@ -291,9 +302,15 @@ def configure(integrator: str, knob_values: dict[str, Any], width: int, height: 
             if src.get(k.field) is not None and src[k.field] > bound:
                 hk = next((x.key for x in reg.values() if x.field == k.hi_field and x.owner == "static"), k.hi_field)
                 raise KnobError(where + k.key, src[k.field], f"an integer in [{_num(k.lo)}, {hk}={bound}]")
+    ptp = None
+    if pts is not None:  # b <= pt.max_bounces and the ranges, naming the key
+        try:
+            ptp = ptm.make_params(pts, **pt_param_kw)
+        except ptm.PTConfigError as e:
+            raise KnobError(where + e.key, e.value, e.allowed) from None
     try:
-        params = make_params(int(seed), rc, **({kk: param_kw[kk] for kk in RestirParams.__dataclass_fields__}
-                                               if st is not None else {}))
+        params = make_params(int(seed), rc, pt=ptp, **({kk: param_kw[kk] for kk in RestirParams.__dataclass_fields__}
+                                                        if st is not None else {}))
     except ValueError as e:
         raise KnobError(where + "config", "", str(e)) from None
     if vc is not None:
@@ -317,10 +334,13 @@ def effective_values(rc, params) -> dict[str, Any]:
             v = getattr(st, k.field)
         elif k.owner == "vc_static":
             v = getattr(vc, k.field)
+        elif k.owner == "pt_static":
+            v = getattr(rc.pt, k.field)
         else:
-            a = np.asarray(getattr(params.restir if k.owner == "params" else params.viscache, k.field))
+            src = {"params": params.restir, "vc_params": params.viscache, "pt_params": params.pt}[k.owner]
+            a = np.asarray(getattr(src, k.field))
             # float32 leaves read back as the shortest decimal that round-trips (0.2, not 0.2000000029)
-            v = float(str(a.astype(np.float32))) if a.dtype.kind == "f" else a.item()
+            v = float(np.format_float_positional(np.float32(a), unique=True)) if a.dtype.kind == "f" else a.item()
         if k.kind == "subset":
             v = "+".join(v)  # a table cell: nee+candidate+final
         elif k.kind == "int":

@@ -1,4 +1,7 @@
-"""Cached reference images: converged ``vanilla`` renders of the same direct-illumination quantity.
+"""Cached reference images: converged ``vanilla`` renders of the same direct-illumination quantity, or
+(``integrator="pt"``, ``bounces=b``) converged ``pt`` renders of the b-bounce quantity (vanilla DI at every
+vertex, the same sampler, Russian roulette off; pathtracing.md §1.5).  DI references keep their keys; a
+``pt`` key adds the integrator and b.
 
 A reference is stored as ``results/references/<scene>/<key>.exr`` (the mean) with ``<key>.var.exr``
 (per-pixel variance of one frame, for Z-tests) and ``<key>.json`` (its settings).  The key hashes the
@@ -117,9 +120,17 @@ def code_version(everything: bool = False) -> str:
     return hash_sources(PACKAGE_ROOT, code_files(everything))
 
 
-def reference_key(scene, width: int, height: int, spp: int, sampler: str = "power") -> str:
-    blob = json.dumps({"scene": scene.content_hash, "w": width, "h": height, "spp": spp,
-                       "sampler": sampler, "seed": REFERENCE_SEED, "code": code_version()}, sort_keys=True)
+REFERENCE_INTEGRATORS = ("vanilla", "pt")
+
+
+def reference_key(scene, width: int, height: int, spp: int, sampler: str = "power", integrator: str = "vanilla",
+                  bounces: int = 0) -> str:
+    """The cache key of a reference; ``integrator="vanilla"`` (DI) keys have no integrator or b field."""
+    d = {"scene": scene.content_hash, "w": width, "h": height, "spp": spp, "sampler": sampler,
+         "seed": REFERENCE_SEED, "code": code_version()}
+    if integrator != "vanilla":
+        d.update(integrator=integrator, b=int(bounces))
+    blob = json.dumps(d, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -169,8 +180,12 @@ def _read_cached(scene, width, height, path, vpath, meta):
 
 
 def ensure_reference(scene, width: int, height: int, *, spp: int = DEFAULT_SPP, sampler: str = "power",
-                     results_dir=None, chunk: int = 64, progress=None, accel=None):
+                     results_dir=None, chunk: int = 64, progress=None, accel=None, integrator: str = "vanilla",
+                     bounces: int = 0):
     """Return ``(mean (H,W,3), var (H,W,3), path)``, rendering and caching the reference if missing.
+
+    ``integrator``: ``vanilla`` (direct illumination; ``bounces`` ignored) or ``pt`` at ``bounces`` = b
+    (RR off); every error against a pt run must use the reference of its b.
 
     Raises :class:`InvalidReference` (and caches nothing) when the rendered reference has NaN/Inf
     pixels, dropped non-finite samples, or is all black or constant.  A cached reference that cannot
@@ -181,7 +196,10 @@ def ensure_reference(scene, width: int, height: int, *, spp: int = DEFAULT_SPP, 
     """
     if spp <= 0:
         raise ValueError(f"reference spp={spp} must be > 0")
-    key = reference_key(scene, width, height, spp, sampler)
+    if integrator not in REFERENCE_INTEGRATORS:
+        raise ValueError(f"reference integrator={integrator!r} is not one of {list(REFERENCE_INTEGRATORS)}")
+    bounces = int(bounces) if integrator == "pt" else 0
+    key = reference_key(scene, width, height, spp, sampler, integrator, bounces)
     d = reference_dir(results_dir) / scene.name
     path, vpath, meta = d / f"{key}.exr", d / f"{key}.var.exr", d / f"{key}.json"
     if path.exists() or vpath.exists():
@@ -196,10 +214,19 @@ def ensure_reference(scene, width: int, height: int, *, spp: int = DEFAULT_SPP, 
         for p in (path, vpath, meta):
             if p.exists():
                 move_aside(p, why, logger=log)
-    cfg = RenderConfig(variant="vanilla", sampler=sampler, width=width, height=height)
+    if integrator == "pt":
+        from .integrators.pt import PTStatic
+
+        # one compiled frame for every b up to the default capacity (b's image does not depend on it)
+        cfg = RenderConfig(variant="pt", sampler=sampler, width=width, height=height,
+                           pt=PTStatic(max_bounces=max(bounces, PTStatic().max_bounces)))
+        pt_knobs = {"bounces": bounces, "rr": False}
+    else:
+        cfg = RenderConfig(variant="vanilla", sampler=sampler, width=width, height=height)
+        pt_knobs = None
     scene = prepare_scene(scene, sampler)
     accel = accel if accel is not None else build_accel(scene)
-    params = make_params(REFERENCE_SEED, cfg)
+    params = make_params(REFERENCE_SEED, cfg, pt=pt_knobs)
     state = init_state(cfg, scene)
     s1 = np.zeros((height, width, 3), np.float64)
     s2 = np.zeros_like(s1)
@@ -221,8 +248,9 @@ def ensure_reference(scene, width: int, height: int, *, spp: int = DEFAULT_SPP, 
         mean = s1 / spp
         var = np.maximum(s2 / spp - mean * mean, 0.0) * spp / max(spp - 1, 1)
     mean32, var32 = mean.astype(np.float32), var.astype(np.float32)
+    what = "" if integrator == "vanilla" else f", {integrator} b={bounces}"
     check_reference(mean32, var32, f"reference for scene {scene.name!r} at {width}x{height} ({spp} spp, "
-                    f"sampler {sampler})", dropped=nonfinite)
+                    f"sampler {sampler}{what})", dropped=nonfinite)
     d.mkdir(parents=True, exist_ok=True)
     write_exr(vpath, var32)
     write_exr(path, mean32)
@@ -230,6 +258,8 @@ def ensure_reference(scene, width: int, height: int, *, spp: int = DEFAULT_SPP, 
     tmp.write_text(json.dumps({"scene": scene.name, "label": scene.label, "content_hash": scene.content_hash,
                                "width": width, "height": height, "spp": spp, "sampler": sampler,
                                "seed": REFERENCE_SEED, "code_version": code_version(),
-                               "nonfinite": nonfinite}, indent=1))
+                               "nonfinite": nonfinite,
+                               **({} if integrator == "vanilla" else {"integrator": integrator, "b": bounces})},
+                              indent=1))
     os.replace(tmp, meta)
     return mean32, var32, path

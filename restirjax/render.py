@@ -18,6 +18,8 @@ import numpy as np
 from .accel import Accel, build_accel
 from .integrators import rtxdi
 from .integrators.gbuffer import gbuffer_pass
+from .integrators.pt import PTConfigError, PTParams, PTStatic, pt_pass
+from .integrators.pt import make_params as make_pt_params
 from .integrators.vanilla import nee_pass
 from .knobs import knob
 from .lights.samplers import SAMPLERS, prepare_scene
@@ -27,7 +29,7 @@ from .types import pytree_dataclass
 from .viscache import stage as vc_stage
 from .viscache.config import VisCacheParams, VisCacheStatic
 
-VARIANTS = ("vanilla",) + tuple(PRESETS)
+VARIANTS = ("vanilla",) + tuple(PRESETS) + ("pt",)
 FEATURES = ("viscache",)  # ladder variant features the renderer implements
 MAX_RESOLUTION = 8192
 
@@ -42,23 +44,29 @@ class RenderConfig:
 
     ``variant``: ``vanilla`` or a ReSTIR preset (``rtxdi_falcor``, ``rtxdi_library``); ``restir`` (static
     ReSTIR structure) defaults to the preset's and may be replaced to change capacities or modes.
-    ``sampler`` is the vanilla integrator's light sampler (ReSTIR presets name their own).
+    ``sampler`` is the light sampler of vanilla's and pt's NEE (ReSTIR presets name their own).
     ``viscache``: the visibility cache's static structure (None: no cache; ``restirjax/viscache/``).
+    ``pt``: the path tracer's static structure (``integrators/pt.py``; variant ``pt``, defaulted there).
     """
 
     variant: str = "vanilla"
-    sampler: str = knob("power", "sampler", "choice", choices=SAMPLERS, used_by=("vanilla",),
-                        doc="the vanilla integrator's emissive light sampler")
+    sampler: str = knob("power", "sampler", "choice", choices=SAMPLERS, used_by=("vanilla", "pt"),
+                        doc="the light sampler of vanilla's and pt's NEE (every path vertex)")
     width: int = 64
     height: int = 64
     restir: RestirStatic | None = None
     viscache: VisCacheStatic | None = None
+    pt: PTStatic | None = None  # the path tracer's static structure (variant pt; None otherwise)
 
     def __post_init__(self):
         if self.variant not in VARIANTS:
             raise ConfigError(f"variant={self.variant!r} is not one of {VARIANTS}")
         if self.variant in PRESETS and self.restir is None:
             object.__setattr__(self, "restir", PRESETS[self.variant][0])
+        if self.variant == "pt" and self.pt is None:
+            object.__setattr__(self, "pt", PTStatic())
+        if self.pt is not None and (self.variant != "pt" or not isinstance(self.pt, PTStatic)):
+            raise ConfigError(f"pt={self.pt!r} must be a PTStatic, and only for variant 'pt'")
         if self.sampler not in SAMPLERS:
             raise ConfigError(f"sampler={self.sampler!r} is not one of {SAMPLERS}")
         for k in ("width", "height"):
@@ -96,10 +104,11 @@ class Params:
     camera_orbit: jax.Array  # () amplitude of the animated camera path (0 = static camera)
     restir: RestirParams | None = None
     viscache: VisCacheParams | None = None
+    pt: PTParams | None = None
 
 
 def make_params(seed: int = 0, cfg: RenderConfig | None = None, camera_orbit: float = 0.0, viscache=None,
-                **restir) -> Params:
+                pt=None, **restir) -> Params:
     """Traced parameters; for a ReSTIR variant, its preset's knobs with ``restir`` overrides applied.
     ``viscache``: a ``VisCacheParams`` or a dict of its fields (the declared defaults when None and
     ``cfg`` has a cache)."""
@@ -126,8 +135,16 @@ def make_params(seed: int = 0, cfg: RenderConfig | None = None, camera_orbit: fl
         vp = viscache if isinstance(viscache, VisCacheParams) else vc_params(**dict(viscache or {}))
     elif viscache:
         raise ConfigError("viscache knobs given for a config without a visibility cache (RenderConfig.viscache)")
+    ptp = None
+    if cfg is not None and cfg.pt is not None:
+        try:
+            ptp = pt if isinstance(pt, PTParams) else make_pt_params(cfg.pt, **dict(pt or {}))
+        except PTConfigError as e:
+            raise ConfigError(str(e)) from None
+    elif pt:
+        raise ConfigError("pt knobs given for a variant other than pt")
     return Params(seed=jnp.asarray(seed, dtype=jnp.uint32), camera_orbit=jnp.asarray(camera_orbit, dtype=jnp.float32),
-                  restir=rp, viscache=vp)
+                  restir=rp, viscache=vp, pt=ptp)
 
 
 @pytree_dataclass
@@ -174,7 +191,9 @@ def sum_stats(frames) -> FrameStats:
 def passes(cfg: RenderConfig) -> tuple:
     """The frame's stages in order, ``((name, stage), ...)``: the one place each integrator's pass order
     is written (``frame`` runs it; ``bench.restir`` times it stage by stage)."""
-    if cfg.restir is None:
+    if cfg.variant == "pt":
+        out = (("gbuffer", gbuffer_pass), ("pt", pt_pass))
+    elif cfg.restir is None:
         out = (("gbuffer", gbuffer_pass), ("nee", nee_pass))
     else:
         out = (("gbuffer", gbuffer_pass),) + rtxdi.passes(cfg.restir)

@@ -46,11 +46,16 @@ RESTIR_POOL = 8  # pool reads: slot choice + selection, 2 x k_max per pixel
 RESTIR_PREPASS = 9  # pool pre-pass: candidate streams as RESTIR_INITIAL, at the Bayer phase's writers
 RESTIR_POOL_INSERT = 10  # Bitterli RIS at insert: 2 selections per writer
 VISCACHE = 11  # visibility cache: one trace decision per query, per (cache stage, path vertex)
+# The path tracer ``pt`` (pathtracing.md §1.5; 12-15 are unassigned, 19-23 reserved for PT_CELL, PT_DI,
+# RESTIR_PT, BDPT_LIGHT, BDPT_CONNECT): per path vertex j >= 2 (vertex 1 draws NEE / BSDF as vanilla)
+PT_NEE = 16  # 3 per pixel per vertex: light selection, uv on the light
+PT_BSDF = 17  # 3 per pixel per vertex: BSDF direction, lobe choice
+PT_RR = 18  # 1 per pixel per vertex (j >= 1): Russian roulette
 
 STAGES = {"CAMERA": CAMERA, "NEE": NEE, "BSDF": BSDF, "RESTIR_TILES": RESTIR_TILES, "RESTIR_INITIAL": RESTIR_INITIAL,
           "RESTIR_TEMPORAL": RESTIR_TEMPORAL, "RESTIR_SPATIAL": RESTIR_SPATIAL, "RESTIR_POOL": RESTIR_POOL,
           "RESTIR_PREPASS": RESTIR_PREPASS, "RESTIR_POOL_INSERT": RESTIR_POOL_INSERT,
-          "VISCACHE": VISCACHE}
+          "VISCACHE": VISCACHE, "PT_NEE": PT_NEE, "PT_BSDF": PT_BSDF, "PT_RR": PT_RR}
 
 _FOLD_MAX = 2**32  # fold_in data is a uint32
 
@@ -176,6 +181,12 @@ RESTIR_POOL_READ = declare("restir.pool.read", RESTIR_POOL, None, draws="(2, k_m
 RESTIR_POOL_RIS = declare("restir.pool.insert_ris", RESTIR_POOL_INSERT, None, draws="(2, N): RIS at insert")
 VISCACHE_TRACE = declare("viscache.trace", VISCACHE, 0, 4 * 64,
                          "(Q,) per (cache stage s, vertex k) at index 64 s + k: the query's trace decision")
+PT_MAX_VERTICES = 66  # path vertices j < 66 (pt.max_bounces <= 64: NEE at j <= 65)
+PT_NEE_SAMPLE = declare("pt.nee", PT_NEE, 0, PT_MAX_VERTICES,
+                        "(N, 3) per path vertex j >= 2 at index j: light selection, uv on the light")
+PT_BSDF_SAMPLE = declare("pt.bsdf", PT_BSDF, 0, PT_MAX_VERTICES,
+                         "(N, 3) per path vertex j >= 2 at index j: BSDF direction, lobe choice")
+PT_RR_DRAW = declare("pt.rr", PT_RR, 0, PT_MAX_VERTICES, "(N,) per path vertex j >= 1 at index j: Russian roulette")
 
 
 # ---- Keys ----------------------------------------------------------------------------------------

@@ -42,7 +42,7 @@ def _base(variant: str):
 def test_traced_sweep_compiles_each_variant_once():
     scene = load_scene("cornell_3al")
     accel = build_accel(scene)
-    for variant in VARIANTS:
+    for variant in (v for v in VARIANTS if v != "pt"):  # pt's traced knobs: tests/test_pt.py (T4)
         cfg = _base(variant)
         sc = prepare(scene, cfg)
         st = init_state(cfg, sc)

@@ -11,7 +11,8 @@ from restirjax import knobs as K
 from restirjax.scene import load_scene
 
 # A step whose variants consume each knob (pending knobs: any step, their range is checked first).
-STEP_OF = {"vanilla": "00", "rtxdi_falcor": "02", "rtxdi_library": "02", "restir_2d": "03", "restir_3d": "09"}
+STEP_OF = {"vanilla": "00", "rtxdi_falcor": "02", "rtxdi_library": "02", "restir_2d": "03", "restir_3d": "09",
+           "pt": "17"}
 
 
 def _bad_values(k: K.Knob):
@@ -67,7 +68,8 @@ def test_registry_declarations_are_complete():
     assert len(reg) == len(set(reg))
     fields = {f for f in RestirParams.__dataclass_fields__}
     for k in reg.values():
-        assert k.owner in ("render", "static", "params", "vc_static", "vc_params", "pending"), k
+        assert k.owner in ("render", "static", "params", "vc_static", "vc_params", "pt_static", "pt_params",
+                           "pending"), k
         if k.owner == "vc_params":
             assert k.traced and k.field in VisCacheParams.__dataclass_fields__
         if k.owner != "pending":

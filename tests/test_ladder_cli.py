@@ -92,7 +92,7 @@ def test_rerun_renders_nothing(e2e, jax_cache):
 
 
 def test_step17_cannot_run_and_config_errors_exit_2(tmp_path, jax_cache):
-    p = ladder(tmp_path, jax_cache, "step=17", "scene=sponza", check=False)
+    p = ladder(tmp_path, jax_cache, "step=17", "scene=sponza", "variant=pt_cache_cv", check=False)
     assert p.returncode == 3, p.stderr
     assert "step 17 (Multibounce taxonomy) cannot run: not implemented" in p.stderr and "Traceback" not in p.stderr
     p = ladder(tmp_path, jax_cache, "viscache.vt=1.5", check=False)
@@ -102,7 +102,7 @@ def test_step17_cannot_run_and_config_errors_exit_2(tmp_path, jax_cache):
     assert p.returncode == 2 and "seeds" in p.stderr and "Traceback" not in p.stderr
     p = subprocess.run([sys.executable, "-m", "ladder", "--list"], cwd=ROOT, env=_env(tmp_path),
                        capture_output=True, text=True, timeout=120)
-    assert p.returncode == 0 and "00    yes" in p.stdout and "17    no" in p.stdout
+    assert p.returncode == 0 and "00    yes" in p.stdout and "17    yes" in p.stdout and "partial: skips pt_cache_cv" in p.stdout
     assert not (tmp_path / "step_17").exists() or not list((tmp_path / "step_17").rglob("metrics.parquet"))
 
 

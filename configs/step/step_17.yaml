@@ -1,5 +1,6 @@
 # @package _global_
-# Step 17 — see LADDER.md.  Runs once its variants are implemented (python -m ladder --list).
+# Step 17 — pathtracing.md §6.  pt_bvh is the added control (the sampler without the cache); the cache
+# variants run once the cache answers at every path vertex (until then they are listed as skipped).
 step:
   id: 17
   title: "Multibounce taxonomy"
@@ -7,7 +8,9 @@ step:
     Scene class x bounce depth: rays, OkLab err, psnr, relmse with and without the cache.
   variants:
     - {label: pt_vanilla, integrator: pt, sampler: power}
-    - {label: pt_cache, integrator: pt, sampler: light_bvh, features: [viscache]}
+    - {label: pt_bvh, integrator: pt, sampler: light_bvh}
+    - {label: pt_cache_cv, integrator: pt, sampler: light_bvh, features: [viscache], params: {viscache.mode: cv_rr}}
+    - {label: pt_cache_skip, integrator: pt, sampler: light_bvh, features: [viscache], params: {viscache.mode: skip}}
   baseline: pt_vanilla
   sweep: 
     pt.bounces: [0, 1, 4]

@@ -12,6 +12,7 @@ shaded pixel of a scene that has area lights or an environment (nothing else can
 """
 from __future__ import annotations
 
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -45,22 +46,49 @@ def masked_eval(fn, mask, cap: int, *args):
     return jax.lax.cond(jnp.sum(mask) <= cap, compact, full, None)
 
 
-def shade_vanilla(scene, accel, g: GBuffer, sampler: str, seed, frame, qr=None, vertex: int = 0):
-    """Direct lighting at the G-buffer surfaces. Returns (radiance (N, 3), ``Counters`` of its rays and
-    visibility queries, the shadow query's ``rayquery.VisAnswer`` or None).
+class VertexTerms(NamedTuple):
+    """What ``shade_vertex`` returns: the vertex's two DI terms, its rays and the BSDF ray it traced."""
 
-    ``qr``: the frame's visibility cache (``viscache.query.Querier``; None: none).  It may answer the
-    light sample's shadow ray (stage ``nee`` at path vertex ``vertex``): the light term is then
-    unshadowed * MIS * V̂; the BSDF-sampled term is untouched."""
+    L_light: jax.Array  # (N, 3) light-sample term (shadowed, MIS-weighted); 0 on dead lanes
+    L_bsdf: jax.Array  # (N, 3) emission the BSDF ray found x MIS x f cos / p_b; 0 where no ray was traced
+    counters: Counters  # vis_queries, shadow_rays, bsdf_rays of this vertex
+    ans: Any  # the shadow query's ``rayquery.VisAnswer``
+    wi: Any = None  # (N, 3) the BSDF direction (None: no BSDF sample was drawn)
+    weight: Any = None  # (N, 3) f cos / p_b of wi
+    traced: Any = None  # (N,) bool: the BSDF ray was traced
+    hit: Any = None  # accel Hit of the BSDF ray (misses where not traced)
+    gate: Any = None  # what ``gate`` returned besides its mask
+    g: Any = None  # the surfaces as shaded (``g`` through the routine's fusion barrier: use these downstream)
+
+
+def shade_vertex(scene, accel, g: GBuffer, sampler: str, u_l, u_b, qr=None, vertex: int = 0, gate=None) -> VertexTerms:
+    """The one vertex routine (DI at a surface: a light sample with NEE, a BSDF sample collecting emission,
+    power-heuristic MIS between them) shared by ``shade_vanilla`` (at the G-buffer) and the path tracer
+    ``pt`` (at every path vertex).
+
+    ``g``: the surfaces (``g.hit``: the live lanes; ``g.Le`` is not used here); ``u_l`` (N, 3) and ``u_b``
+    (N, 3) (or None when ``gate`` is None and the scene has no area light nor sky) the uniforms of the
+    light and the BSDF sample.  ``gate``: None (vanilla's rule: the BSDF ray is traced on every live lane
+    with p_b > 0 and cos > 0, only in scenes where it can hit an emitter), or a function ``(weight (N, 3),
+    ok (N,)) -> (mask (N,), extra)``: the BSDF sample is always drawn and its ray traced where ``ok & mask``
+    (a path tracer's continuation and Russian roulette); ``extra`` comes back as ``VertexTerms.gate``.
+
+    The light pmf is conditioned on (g.x, g.n) on both sides of the MIS (pbrt's ``prevIntrCtx``).
+    ``qr``: the frame's visibility cache or None; it may answer the light sample's shadow ray (stage
+    ``nee``, path vertex ``vertex``).
+
+    Bit-exactness: the routine's outputs, and the surfaces ``g``, pass one ``lax.optimization_barrier``, so
+    XLA compiles the routine the same way whatever its caller does with them afterwards (XLA contracts
+    a*b + c into FMAs inside a fusion, so a fusion that crossed the routine's end could change its last
+    bits); callers read the surfaces back from ``VertexTerms.g``.  That is what makes ``pt`` at b = 0
+    equal to vanilla.  (A barrier on the inputs too would keep the G-buffer out of the shading's fusions
+    and change vanilla's last bits.)"""
     f = scene.features
     n_px = g.hit.shape[0]
     zero3 = jnp.zeros((n_px, 3), jnp.float32)
     counters = Counters.zeros().set(vis_queries=jnp.sum(g.hit))
-    if f.n_lights == 0:
-        return g.Le, counters, None
 
     # ---- Light sample: pick a light, a point on it, trace one shadow ray ----
-    u_l = rng.uniform(rng.NEE_SAMPLE, seed, frame, (n_px, 3))
     idx, pmf = sample_light(sampler, scene, g.x, g.n, u_l[:, 0])
     ls = sample_li(scene, idx, g.x, u_l[:, 1:])
     cos_x = dot(g.n, ls.wi)
@@ -71,7 +99,8 @@ def shade_vanilla(scene, accel, g: GBuffer, sampler: str, seed, frame, qr=None, 
     ans = rayquery.shadow_cached(qr, "nee", vertex, accel, scene, g.x, g.n, idx, ls.wi, ls.dist, live)
     counters = counters + ans.counters
     mis_l = jnp.ones(n_px)
-    if f.n_emissive > 0 or f.has_env:
+    emitters = f.n_emissive > 0 or f.has_env  # what a BSDF ray can hit
+    if emitters:
         mis_able = (~ls.delta) & ((idx < f.n_emissive) | (f.has_env & (idx == f.env_index)))
         p_b = bsdf_pdf(scene, g.mat, g.n, g.wo, ls.wi)
         mis_l = jnp.where(mis_able, power_heuristic(p_light, p_b), 1.0)
@@ -79,16 +108,22 @@ def shade_vanilla(scene, accel, g: GBuffer, sampler: str, seed, frame, qr=None, 
 
     # ---- BSDF sample: only emitters that a ray can hit (area lights, sky) ----
     L_bsdf = zero3
-    if f.n_emissive > 0 or f.has_env:
-        u_b = rng.uniform(rng.BSDF_SAMPLE, seed, frame, (n_px, 3))
-        wi, p_b = bsdf_sample(scene, g.mat, g.n, g.wo, u_b)
-        cos_b = dot(g.n, wi)
-        ok = g.hit & (p_b > 0) & (cos_b > 0)
-        fb = bsdf_eval(scene, g.mat, g.n, g.wo, wi)
-        weight = fb * safe_div(cos_b, p_b)[:, None]
-        h, n_bsdf = rayquery.closest(accel, scene, g.x, g.n, wi, ok)
-        counters = counters.set(bsdf_rays=n_bsdf)
-        hit_tri = jnp.where(ok, h.tri, -1)
+    if not (emitters or gate is not None):
+        L_light, g = jax.lax.optimization_barrier((L_light, g))
+        return VertexTerms(L_light, L_bsdf, counters, ans, g=g)
+    wi, p_b = bsdf_sample(scene, g.mat, g.n, g.wo, u_b)
+    cos_b = dot(g.n, wi)
+    ok = g.hit & (p_b > 0) & (cos_b > 0)
+    fb = bsdf_eval(scene, g.mat, g.n, g.wo, wi)
+    weight = fb * safe_div(cos_b, p_b)[:, None]
+    traced, extra = ok, None
+    if gate is not None:
+        mask, extra = gate(weight, ok)
+        traced = ok & mask
+    h, n_bsdf = rayquery.closest(accel, scene, g.x, g.n, wi, traced)
+    counters = counters.set(bsdf_rays=n_bsdf)
+    if emitters:
+        hit_tri = jnp.where(traced, h.tri, -1)
         contrib = zero3
         if f.n_emissive > 0:
             tri = jnp.clip(hit_tri, 0, f.n_tris - 1)
@@ -105,14 +140,42 @@ def shade_vanilla(scene, accel, g: GBuffer, sampler: str, seed, frame, qr=None, 
             w = power_heuristic(p_b, p_l)
             contrib = contrib + jnp.where(hit_l[:, None], Le * w[:, None], 0.0)
         if f.has_env:
-            miss = ok & (h.tri < 0)
+            miss = traced & (h.tri < 0)
             p_l = light_pmf(sampler, scene, g.x, g.n, jnp.full(n_px, f.env_index)) * env_pdf(scene, wi)
             w = power_heuristic(p_b, p_l)
             contrib = contrib + jnp.where(miss[:, None], env_radiance(scene, wi) * w[:, None], 0.0)
-        L_bsdf = jnp.where(ok[:, None], contrib * weight, zero3)
+        L_bsdf = jnp.where(traced[:, None], contrib * weight, zero3)
+    L_light, L_bsdf, wi, weight, traced, h, extra, g = jax.lax.optimization_barrier(
+        (L_light, L_bsdf, wi, weight, traced, h, extra, g))
+    return VertexTerms(L_light, L_bsdf, counters, ans, wi, weight, traced, h, extra, g)
 
-    L = g.Le + jnp.where(g.hit[:, None], L_light + L_bsdf, zero3)
-    return L, counters, ans
+
+def shade_vanilla(scene, accel, g: GBuffer, sampler: str, seed, frame, qr=None, vertex: int = 0):
+    """Direct lighting at the G-buffer surfaces. Returns (radiance (N, 3), ``Counters`` of its rays and
+    visibility queries, the shadow query's ``rayquery.VisAnswer`` or None).
+
+    ``qr``: the frame's visibility cache (``viscache.query.Querier``; None: none).  It may answer the
+    light sample's shadow ray (stage ``nee`` at path vertex ``vertex``): the light term is then
+    unshadowed * MIS * V̂; the BSDF-sampled term is untouched."""
+    f = scene.features
+    n_px = g.hit.shape[0]
+    zero3 = jnp.zeros((n_px, 3), jnp.float32)
+    if f.n_lights == 0:
+        return g.Le, Counters.zeros().set(vis_queries=jnp.sum(g.hit)), None
+    u_l, u_b = vanilla_uniforms(scene, seed, frame, n_px)
+    t = shade_vertex(scene, accel, g, sampler, u_l, u_b, qr, vertex)
+    L = t.g.Le + jnp.where(t.g.hit[:, None], t.L_light + t.L_bsdf, zero3)
+    return L, t.counters, t.ans
+
+
+def vanilla_uniforms(scene, seed, frame, n_px: int, need_bsdf: bool = False):
+    """The uniforms of vanilla's light sample and BSDF sample (the BSDF one only in scenes where a BSDF
+    ray can hit an emitter, or when ``need_bsdf``; else None)."""
+    f = scene.features
+    u_l = rng.uniform(rng.NEE_SAMPLE, seed, frame, (n_px, 3))
+    u_b = (rng.uniform(rng.BSDF_SAMPLE, seed, frame, (n_px, 3))
+           if (need_bsdf or f.n_emissive > 0 or f.has_env) else None)
+    return u_l, u_b
 
 
 def nee_pass(cfg, fin, v):
@@ -123,4 +186,4 @@ def nee_pass(cfg, fin, v):
     return v.replace(L=L, counters=v.counters + c)
 
 
-__all__ = ["masked_eval", "nee_pass", "shade_vanilla"]
+__all__ = ["VertexTerms", "masked_eval", "nee_pass", "shade_vanilla", "shade_vertex", "vanilla_uniforms"]

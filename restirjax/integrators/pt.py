@@ -1,0 +1,213 @@
+"""``pt``: the multibounce path tracer (pathtracing.md §0–1): NEE + BSDF-sampling MIS at every vertex.
+
+Conventions (§0).  Vertices: x_0 camera, x_1 the primary hit (the G-buffer), x_2, ...  **b =
+``pt.bounces`` = the number of indirect bounces** = the number of vertices after x_1 that receive
+next-event estimation: NEE runs at x_1 ... x_{b+1}; the BSDF ray leaving x_{b+1} is traced only to
+collect emission (as ``vanilla``'s BSDF ray at x_1).  The longest path has b + 2 edges.  b = 0 is direct
+light only and equals ``vanilla`` bit for bit (both call ``vanilla.shade_vertex`` at x_1).
+
+| restirjax | pbrt-v4 ``PathIntegrator`` | Mitsuba 3 ``path`` |
+|---|---|---|
+| ``pt.bounces`` = b | ``maxdepth`` = b + 1 (1 = direct lighting; default 5) | ``max_depth`` = b + 2 (1 = visible emitters, 2 = direct; default -1 = inf) |
+| RR decides the continuation from x_j for j >= ``pt.rr_start`` | continuation from x_j rouletted for j >= 2 (``depth > 1``), only when max beta < 1 | ``rr_depth`` (default 5) = rr_start |
+| survival P = min(``pt.rr_pmax``, max_c beta) | P = min(1, max_c beta) | P = min(0.95, max_c beta eta^2) |
+
+Estimator (§1.1): I = L_e(x_1 -> x_0) + sum_{j=1}^{b+1} beta_j (D_j + E_{j+1}), with D_j the NEE term at
+x_j (light pmf of the scene's sampler ``RenderConfig.sampler`` conditioned on (x_j, n_j), power-heuristic
+MIS against the BSDF pdf for triangle and environment lights, weight 1 for point lights and the sun)
+and E_{j+1} the emission the BSDF ray from x_j finds (MIS-weighted against the same light pmf, divided
+by the roulette's survival P_j).  Throughput beta_{j+1} = beta_j f cos / (p_b P_j).  Emitters scatter like
+any surface; the sun is NEE-only; a miss sees the environment.
+
+Russian roulette (§1.4): at x_j with ``pt.rr`` and j >= ``pt.rr_start``, P_j = min(``pt.rr_pmax``,
+max_c(beta_j * f cos / p_b)); the BSDF ray (continuation *and* its emission) survives iff u < P_j.  The
+MIS densities ignore P_j.  P_j = 1 elsewhere (rr_start >= 2 keeps b = 0 = vanilla).
+
+Wavefront (§1.5): lanes = pixels.  x_1 is shaded outside the loop (it is vanilla's vertex); x_2 ...
+x_{b+1} run in one ``lax.while_loop`` with b traced up to the static ``pt.max_bounces``, so a sweep over
+b (and over every ``PTParams`` field) compiles once and the body is traced once.  Every random number is
+a function of (seed, frame, stream, vertex j, pixel): j = 1 uses ``rng.NEE_SAMPLE`` / ``rng.BSDF_SAMPLE``
+exactly as vanilla; j >= 2 draws (N, 3) tables from ``rng.PT_NEE_SAMPLE`` / ``rng.PT_BSDF_SAMPLE`` at
+index j; the roulette draws ``rng.PT_RR_DRAW`` at index j.  Nothing depends on lane order.
+
+Counters: ``vis_queries`` (live vertices), ``shadow_rays`` and ``bsdf_rays`` are sums over the vertices.
+
+Visibility cache: at x_1 the cache's querier answers the NEE shadow query (stage ``nee``, vertex 0) as
+in vanilla; queries at x_{j >= 2} bypass it (pathtracing.md §3.2's ``pt.vis_secondary = off``).
+TODO(issue 12): ``read`` / ``readwrite`` at secondary vertices (the loop would have to carry the lane
+records of a fixed number of vertices for the frame's one update).
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from .. import rng
+from ..geometry import offset_origin
+from ..knobs import knob
+from ..pipeline import Counters
+from ..sampling import dot
+from ..types import pytree_dataclass
+from ..viscache import stage as vc_stage
+from .gbuffer import GBuffer
+from .vanilla import shade_vertex, vanilla_uniforms
+
+MAX_BOUNCES = rng.PT_MAX_VERTICES - 2  # 64: NEE at j <= 65 stays inside the streams' capacity
+PT = ("pt",)
+
+
+class PTConfigError(ValueError):
+    """A bad path-tracer setting; names the key, the value and what is allowed."""
+
+    def __init__(self, key: str, value, allowed: str):
+        self.key, self.value, self.allowed = key, value, allowed
+        super().__init__(f"{key}={value!r} is not allowed: {allowed}")
+
+
+@dataclasses.dataclass(frozen=True)
+class PTStatic:
+    """Static path-tracer structure (changing a field recompiles ``frame``)."""
+
+    max_bounces: int = knob(8, "pt.max_bounces", "int", 0, MAX_BOUNCES, used_by=PT,
+                            doc="static capacity of pt.bounces (the while loop's bound; 0: no loop is compiled)")
+
+    def __post_init__(self):
+        m = self.max_bounces
+        if isinstance(m, bool) or not isinstance(m, int) or not 0 <= m <= MAX_BOUNCES:
+            raise PTConfigError("pt.max_bounces", m, f"an integer in [0, {MAX_BOUNCES}]")
+
+
+@pytree_dataclass
+class PTParams:
+    """Traced path-tracer knobs (a sweep over any of them never recompiles)."""
+
+    bounces: jax.Array = knob(4, "pt.bounces", "int", 0, MAX_BOUNCES, used_by=PT,
+                              doc="b: indirect bounces, NEE at x_1 ... x_{b+1} (0: direct light only = vanilla; "
+                                  "pbrt maxdepth = b + 1, Mitsuba max_depth = b + 2); at most pt.max_bounces")
+    rr: jax.Array = knob(True, "pt.rr", "bool", used_by=PT, doc="Russian roulette on the continuation")
+    rr_start: jax.Array = knob(3, "pt.rr_start", "int", 1, MAX_BOUNCES + 1, used_by=PT,
+                               doc="first vertex j whose continuation is rouletted (>= 2 keeps b = 0 = vanilla)")
+    rr_pmax: jax.Array = knob(0.95, "pt.rr_pmax", "float", 1e-6, 1.0, used_by=PT,
+                              doc="survival cap, in (0, 1]: P = min(rr_pmax, max_c beta) (0.95 as Mitsuba, 1 ~ pbrt)")
+
+
+PARAM_DTYPES = {"bounces": jnp.int32, "rr": jnp.bool_, "rr_start": jnp.int32, "rr_pmax": jnp.float32}
+
+
+def check_params(st: PTStatic, values: dict) -> dict:
+    """The plain values of ``PTParams`` (declared defaults for fields not given; the default b is capped
+    at ``st.max_bounces``), range-checked against their declarations and ``st`` (b <= pt.max_bounces);
+    ``PTConfigError`` names the key."""
+    fields = {f.name: f for f in dataclasses.fields(PTParams)}
+    unknown = set(values) - set(fields)
+    if unknown:
+        raise PTConfigError("pt", sorted(unknown), f"known traced knobs: {sorted(fields)}")
+    out = {}
+    for name, f in fields.items():
+        k = f.metadata["knobs"][0]
+        v = values.get(name, f.default)
+        if name == "bounces" and name not in values:
+            v = min(f.default, st.max_bounces)  # the default, within a smaller capacity
+        try:
+            out[name] = k.check(v)
+        except ValueError:
+            raise PTConfigError(k.key, v, k.allowed()) from None
+    if out["bounces"] > st.max_bounces:
+        raise PTConfigError("pt.bounces", out["bounces"],
+                            f"an integer in [0, pt.max_bounces={st.max_bounces}] (raise pt.max_bounces, a static knob)")
+    return out
+
+
+def make_params(st: PTStatic | None = None, **values) -> PTParams:
+    """Traced parameters from plain values (checked by ``check_params``)."""
+    vals = check_params(st if st is not None else PTStatic(), values)
+    return PTParams(**{k: jnp.asarray(v, dtype=PARAM_DTYPES[k]) for k, v in vals.items()})
+
+
+def _next_vertex(scene, g: GBuffer, wi, h, alive) -> GBuffer:
+    """The surface the BSDF ray from ``g`` along ``wi`` hit (``alive`` lanes), as a G-buffer-like record."""
+    f = scene.features
+    tri = jnp.clip(h.tri, 0, f.n_tris - 1)
+    o = offset_origin(scene, g.x, g.n, wi)  # where ``rayquery.closest`` started the ray
+    x = jnp.where(alive[:, None], o + jnp.where(alive, h.t, 0.0)[:, None] * wi, 0.0)
+    ng = scene.tri_normal[tri]
+    n = jnp.where((dot(ng, -wi) >= 0)[:, None], ng, -ng)
+    return GBuffer(hit=alive, x=x, n=n, tri=jnp.where(alive, h.tri, -1), mat=scene.tri_mat[tri], wo=-wi,
+                   depth=jnp.where(alive, h.t, jnp.inf), Le=g.Le)
+
+
+def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParams, seed, frame, qr=None):
+    """Radiance (N, 3) of b-bounce paths from the G-buffer ``g``, the frame's ``Counters`` (vis_queries,
+    shadow_rays, bsdf_rays summed over the vertices) and x_1's shadow ``VisAnswer`` (the cache's records)."""
+    f = scene.features
+    n_px = g.hit.shape[0]
+    zero3 = jnp.zeros((n_px, 3), jnp.float32)
+    if f.n_lights == 0:  # nothing emits: vanilla's answer
+        return g.Le, Counters.zeros().set(vis_queries=jnp.sum(g.hit)), None
+    emitters = f.n_emissive > 0 or f.has_env  # what a BSDF ray can hit
+    b = jnp.clip(jnp.asarray(p.bounces, jnp.int32), 0, st.max_bounces)
+    bound = st.max_bounces + 2  # vertex indices j in [1, max_bounces + 1]
+
+    def gate_at(j, beta):
+        """The BSDF ray from x_j: traced where it may continue (j <= b) or find emission, and where it
+        survives the roulette.  Returns (mask, 1/P)."""
+        u_rr = rng.uniform(rng.PT_RR_DRAW, seed, frame, (n_px,), j, bound=bound)
+
+        def gate(weight, ok):
+            q = jnp.max(beta * weight, axis=-1)
+            P = jnp.where(p.rr & (j >= p.rr_start), jnp.minimum(p.rr_pmax, q), 1.0)
+            survive = u_rr < P  # P = 1: always (u < 1)
+            inv_p = jnp.where(survive, 1.0 / jnp.where(survive, P, 1.0), 0.0)
+            need = (j <= b) | emitters
+            return survive & need, inv_p
+        return gate
+
+    def step(j, g, beta, terms):
+        """beta_{j+1} and x_{j+1} (alive lanes) after the BSDF ray of x_j."""
+        alive = terms.traced & (terms.hit.tri >= 0) & (j <= b)
+        beta_n = beta * terms.weight * terms.gate[:, None]
+        alive = alive & jnp.any(beta_n > 0, axis=-1)
+        return _next_vertex(scene, g, terms.wi, terms.hit, alive), jnp.where(alive[:, None], beta_n, 0.0)
+
+    # ---- x_1: vanilla's vertex (its streams, its order of summation) ----
+    u_l, u_b = vanilla_uniforms(scene, seed, frame, n_px, need_bsdf=True)
+    one = jnp.ones((n_px, 3), jnp.float32)
+    t1 = shade_vertex(scene, accel, g, sampler, u_l, u_b, qr, 0, gate=gate_at(1, one))
+    g = t1.g  # through the routine's fusion barrier, as vanilla reads it
+    L = g.Le + jnp.where(g.hit[:, None], t1.L_light + t1.L_bsdf * t1.gate[:, None], zero3)
+    counters = t1.counters
+    if st.max_bounces == 0:
+        return L, counters, t1.ans
+    g2, beta2 = step(1, g, one, t1)
+
+    # ---- x_2 ... x_{b+1}: one traced body ----
+    def cond(c):
+        j, _L, _beta, gj, _cnt = c
+        return (j <= b + 1) & jnp.any(gj.hit)
+
+    def body(c):
+        j, L, beta, gj, cnt = c
+        u_l = rng.uniform(rng.PT_NEE_SAMPLE, seed, frame, (n_px, 3), j, bound=bound)
+        u_b = rng.uniform(rng.PT_BSDF_SAMPLE, seed, frame, (n_px, 3), j, bound=bound)
+        # TODO(issue 12): the visibility cache at secondary vertices (pt.vis_secondary read / readwrite)
+        t = shade_vertex(scene, accel, gj, sampler, u_l, u_b, None, 0, gate=gate_at(j, beta))
+        L = L + beta * (t.L_light + t.L_bsdf * t.gate[:, None])
+        g_n, beta_n = step(j, t.g, beta, t)
+        return j + 1, L, beta_n, g_n, cnt + t.counters
+
+    _, L, _, _, counters = jax.lax.while_loop(cond, body, (jnp.int32(2), L, beta2, g2, counters))
+    return L, counters, t1.ans
+
+
+def pt_pass(cfg, fin, v):
+    """Stage: the path tracer from the G-buffer (the radiance and its ray counts)."""
+    L, c, ans = trace_paths(fin.scene, fin.accel, v.g, cfg.sampler, cfg.pt, fin.params.pt, fin.params.seed,
+                            fin.frame, vc_stage.querier(cfg, fin, v))
+    v = vc_stage.take(cfg, v, ans, aov=True)
+    return v.replace(L=L, counters=v.counters + c)
+
+
+__all__ = ["MAX_BOUNCES", "PTConfigError", "PTParams", "PTStatic", "check_params", "make_params", "pt_pass",
+           "trace_paths"]
