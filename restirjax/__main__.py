@@ -7,7 +7,7 @@ Exit codes: 0 ok; 1 non-finite pixels in the render or a rejected reference; 2 a
 (one line naming the key, the value and the allowed range).
 
 Keys (``key=value``): scene, spp, out, variant (vanilla | rtxdi_falcor | rtxdi_library | restir_2d |
-restir_3d; ReSTIR variants warm up 16 frames unless warmup= says otherwise), width, height (default 64; ``res=N`` sets both), sampler
+restir_3d | pt (its default b = 4 bounces, scored against the pt reference of that b); ReSTIR variants warm up 16 frames unless warmup= says otherwise), width, height (default 64; ``res=N`` sets both), sampler
 (uniform|power|light_bvh|pdf_mipmap), seed, warmup, reference_spp (default 4096), reference_sampler
 (default power: one reference serves every sampler), assets (default $RESTIRJAX_ASSETS),
 results (default ./results), flip (1|0).
@@ -86,7 +86,7 @@ def render_main(argv) -> int:
     from .io import write_exr, write_png
     from .metrics import compute_metrics
     from .reference import InvalidReference, ensure_reference
-    from .render import ConfigError, RenderConfig, render
+    from .render import ConfigError, RenderConfig, make_params, render
     from .scene import SceneError, load_scene
 
     try:
@@ -101,8 +101,11 @@ def render_main(argv) -> int:
     t0 = time.perf_counter()
     with tqdm(total=ref_spp, desc="reference", unit="spp", leave=False, file=sys.stderr) as bar:
         try:
+            # pt is scored against the converged pt image at its own b (its default: pt.bounces)
+            integ, b = ("pt", int(make_params(seed, cfg).pt.bounces)) if cfg.variant == "pt" else ("vanilla", 0)
             ref, _, ref_path = ensure_reference(scene, width, height, spp=ref_spp, sampler=kv["reference_sampler"],
-                                                results_dir=kv["results"], progress=bar, accel=accel)
+                                                results_dir=kv["results"], progress=bar, accel=accel,
+                                                integrator=integ, bounces=b)
         except InvalidReference as e:
             raise SystemExit(f"error: {e}") from None
     print(f"reference: {ref_path} ({time.perf_counter() - t0:.1f} s)")
