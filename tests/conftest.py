@@ -118,3 +118,24 @@ def no_render(monkeypatch):
     for mod, name in ((restirjax.render, "render"), (restirjax.reference, "ensure_reference"),
                       (restirjax.accel, "build_accel")):
         monkeypatch.setattr(mod, name, boom)
+
+
+@pytest.fixture
+def make_cfg():
+    """Compose the ladder's config through Hydra's compose API (overrides in the ladder's ``step=17`` form)."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    from ladder import config as lc
+    from ladder import steps
+    from ladder.config import normalize_overrides
+
+    lc.register_configs()
+
+    def _compose(*overrides):
+        GlobalHydra.instance().clear()
+        with initialize_config_dir(config_dir=str(steps.CONFIG_DIR), version_base="1.3"):
+            return compose("ladder", overrides=normalize_overrides(list(overrides)))
+
+    yield _compose
+    GlobalHydra.instance().clear()

@@ -11,19 +11,6 @@ from ladder import runner, steps
 from ladder.config import LadderConfigError, normalize_overrides, validate
 
 
-@pytest.fixture
-def make_cfg():
-    lc.register_configs()
-
-    def _compose(*overrides):
-        GlobalHydra.instance().clear()
-        with initialize_config_dir(config_dir=str(steps.CONFIG_DIR), version_base="1.3"):
-            return compose("ladder", overrides=normalize_overrides(list(overrides)))
-
-    yield _compose
-    GlobalHydra.instance().clear()
-
-
 def test_every_step_file_composes_and_validates(make_cfg):
     for p in steps.step_files():
         cfg = make_cfg(f"step={p.stem[5:]}")

@@ -12,28 +12,12 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from hydra import compose, initialize_config_dir
-from hydra.core.global_hydra import GlobalHydra
 
 from ladder import carries as C
 from ladder import config as lc
 from ladder import runner, steps, tables
-from ladder.config import normalize_overrides
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture
-def make_cfg():
-    lc.register_configs()
-
-    def _compose(*overrides):
-        GlobalHydra.instance().clear()
-        with initialize_config_dir(config_dir=str(steps.CONFIG_DIR), version_base="1.3"):
-            return compose("ladder", overrides=normalize_overrides(list(overrides)))
-
-    yield _compose
-    GlobalHydra.instance().clear()
 
 
 def _plan(cfg):
