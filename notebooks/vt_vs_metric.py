@@ -114,6 +114,15 @@ def set_knob_axis(ax, values):
     ax.set_xlabel(KNOB)
 
 
+def save(fig, d, scene, name):
+    """Write ``fig`` as ``<name with {scene}>.png`` (the short scene name when the rows have it) and close it."""
+    scene_key = str(d["scene"].iloc[0]) if "scene" in d else scene
+    path = out / (name.format(scene=scene_key) + ".png")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    written.append(path)
+
+
 def fmt(v):
     return f"{v:g}"
 
@@ -157,11 +166,7 @@ for (scene, spp), d in df.groupby(["scene_label", "spp"], sort=True):
         ax.axis("off")
     fig.suptitle(f"{scene} · x{spp}: {KNOB} vs metric (mean ± 1 SE over seeds)", fontsize=10)
     fig.tight_layout()
-    scene_key = str(d["scene"].iloc[0]) if "scene" in d else scene
-    path = out / f"vt_vs_metric__{scene_key}__x{spp}.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    written.append(path)
+    save(fig, d, scene, "vt_vs_metric__{scene}__x" + str(spp))
 
     # the numbers behind the stars, per swept variant
     for v in swept:
@@ -238,11 +243,7 @@ for scene, d in df.groupby("scene_label", sort=True):
             ax.legend(fontsize=6)
     fig.suptitle(f"{scene}: equal time (mean ± 1 SE over seeds; labels: {KNOB})", fontsize=10)
     fig.tight_layout()
-    scene_key = str(d["scene"].iloc[0]) if "scene" in d else scene
-    path = out / f"vt_equal_time__{scene_key}.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    written.append(path)
+    save(fig, d, scene, "vt_equal_time__{scene}")
 
 # %%
 if summary:

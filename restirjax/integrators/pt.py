@@ -32,10 +32,11 @@ index j; the roulette draws ``rng.PT_RR_DRAW`` at index j.  Nothing depends on l
 
 Counters: ``vis_queries`` (live vertices), ``shadow_rays`` and ``bsdf_rays`` are sums over the vertices.
 
-Visibility cache: at x_1 the cache's querier answers the NEE shadow query (stage ``nee``, vertex 0) as
-in vanilla; queries at x_{j >= 2} bypass it (pathtracing.md §3.2's ``pt.vis_secondary = off``).
-TODO(issue 12): ``read`` / ``readwrite`` at secondary vertices (the loop would have to carry the lane
-records of a fixed number of vertices for the frame's one update).
+Visibility cache: ``pt`` is not one of the cache's hosts (``viscache.config.HOSTS``), so ``configure`` and
+the ladder never give it one (step 17 lists its cache variants as skipped).  A ``RenderConfig`` built by
+hand with ``viscache`` set gets the cache at x_1 only (stage ``nee``, vertex 0, as in vanilla); queries at
+x_{j >= 2} always trace (pathtracing.md §3.2's ``pt.vis_secondary = off``).  Answering them too needs the
+loop to carry the lane records of a fixed number of vertices into the frame's one update (issue 18).
 """
 from __future__ import annotations
 
@@ -191,7 +192,7 @@ def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
         j, L, beta, gj, cnt = c
         u_l = rng.uniform(rng.PT_NEE_SAMPLE, seed, frame, (n_px, 3), j, bound=bound)
         u_b = rng.uniform(rng.PT_BSDF_SAMPLE, seed, frame, (n_px, 3), j, bound=bound)
-        # TODO(issue 12): the visibility cache at secondary vertices (pt.vis_secondary read / readwrite)
+        # secondary vertices always trace (no cache querier: see the module docstring)
         t = shade_vertex(scene, accel, gj, sampler, u_l, u_b, None, 0, gate=gate_at(j, beta))
         L = L + beta * (t.L_light + t.L_bsdf * t.gate[:, None])
         g_n, beta_n = step(j, t.g, beta, t)
