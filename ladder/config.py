@@ -155,6 +155,8 @@ class _LadderBase:
     allow_nonfinite: Optional[bool] = None  # None: the step's setting
     force: bool = False  # re-render runs even if their records exist
     timing_mode: bool = False  # diagnostics out of the compiled graph (viscache.diagnostics=false) for timing rows
+    budget_ms: Any = None  # a time budget per image (ms) or a list: each variant renders the frames that fill it
+    budget_calib_frames: int = 16  # frames of the calibration pass that measures ms/frame for budget runs
     carries: bool = True  # read the carried knob values earlier steps decided (<results_dir>/carries.json)
     flip: bool = True
     progress: bool = True
@@ -190,7 +192,8 @@ def register_configs() -> None:
 MAX_SPP = 1 << 20
 MAX_SEEDS = 1000
 MAX_WARMUP = 1 << 20
-TABLE_KINDS = ("metrics", "delta", "ratio", "timing", "equal_time", "parity", "cache", "identical", "optimum")
+TABLE_KINDS = ("metrics", "delta", "ratio", "timing", "equal_time", "pareto", "parity", "cache", "identical",
+               "optimum")
 TABLE_METRICS = ("err_pct", "art5", "rmse", "relmse", "psnr", "flip", "bias_pct", "ms_per_frame", "rays_traced_pct",
                  "shadow_rays_per_px", "rays_per_px", "mrays_per_s", "vc_traced_pct", "vc_collision_pct",
                  "vc_live_keys_mean", "vc_obs_per_key", "vc_halvings", "vc_flips")
@@ -353,6 +356,7 @@ def validate(cfg: DictConfig) -> None:
     _check_int("seeds", cfg.seeds, 1, MAX_SEEDS)
     _check_int("seed0", cfg.seed0, 0, 2**32 - 1 - cfg.seeds)
     _check_int("warmup", cfg.warmup, 0, MAX_WARMUP)
+    check_budgets(cfg)
     _check_int("res", cfg.res, 1, MAX_RESOLUTION)
     for k in ("width", "height"):
         if cfg[k] is not None:
@@ -423,6 +427,27 @@ def validate(cfg: DictConfig) -> None:
             raise LadderConfigError("variant", name, f"a label or integrator of step {st.id}: {known}")
 
 
+def budgets(cfg) -> list[float]:
+    """The job's time budgets in ms (``budget_ms``: none, one, or a list), validated."""
+    return [float(b) for b in as_list(cfg.get("budget_ms", None))]
+
+
+def check_budgets(cfg) -> None:
+    from .budget import MAX_BUDGET_MS
+
+    allowed = f"a number of milliseconds in (0, {MAX_BUDGET_MS:g}] or a non-empty list of them"
+    raw = cfg.get("budget_ms", None)
+    if raw is None:
+        return
+    vals = as_list(raw)
+    if not vals:
+        raise LadderConfigError("budget_ms", raw, allowed)
+    for b in vals:
+        if isinstance(b, bool) or not isinstance(b, (int, float)) or not math.isfinite(b) or not 0 < b <= MAX_BUDGET_MS:
+            raise LadderConfigError("budget_ms", b, allowed)
+    _check_int("budget_calib_frames", cfg.budget_calib_frames, 1, 1 << 16)
+
+
 # ---------------------------------------------------------------------------------------------------
 # One planned run and the boundary into the renderer
 
@@ -448,6 +473,7 @@ class RunSpec:
     bvh_compact: bool = True
     embree_threads: int = 0
     static: str = ""  # repr of the RenderConfig (every static field, capacities included): part of the run key
+    budget_ms: float = 0.0  # > 0: a budget run (spp is 0 until its calibration sets the frames that fill it)
 
     def knob_dict(self) -> dict[str, Any]:
         return dict(self.knobs)

@@ -9,6 +9,7 @@ sweep loses at most the run in flight.  The job's folder (Hydra's output dir) th
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import datetime as _dt
 import functools
 import hashlib
@@ -26,9 +27,10 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from . import __version__ as LADDER_VERSION
+from . import budget as B
 from . import tables
-from .config import (LadderConfigError, RunSpec, StepUnavailable, as_list, check_knob, knob_values, resolution,
-                     sampler_used, step_tag, to_runtime, validate)
+from .config import (LadderConfigError, RunSpec, StepUnavailable, as_list, budgets, check_knob, knob_values,
+                     resolution, sampler_used, step_tag, to_runtime, validate)
 from .steps import plan_variants
 
 log = logging.getLogger("ladder")
@@ -229,8 +231,7 @@ def plan_runs(cfg, scenes, variants, warn: bool = True) -> list[RunSpec]:
                 if warn:
                     log.warning("%s: %s from the top level / command line replaces the variant's own %s=%s",
                                 v.label, k, k, own[k])
-        timing = {"viscache.diagnostics": False} if bool(cfg.get("timing_mode", False)) and "viscache" in v.features \
-            else {}
+        timing = {"viscache.diagnostics": False} if timing_mode(cfg) and "viscache" in v.features else {}
         for combo in combos:
             want = {**{k: x for k, x in carried.items() if k not in own}, **own, **combo, **scalars, **timing}
             try:
@@ -252,14 +253,16 @@ def plan_runs(cfg, scenes, variants, warn: bool = True) -> list[RunSpec]:
             for k in want:
                 if k in consumed and k not in unused:
                     consumed[k] = True
-            for (asked, used, _sc, _n), spp, i in itertools.product(scenes, as_list(cfg.spp), range(cfg.seeds)):
+            # spp runs, or (budget_ms set) budget runs whose frame count the calibration decides
+            amounts = [(0, float(b)) for b in budgets(cfg)] or [(int(s), 0.0) for s in as_list(cfg.spp)]
+            for (asked, used, _sc, _n), (spp, bud), i in itertools.product(scenes, amounts, range(cfg.seeds)):
                 run = RunSpec(scene=asked, scene_used=used, variant=v.label, integrator=v.integrator,
                               sampler=sampler_used(c.cfg), features=tuple(v.features), width=w, height=h,
-                              spp=int(spp), seed=int(cfg.seed0) + i, warmup=int(cfg.warmup), accel=cfg.accel,
+                              spp=spp, seed=int(cfg.seed0) + i, warmup=int(cfg.warmup), accel=cfg.accel,
                               applied=tuple(sorted(applied.items())), knobs=tuple(sorted(c.effective.items())),
                               bvh_compact=bool(cfg.bvh_compact), embree_threads=int(cfg.embree_threads),
-                              static=repr(c.cfg))
-                ident = (run.scene_used, run.variant, run.spp, run.seed, run.knobs, run.static)
+                              static=repr(c.cfg), budget_ms=bud)
+                ident = (run.scene_used, run.variant, run.spp, run.budget_ms, run.seed, run.knobs, run.static)
                 if ident not in seen:
                     seen.add(ident)
                     runs.append(run)
@@ -270,6 +273,12 @@ def plan_runs(cfg, scenes, variants, warn: bool = True) -> list[RunSpec]:
                                     f"({', '.join(v.integrator for v in variants)}) consumes it; "
                                     f"it is consumed by {reg[k].consumers()}")
     return runs
+
+
+def timing_mode(cfg) -> bool:
+    """Diagnostics out of the compiled graph: asked for (``timing_mode``), or implied by time budgets
+    (the calibration times the graph the budget run executes; images are bit-identical either way)."""
+    return bool(cfg.get("timing_mode", False)) or bool(budgets(cfg))
 
 
 def reference_of(run: RunSpec) -> tuple[str, int]:
@@ -296,7 +305,7 @@ def config_hash(run: RunSpec, scene, cfg, device: str = "") -> str:
 
     blob = {"run": [run.scene, run.scene_used, run.variant, run.integrator, run.sampler, list(run.features),
                     run.width, run.height, run.spp, run.seed, run.warmup, run.accel, run.bvh_compact,
-                    run.embree_threads],
+                    run.embree_threads] + ([run.budget_ms] if run.budget_ms else []),
             "knobs": [[k, v] for k, v in run.knobs], "static": run.static, "scene_hash": scene.content_hash,
             "reference": [cfg.reference.spp, cfg.reference.sampler], "flip": bool(cfg.flip),
             "code": code_version(everything=True), "device": device}
@@ -305,6 +314,8 @@ def config_hash(run: RunSpec, scene, cfg, device: str = "") -> str:
 
 # ---------------------------------------------------------------------------------------------------
 # Run records: reused only when valid and ok; anything else is moved aside (never deleted) or re-run
+
+CACHE_WARMUP = 64  # warm-up frames a world-space cache needs before its timing means anything
 
 # The visibility cache's columns (viscache.md §4: every row has them; cache off: vc_traced_pct 100).
 VC_ROW_STATS = ("vc_queries", "vc_traced", "vc_traced_pct", "vc_collision_pct", "vc_live_keys_mean", "vc_obs_per_key",
@@ -373,7 +384,7 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
     from restirjax.accel import build_accel
     from restirjax.io import read_exr, write_exr, write_png
     from restirjax.metrics import compute_metrics
-    from restirjax.reference import ensure_reference
+    from restirjax.reference import code_version, ensure_reference
     from restirjax.render import render
 
     t_job = time.perf_counter()
@@ -405,13 +416,26 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
     env = environment()
     for lab, why in plan.skipped:
         log.warning("step %s: skipping variant %s: %s", step_tag(st.id), lab, why)
+    if int(cfg.warmup) < CACHE_WARMUP and any("viscache" in r.features for r in runs):
+        log.warning("warmup=%d: the visibility cache's rows are timed before steady state (the lab notebook's "
+                    "rule: %d+ warm-up frames for a world-space cache)", int(cfg.warmup), CACHE_WARMUP)
 
     scene_of = {used: sc for _a, used, sc, _n in scenes}
     accels, refs = {}, {}
     rows, rendered, skipped, failed = [], 0, 0, 0
     bar = _progress(len(runs), f"step {step_tag(st.id)}", cfg.progress)
+    calib_memo = {}
     for run in runs:
         sc = scene_of[run.scene_used]
+        cal = None
+        akey = (run.scene_used, run.accel, run.bvh_compact, run.embree_threads)
+        if run.budget_ms:  # a budget run: the calibration of its cell decides its frame count first
+            if akey not in accels:
+                accels[akey] = make_accel(sc, run)
+            cal = B.calibrate(run, sc, accels[akey], results_dir=results_dir, device=env["device"],
+                              device_kind=env["device_kind"], code=code_version(everything=True),
+                              frames=int(cfg.budget_calib_frames), write_text=atomic_write_text, memo=calib_memo)
+            run = dataclasses.replace(run, spp=B.frames_for_budget(run.budget_ms, cal["ms_per_frame"]))
         h = config_hash(run, sc, cfg, env["device"])
         rec_path = rec_dir / f"{h}.json"
         if rec_path.exists() and not cfg.force:
@@ -422,7 +446,6 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
                 bar.update(1)
                 continue
         t0 = time.perf_counter()
-        akey = (run.scene_used, run.accel, run.bvh_compact, run.embree_threads)
         if akey not in accels:
             accels[akey] = make_accel(sc, run)
         accel = accels[akey]
@@ -466,6 +489,8 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
             "reference_spp": int(cfg.reference.spp), "reference_sampler": cfg.reference.sampler,
             **run.knob_dict(), **m,
             "ms_per_frame": res.ms_per_frame, "ms_mean": float(np.mean(res.frame_ms)),
+            **frame_time_stats(res.frame_ms), "timing_mode": timing_mode(cfg),
+            **budget_row(run, cal),
             "mrays_per_s": rays_per_frame / res.ms_per_frame / 1e3 if res.ms_per_frame > 0 else float("nan"),
             "compile_s": res.compile_s,
             **{k: float(res.stats[k]) for k in ("shaded", "shadow_rays", "vis_queries", "rays",
@@ -505,7 +530,14 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
     ident = st.tables.get("identical_to", "") or ""
     meta["identical_to"] = ident if isinstance(ident, str) else [str(x) for x in ident]
     meta["optimum_knobs"] = list(st.tables.get("optimum_knobs", []) or [])
-    if len(df):
+    if budgets(cfg):
+        meta["notes"].append(f"Time budgets {', '.join(f'{b:g}' for b in budgets(cfg))} ms: each scene × variant "
+                             f"rendered the frames that fill the budget at its calibrated ms/frame (median of "
+                             f"{cfg.budget_calib_frames} frames after warm-up {cfg.warmup}, diagnostics off, "
+                             f"records in {results_dir / 'calibration'}); the spp list is not used.")
+    if len(df) and budgets(cfg):  # carries compare at a fixed spp: a budget job never decides them
+        meta["carries_out"] = {"decided": {}, "undecided": list(st.carries_out)}
+    elif len(df):
         decided = C.decide(df, st)
         meta["carries_out"] = {"decided": decided, "undecided": [k for k in st.carries_out if k not in decided]}
         if decided and not cfg.variant:  # a filtered job (variant=) never decides the step's carries
@@ -521,6 +553,8 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
         if r["seed"] != int(cfg.seed0) or not src.exists():
             continue
         stem = f"{r['scene_used']}__{r['variant']}__x{r['spp']}"
+        if r.get("budget_ms") == r.get("budget_ms") and r.get("budget_ms"):  # not NaN, not 0: a budget run
+            stem += f"__{float(r['budget_ms']):g}ms"
         varying = tables.knob_columns(df)
         vals = [(k, r.get(k)) for k in varying]
         vals = [(k, v) for k, v in vals if v is not None and v == v]  # a knob the run does not consume: none
@@ -536,9 +570,12 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
         write_exr(img_dir / f"{stem}.exr", mean)
         write_png(img_dir / f"{stem}.png", mean, exposure=exp)
     ok = df[df["status"] == "ok"] if len(df) else df
-    hs = tables.headline_spp(ok["spp"].unique()) if len(ok) else None
-    headline = float(ok[ok["spp"] == hs]["err_pct"].mean()) if len(ok) else float("nan")
-    summary = {"step": int(st.id), "headline_err_pct": headline, "headline_spp": hs, "total": len(runs),
+    hb = max(budgets(cfg)) if budgets(cfg) and len(ok) else None  # a budget job: its largest budget
+    hs = None if hb is not None else (tables.headline_spp(ok["spp"].unique()) if len(ok) else None)
+    at = (ok["budget_ms"] == hb) if hb is not None else (ok["spp"] == hs) if len(ok) else None
+    headline = float(ok[at]["err_pct"].mean()) if len(ok) else float("nan")
+    summary = {"step": int(st.id), "headline_err_pct": headline, "headline_spp": hs, "headline_budget_ms": hb,
+               "total": len(runs),
                "rendered": rendered, "skipped": skipped, "failed": failed,
                "variants_skipped": [list(x) for x in plan.skipped], "out_dir": str(out_dir),
                "wall_s": round(time.perf_counter() - t_job, 3)}
@@ -546,6 +583,25 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
     log.info("step %s done: %d runs (%d rendered, %d reused, %d failed) in %.1f s -> %s", step_tag(st.id),
              len(runs), rendered, skipped, failed, summary["wall_s"], out_dir)
     return summary
+
+
+def frame_time_stats(frame_ms) -> dict:
+    """The measured frames' spread: quartiles, IQR and the total (what the image cost on the device)."""
+    t = np.asarray(frame_ms, float)
+    t = t[np.isfinite(t)]
+    if not len(t):
+        return {"ms_p25": float("nan"), "ms_p75": float("nan"), "ms_iqr": float("nan"), "total_ms": float("nan")}
+    p25, p75 = float(np.percentile(t, 25)), float(np.percentile(t, 75))
+    return {"ms_p25": p25, "ms_p75": p75, "ms_iqr": p75 - p25, "total_ms": float(t.sum())}
+
+
+def budget_row(run: RunSpec, cal: dict | None) -> dict:
+    """A budget run's columns (NaN for an spp run): the budget, its frames and the calibration used."""
+    if not run.budget_ms or cal is None:
+        return {"budget_ms": float("nan"), "budget_frames": float("nan"), "calib_ms": float("nan"),
+                "calib_key": ""}
+    return {"budget_ms": float(run.budget_ms), "budget_frames": int(run.spp), "calib_ms": float(cal["ms_per_frame"]),
+            "calib_key": cal["key"]}
 
 
 def make_accel(scene, run: RunSpec):

@@ -33,7 +33,7 @@ DECIMALS = {
     "err_pct": 2, "art5": 2, "rmse": 4, "relmse": 4, "psnr": 2, "flip": 4, "bias_pct": 2, "ms_per_frame": 2,
     "rays_traced_pct": 2, "shadow_rays_per_px": 3, "rays_per_px": 3, "mrays_per_s": 2,
     "vc_traced_pct": 2, "vc_collision_pct": 2, "vc_live_keys_mean": 0, "vc_obs_per_key": 2, "vc_halvings": 0,
-    "vc_flips": 0, "vc_margin": 4,
+    "vc_flips": 0, "vc_margin": 4, "ms_iqr": 2, "compile_s": 1, "total_ms": 1, "budget_ms": 0,
 }
 PERCENT_METRICS = ("err_pct", "art5", "rays_traced_pct", "vc_traced_pct")  # Δ in percentage points
 CACHE_TABLE_COLUMNS = ("vc_traced_pct", "rays_traced_pct", "vc_collision_pct", "vc_live_keys_mean", "vc_obs_per_key",
@@ -136,11 +136,13 @@ def _plural(n: int, one: str, many: str) -> str:
     return f"{n} {one if n == 1 else many}"
 
 
-def summary_line(spp: int, verdicts: Sequence[str], cumulative: float, baseline: str, metric: str) -> str:
+def summary_line(spp: int, verdicts: Sequence[str], cumulative: float, baseline: str, metric: str,
+                 at: str | None = None) -> str:
     """The seed's line: ``Net at x4: 6 wins / 0 parities / 1 trail. Cumulative −4.81pp ahead of RTXDI on aggregate.``
 
     ``cumulative`` is the sum of Δ over the table's rows (variant − baseline); "ahead" when the
-    variant is better in aggregate (lower, or higher for psnr), "behind" when worse.
+    variant is better in aggregate (lower, or higher for psnr), "behind" when worse.  ``at`` replaces
+    ``x{spp}`` (the budget tables say ``Net at 100 ms:``).
     """
     w, p, t = (sum(v == k for v in verdicts) for k in ("win", "parity", "trail"))
     unit = "pp" if metric in PERCENT_METRICS else ""
@@ -154,7 +156,7 @@ def summary_line(spp: int, verdicts: Sequence[str], cumulative: float, baseline:
         cum = f"{sign}{mag}{unit} {'ahead of' if better else 'behind'} {baseline}"
     na = sum(v == "n/a" for v in verdicts)
     tail = f" ({na} without a verdict: one seed)" if na else ""
-    return (f"Net at x{spp}: {_plural(w, 'win', 'wins')} / {_plural(p, 'parity', 'parities')} / "
+    return (f"Net at {at or f'x{spp}'}: {_plural(w, 'win', 'wins')} / {_plural(p, 'parity', 'parities')} / "
             f"{_plural(t, 'trail', 'trails')}. Cumulative {cum} on aggregate.{tail}")
 
 
@@ -257,9 +259,10 @@ def metrics_table(df: pd.DataFrame, metrics: Sequence[str] = METRICS_TABLE_COLUM
     return md_table(["Scene", "Variant", "spp", *(LABELS.get(m, m) for m in metrics)], rows)
 
 
-def _compare_setup(df: pd.DataFrame, spp: int, baseline: str):
-    """Rows at one spp and the variant order (baseline first) shared by the comparison tables."""
-    d = df[df["spp"] == spp]
+def _compare_setup(df: pd.DataFrame, spp: int, baseline: str, col: str = "spp"):
+    """Rows at one spp (or one value of ``col``: ``budget_ms``) and the variant order (baseline first)
+    shared by the comparison tables."""
+    d = df[df[col] == spp]
     keys, cells = _cells(d, knob_columns(df))
     variants = _ordered(d["variant"])
     if baseline in variants:
@@ -317,13 +320,20 @@ def ratio_table(df: pd.DataFrame, metric: str, spp: int, baseline: str) -> str:
 
 
 def timing_table(df: pd.DataFrame, spp: int, baseline: str | None = None) -> str:
-    """``| Scene | Variant | ms | rmse | Mrays/s | Δ ms | Δ rmse |`` at one spp (Δ% vs the baseline)."""
+    """``| Scene | Variant | ms | IQR ms | compile s | rmse | Mrays/s | Δ ms | Δ rmse |`` at one spp.
+
+    ms: the median device-synchronised time per measured frame (mean over seeds); IQR: the
+    interquartile range of the frame times (mean over seeds); compile s: the first call (compile and
+    one frame), never part of ms.  Δ% vs the baseline.  IQR and compile columns appear when recorded.
+    """
     d = df[df["spp"] == spp]
     knobs = knob_columns(df)
     keys, cells = _cells(d, knobs)
     variants = _ordered(d["variant"])
     with_delta = baseline is not None and baseline in variants
-    header = ["Scene", "Variant", "ms", "rmse", "Mrays/s"] + (["Δ ms", "Δ rmse"] if with_delta else [])
+    extra = [c for c in ("ms_iqr", "compile_s") if c in d.columns]
+    header = (["Scene", "Variant", "ms"] + [{"ms_iqr": "IQR ms", "compile_s": "compile s"}[c] for c in extra]
+              + ["rmse", "Mrays/s"] + (["Δ ms", "Δ rmse"] if with_delta else []))
     rows = []
     for key, label in cells:
         sub = _select(d, keys, key)
@@ -333,7 +343,8 @@ def timing_table(df: pd.DataFrame, spp: int, baseline: str | None = None) -> str
             if len(r) == 0:
                 continue
             ms, rm = _mean(r, "ms_per_frame"), _mean(r, "rmse")
-            row = [label, v, fmt(ms, "ms_per_frame"), fmt(rm, "rmse"), fmt(_mean(r, "mrays_per_s"), "mrays_per_s")]
+            row = [label, v, fmt(ms, "ms_per_frame"), *(fmt(_mean(r, c), c) for c in extra), fmt(rm, "rmse"),
+                   fmt(_mean(r, "mrays_per_s"), "mrays_per_s")]
             if with_delta:
                 if v == baseline:
                     row += ["—", "—"]
@@ -389,6 +400,121 @@ def equal_time_table(df: pd.DataFrame, metric: str = "err_pct", baseline: str | 
             rows.append([label, fmt(budget, "ms_per_frame"),
                          *(fmt(interp_loglog(*curves[v], budget), metric) for v in variants)])
     return md_table(header, rows)
+
+
+def budget_runs(df: pd.DataFrame) -> pd.DataFrame:
+    """The rows of budget runs (``budget_ms`` recorded and > 0)."""
+    if "budget_ms" not in df.columns:
+        return df.iloc[0:0]
+    b = pd.to_numeric(df["budget_ms"], errors="coerce")
+    return df[b.notna() & (b > 0)]
+
+
+def spp_runs(df: pd.DataFrame) -> pd.DataFrame:
+    """The rows of fixed-spp runs (everything that is not a budget run)."""
+    return df.drop(budget_runs(df).index)
+
+
+def budget_table(df: pd.DataFrame, metric: str, budget: float, baseline: str) -> str:
+    """Measured equal time: every variant rendered the frames that fill ``budget`` ms on this device.
+
+    ``| Scene | baseline | v1 | … | Δ vs baseline |``; a cell is the mean over seeds and its frame count
+    (``2.15 (x25)``); Δ cells carry the verdict from the seed spread, and each challenger gets the line
+    ``Net at 100 ms: 3 wins / 1 parity / 0 trails. Cumulative …``.
+    """
+    d, keys, cells, variants, challengers = _compare_setup(df, budget, baseline, col="budget_ms")
+    hib = metric in HIGHER_IS_BETTER
+    header = ["Scene", *variants]
+    header += [f"Δ vs {baseline}" if len(challengers) == 1 else f"Δ {c} vs {baseline}" for c in challengers]
+    rows, verdicts, cum = [], {c: [] for c in challengers}, {c: 0.0 for c in challengers}
+
+    def cell(r):
+        if len(r) == 0:
+            return "—"
+        frames = sorted({int(x) for x in r["spp"]})
+        fr = "/".join(f"x{f}" for f in frames)
+        return f"{fmt(_mean(r, metric), metric)} ({fr})"
+
+    for key, label in cells:
+        sub = _select(d, keys, key)
+        row = [label] + [cell(sub[sub["variant"] == v]) for v in variants]
+        base = sub[sub["variant"] == baseline][metric].astype(float).tolist()
+        for c in challengers:
+            delta, _se, ver = compare(sub[sub["variant"] == c][metric].astype(float).tolist(), base, hib)
+            row.append(f"{fmt_delta(delta, metric)} {ver}" if not math.isnan(delta) else "—")
+            if not math.isnan(delta):
+                verdicts[c].append(ver)
+                cum[c] += delta
+        rows.append(row)
+    out = [md_table(header, rows)]
+    at = f"{float(budget):g} ms"
+    for c in challengers:
+        line = summary_line(0, verdicts[c], cum[c], baseline, metric, at=at)
+        out.append(line if len(challengers) == 1 else f"{c}: {line}")
+    return "\n".join(out)
+
+
+def budget_timing_table(df: pd.DataFrame) -> str:
+    """``| Scene | Variant | budget ms | frames | calib ms | ms | IQR ms | achieved ms |`` for budget runs:
+    the calibrated ms/frame that set the frame count, what the frames then measured (median, IQR) and
+    the achieved total (mean over seeds; frames × calib ms ≤ budget unless one frame exceeds it)."""
+    knobs = knob_columns(df)
+    keys, cells = _cells(df, knobs)
+    variants = _ordered(df["variant"])
+    rows = []
+    for key, label in cells:
+        sub = _select(df, keys, key)
+        for b in sorted(pd.to_numeric(sub["budget_ms"]).unique()):
+            for v in variants:
+                r = sub[(sub["variant"] == v) & (sub["budget_ms"] == b)]
+                if len(r) == 0:
+                    continue
+                frames = "/".join(f"x{f}" for f in sorted({int(x) for x in r["spp"]}))
+                rows.append([label, v, f"{b:g}", frames, fmt(_mean(r, "calib_ms"), "ms_per_frame"),
+                             fmt(_mean(r, "ms_per_frame"), "ms_per_frame"), fmt(_mean(r, "ms_iqr"), "ms_iqr"),
+                             fmt(_mean(r, "total_ms"), "total_ms")])
+    return md_table(["Scene", "Variant", "budget ms", "frames", "calib ms", "ms", "IQR ms", "achieved ms"], rows)
+
+
+def pareto_points(df: pd.DataFrame, metric: str = "err_pct") -> pd.DataFrame:
+    """One point per scene × variant × knob values × spp (or budget): its cost (ms per image: the
+    measured total of its frames, else spp × median ms/frame; mean over seeds) and its ``metric``
+    (mean over seeds), with ``on_front`` marking each scene's non-dominated points (lower is better in
+    both; psnr is negated)."""
+    from .budget import pareto_mask
+
+    knobs = knob_columns(df)
+    d = df.copy()
+    if "total_ms" not in d.columns:
+        d["total_ms"] = np.nan
+    cost = pd.to_numeric(d["total_ms"], errors="coerce")
+    d["_cost"] = cost.where(cost.notna(), d["spp"].astype(float) * d["ms_per_frame"].astype(float))
+    d["_b"] = pd.to_numeric(d["budget_ms"], errors="coerce").fillna(0.0) if "budget_ms" in d.columns else 0.0
+    group = ["scene_label", "variant", *knobs, "spp", "_b"]
+    pts = (d.groupby(group, dropna=False, sort=False)
+           .agg(cost_ms=("_cost", "mean"), value=(metric, "mean"), seeds=("seed", "nunique")).reset_index())
+    sign = -1.0 if metric in HIGHER_IS_BETTER else 1.0
+    pts["on_front"] = False
+    for _scene, idx in pts.groupby("scene_label", sort=False).groups.items():
+        m = pareto_mask(pts.loc[idx, "cost_ms"], sign * pts.loc[idx, "value"])
+        pts.loc[idx, "on_front"] = m
+    return pts.rename(columns={"_b": "budget_ms"})
+
+
+def pareto_table(df: pd.DataFrame, metric: str = "err_pct") -> str:
+    """``| Scene | Variant | knobs | frames | ms/image | metric |``: each scene's Pareto front, cheapest first."""
+    pts = pareto_points(df, metric)
+    knobs = knob_columns(df)
+    names = knob_names(knobs)
+    rows = []
+    for scene, g in pts[pts["on_front"]].groupby("scene_label", sort=False):
+        for rd in g.sort_values("cost_ms").to_dict("records"):
+            kv = ", ".join(f"{n}={_knob_value(rd[k])}" for n, k in zip(names, knobs)
+                           if k in rd and not _missing(rd[k]))
+            amount = f"x{int(rd['spp'])}" + (f" ({rd['budget_ms']:g} ms budget)" if rd["budget_ms"] else "")
+            rows.append([scene, rd["variant"], kv or "—", amount, fmt(rd["cost_ms"], "total_ms"),
+                         fmt(rd["value"], metric)])
+    return md_table(["Scene", "Variant", "knobs", "frames", "ms/image", LABELS.get(metric, metric)], rows)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -540,6 +666,11 @@ def optimum_table(df: pd.DataFrame, knob: str, metrics: Sequence[str] = OPTIMUM_
                     rows)
 
 
+def _pareto_section(df: pd.DataFrame, metric: str) -> list[str]:
+    return [f"## Pareto front: {LABELS.get(metric, metric)} against ms per image (non-dominated points per scene; "
+            "every variant, knob value, spp and budget)", "", pareto_table(df, metric), ""]
+
+
 def render_tables_md(df: pd.DataFrame, meta: dict) -> str:
     """The step's tables.md: header, notes (skipped variants, proxies, failures), then each table.
 
@@ -555,15 +686,18 @@ def render_tables_md(df: pd.DataFrame, meta: dict) -> str:
         out.append(f"- {n}")
     if meta.get("skipped") or meta.get("notes"):
         out.append("")
-    ok = df[df["status"] == "ok"] if "status" in df else df
+    allok = df[df["status"] == "ok"] if "status" in df else df
     failed = df[df["status"] != "ok"] if "status" in df else df.iloc[0:0]
     for r in failed.itertuples():
         out.append(f"- FAILED run: {r.scene_label} / {r.variant} x{r.spp} seed {r.seed}: {r.status}")
     if len(failed):
         out.append("")
-    if len(ok) == 0:
+    if len(allok) == 0:
         out.append("No finished runs.")
         return "\n".join(out) + "\n"
+    bud = budget_runs(allok)  # budget runs get their own equal-time and timing tables
+    fixed = len(bud) < len(allok)  # fixed-spp runs exist: the spp tables are about them
+    ok = spp_runs(allok) if fixed else bud
     seeds = ok.groupby(["scene_label", "variant", "spp"])["seed"].nunique()
     nseed = int(seeds.min()) if len(seeds) else 0
     baseline = meta.get("baseline", "reference")
@@ -574,20 +708,20 @@ def render_tables_md(df: pd.DataFrame, meta: dict) -> str:
     for kind in kinds:
         if kind == "metrics":
             out += [f"## Metrics (mean over {nseed} seed{'s' if nseed != 1 else ''})", "", metrics_table(ok), ""]
-        elif kind == "delta" and has_base:
+        elif kind == "delta" and has_base and fixed:
             for m in meta.get("delta_metrics", ["err_pct"]):
                 for s in spps:
                     out += [f"## {LABELS.get(m, m)} at x{s} (Δ vs {baseline}{', pp' if m in PERCENT_METRICS else ''})",
                             "", delta_table(ok, m, s, baseline), ""]
-        elif kind == "ratio" and has_base:
+        elif kind == "ratio" and has_base and fixed:
             for m in meta.get("ratio_metrics", ["rays_traced_pct"]):
                 out += [f"## {LABELS.get(m, m)} at x{hs} (lower is better)" if m not in HIGHER_IS_BETTER
                         else f"## {LABELS.get(m, m)} at x{hs}", "", ratio_table(ok, m, hs, baseline), ""]
-        elif kind == "timing":
+        elif kind == "timing" and fixed:
             top = spps[-1]
             out += [f"## Timing at x{top} (median ms/frame after warm-up)", "",
                     timing_table(ok, top, baseline if has_base else None), ""]
-        elif kind == "parity" and has_base and meta.get("parity"):
+        elif kind == "parity" and has_base and fixed and meta.get("parity"):
             p = meta["parity"]
             out += [f"## Parameter parity: {baseline} against {p['ours']}", "",
                     parity_table(p["baseline_cfg"], p["ours_cfg"], f"{baseline}", p["ours"]), "",
@@ -613,8 +747,22 @@ def render_tables_md(df: pd.DataFrame, meta: dict) -> str:
                 out += [f"## Per-metric optimum of `{knob}`", "", optimum_table(ok, knob), ""]
         elif kind == "equal_time":
             m = meta.get("equal_time_metric", "err_pct")
-            out += [f"## Equal time: {LABELS.get(m, m)} at equal ms budget (log-log interpolation over spp)", "",
-                    equal_time_table(ok, m, baseline if has_base else None), ""]
+            if len(bud):
+                hb = baseline in set(bud["variant"])
+                for b in sorted(pd.to_numeric(bud["budget_ms"]).unique()):
+                    if hb:
+                        out += [f"## Equal time at {b:g} ms: {LABELS.get(m, m)} (frames that fill the budget; "
+                                f"Δ vs {baseline}{', pp' if m in PERCENT_METRICS else ''})", "",
+                                budget_table(bud, m, b, baseline), ""]
+                out += ["## Time budgets (calibrated ms/frame, frames, achieved ms)", "", budget_timing_table(bud),
+                        ""]
+            if fixed:
+                out += [f"## Equal time: {LABELS.get(m, m)} at equal ms budget (log-log interpolation over spp)", "",
+                        equal_time_table(ok, m, baseline if has_base else None), ""]
+            if "pareto" not in kinds:
+                out += _pareto_section(allok, m)
+        elif kind == "pareto":
+            out += _pareto_section(allok, meta.get("equal_time_metric", "err_pct"))
     co = meta.get("carries_out")
     if co and (co.get("decided") or co.get("undecided")):
         out += ["## Carries out", ""]

@@ -215,7 +215,7 @@ def test_notebooks_execute_on_sweep_results(killed_sweep, tmp_path):
     env_backup = dict(os.environ)
     os.environ.update({"LADDER_RESULTS": str(results / "step_00" / "resumed"), "LADDER_PLOTS": str(out)})
     try:
-        for name in ("knob_vs_metric", "error_vs_time"):
+        for name in ("knob_vs_metric", "pareto"):
             nb = jupytext.read(ROOT / "notebooks" / f"{name}.py")
             NotebookClient(nb, timeout=300, kernel_name="python3",
                            resources={"metadata": {"path": str(tmp_path)}}).execute()
@@ -223,4 +223,4 @@ def test_notebooks_execute_on_sweep_results(killed_sweep, tmp_path):
         os.environ.clear()
         os.environ.update(env_backup)
     assert (out / "knob_vs_metric__spp.png").stat().st_size > 0
-    assert (out / "error_vs_time.png").stat().st_size > 0
+    assert (out / "pareto__cornell_1al.png").stat().st_size > 0

@@ -23,4 +23,4 @@ step:
 scene: [bistro_interior, bistro_exterior]
 spp: [4, 16]
 seeds: 3
-warmup: 16
+warmup: 64  # a world-space cache reaches steady state (lab notebook: timing needs 64+ warm-up frames)

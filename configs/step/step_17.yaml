@@ -21,4 +21,4 @@ step:
 scene: [sponza, bistro_interior]
 spp: [4, 16]
 seeds: 3
-warmup: 16
+warmup: 64  # a world-space cache reaches steady state (lab notebook: timing needs 64+ warm-up frames)

@@ -23,5 +23,5 @@ step:
 scene: [cornell_1al, cornell_1pl, cornell_3al, cornell_32pl, sponza, bistro_interior, bistro_exterior]
 spp: [4, 16, 64]
 seeds: 3
-warmup: 16
+warmup: 64  # a world-space cache reaches steady state (lab notebook: timing needs 64+ warm-up frames)
 timing_mode: true
