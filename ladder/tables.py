@@ -277,14 +277,21 @@ def delta_table(df: pd.DataFrame, metric: str, spp: int, baseline: str) -> str:
     and the summary line is the notebook's exactly; with several, each line is prefixed by the
     variant's name.
     """
-    d, keys, cells, variants, challengers = _compare_setup(df, spp, baseline)
+    return _delta_table(df, metric, spp, baseline, "spp", f"x{int(spp)}",
+                        lambda r: fmt(_mean(r, metric), metric))
+
+
+def _delta_table(df, metric: str, value, baseline: str, col: str, at: str, cell) -> str:
+    """The Δ table of ``delta_table`` / ``budget_table`` at ``col == value``; ``cell(rows)`` formats a variant's
+    cell, ``at`` names the slice in the summary lines (``x4``, ``100 ms``)."""
+    d, keys, cells, variants, challengers = _compare_setup(df, value, baseline, col=col)
     hib = metric in HIGHER_IS_BETTER
     header = ["Scene", *variants]
     header += [f"Δ vs {baseline}" if len(challengers) == 1 else f"Δ {c} vs {baseline}" for c in challengers]
     rows, verdicts, cum = [], {c: [] for c in challengers}, {c: 0.0 for c in challengers}
     for key, label in cells:
         sub = _select(d, keys, key)
-        row = [label] + [fmt(_mean(sub[sub["variant"] == v], metric), metric) for v in variants]
+        row = [label] + [cell(sub[sub["variant"] == v]) for v in variants]
         base = sub[sub["variant"] == baseline][metric].astype(float).tolist()
         for c in challengers:
             delta, _se, ver = compare(sub[sub["variant"] == c][metric].astype(float).tolist(), base, hib)
@@ -295,7 +302,7 @@ def delta_table(df: pd.DataFrame, metric: str, spp: int, baseline: str) -> str:
         rows.append(row)
     out = [md_table(header, rows)]
     for c in challengers:
-        line = summary_line(int(spp), verdicts[c], cum[c], baseline, metric)
+        line = summary_line(0, verdicts[c], cum[c], baseline, metric, at=at)
         out.append(line if len(challengers) == 1 else f"{c}: {line}")
     return "\n".join(out)
 
@@ -422,36 +429,12 @@ def budget_table(df: pd.DataFrame, metric: str, budget: float, baseline: str) ->
     (``2.15 (x25)``); Δ cells carry the verdict from the seed spread, and each challenger gets the line
     ``Net at 100 ms: 3 wins / 1 parity / 0 trails. Cumulative …``.
     """
-    d, keys, cells, variants, challengers = _compare_setup(df, budget, baseline, col="budget_ms")
-    hib = metric in HIGHER_IS_BETTER
-    header = ["Scene", *variants]
-    header += [f"Δ vs {baseline}" if len(challengers) == 1 else f"Δ {c} vs {baseline}" for c in challengers]
-    rows, verdicts, cum = [], {c: [] for c in challengers}, {c: 0.0 for c in challengers}
-
     def cell(r):
         if len(r) == 0:
             return "—"
-        frames = sorted({int(x) for x in r["spp"]})
-        fr = "/".join(f"x{f}" for f in frames)
-        return f"{fmt(_mean(r, metric), metric)} ({fr})"
+        return f"{fmt(_mean(r, metric), metric)} ({'/'.join(f'x{f}' for f in sorted({int(x) for x in r['spp']}))})"
 
-    for key, label in cells:
-        sub = _select(d, keys, key)
-        row = [label] + [cell(sub[sub["variant"] == v]) for v in variants]
-        base = sub[sub["variant"] == baseline][metric].astype(float).tolist()
-        for c in challengers:
-            delta, _se, ver = compare(sub[sub["variant"] == c][metric].astype(float).tolist(), base, hib)
-            row.append(f"{fmt_delta(delta, metric)} {ver}" if not math.isnan(delta) else "—")
-            if not math.isnan(delta):
-                verdicts[c].append(ver)
-                cum[c] += delta
-        rows.append(row)
-    out = [md_table(header, rows)]
-    at = f"{float(budget):g} ms"
-    for c in challengers:
-        line = summary_line(0, verdicts[c], cum[c], baseline, metric, at=at)
-        out.append(line if len(challengers) == 1 else f"{c}: {line}")
-    return "\n".join(out)
+    return _delta_table(df, metric, budget, baseline, "budget_ms", f"{float(budget):g} ms", cell)
 
 
 def budget_timing_table(df: pd.DataFrame) -> str:

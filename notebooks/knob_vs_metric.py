@@ -34,15 +34,10 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from ladder.aggregate import collect
+from ladder.notebook import load_finished
 
 root = Path(RESULTS)
-df = collect(root)  # every metrics.parquet below, one row per run (duplicate config hashes dropped)
-assert not df.empty, f"no metrics.parquet under {root}"
-if "status" in df:
-    df = df[df["status"] == "ok"]
-out = Path(OUT) if OUT else root / "plots"
-out.mkdir(parents=True, exist_ok=True)
+df, out = load_finished(root, OUT)  # every finished run below RESULTS (duplicate config hashes dropped)
 print(f"{len(df)} runs from {df['job_dir'].nunique()} job(s)")
 
 # %%

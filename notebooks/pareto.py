@@ -38,15 +38,10 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from ladder import tables
-from ladder.aggregate import collect
+from ladder.notebook import load_finished
 
 root = Path(RESULTS)
-df = collect(root)  # every metrics.parquet below, one row per run (duplicate config hashes dropped)
-assert not df.empty, f"no metrics.parquet under {root}"
-if "status" in df:
-    df = df[df["status"] == "ok"]
-out = Path(OUT) if OUT else root / "plots"
-out.mkdir(parents=True, exist_ok=True)
+df, out = load_finished(root, OUT)  # every finished run below RESULTS (duplicate config hashes dropped)
 FAMILIES = [m for m in ("err_pct", "art5", "rmse", "relmse", "psnr", "flip")
             if m in df and np.isfinite(df[m].astype(float)).any()]
 knobs = tables.knob_columns(df)

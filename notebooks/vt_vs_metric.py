@@ -43,18 +43,13 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from ladder.aggregate import collect
+from ladder.notebook import load_finished
 
 root = Path(RESULTS)
-df = collect(root)  # every metrics.parquet below, one row per run (duplicate config hashes dropped)
-assert not df.empty, f"no metrics.parquet under {root}"
-if "status" in df:
-    df = df[df["status"] == "ok"]
+df, out = load_finished(root, OUT)  # every finished run below RESULTS (duplicate config hashes dropped)
 assert KNOB in df, f"no column {KNOB!r} in the runs under {root} (set LADDER_KNOB)"
 assert df[KNOB].notna().any(), f"{KNOB} has no value in any run under {root}: nothing was swept"
 df = df.assign(**{KNOB: pd.to_numeric(df[KNOB], errors="coerce")})
-out = Path(OUT) if OUT else root / "plots"
-out.mkdir(parents=True, exist_ok=True)
 SHORT = KNOB.rsplit(".", 1)[-1]  # 'vt' for the labels
 print(f"{len(df)} runs from {df['job_dir'].nunique()} job(s); knob {KNOB}: "
       f"{sorted(df[KNOB].dropna().unique().tolist())}")

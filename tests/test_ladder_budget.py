@@ -244,3 +244,19 @@ def test_timing_table_has_median_iqr_and_compile_columns():
 def test_frame_time_stats():
     s = runner.frame_time_stats([1.0, 2.0, 3.0, 4.0, float("nan")])
     assert s["total_ms"] == 10.0 and s["ms_p25"] == 1.75 and s["ms_p75"] == 3.25 and s["ms_iqr"] == 1.5
+
+
+def test_budget_table_golden():
+    rows = []
+    for scene, vs in {"S": {"base": (8, [3.0, 3.1, 3.2]), "ours": (20, [2.0, 2.1, 2.2])},
+                      "T": {"base": (8, [1.0, 1.1, 1.2]), "ours": (20, [1.05, 1.1, 1.15])}}.items():
+        for v, (frames, errs) in vs.items():
+            for seed, e in enumerate(errs):
+                rows.append({"scene_label": scene, "variant": v, "spp": frames, "seed": seed, "err_pct": e,
+                             "budget_ms": 100.0, "status": "ok"})
+    assert tables.budget_table(pd.DataFrame(rows), "err_pct", 100.0, "base") == """\
+| Scene | base | ours | Δ vs base |
+|---|---|---|---|
+| S | 3.10 (x8) | 2.10 (x20) | −1.00 win |
+| T | 1.10 (x8) | 1.10 (x20) | 0.00 parity |
+Net at 100 ms: 1 win / 1 parity / 0 trails. Cumulative −1.00pp ahead of base on aggregate."""
