@@ -116,6 +116,7 @@ class FrameVars:
     L: Any = None  # (N, 3) radiance
     vc: tuple = ()  # viscache lane records of the stages so far (the update after the last stage eats them)
     vc_aov: Any = None  # viscache diagnostics AOVs of the primary nee/final queries
+    pt_vertex: Any = None  # pt's per-bounce counter table (integrators/pt.py VERTEX_FIELDS; None otherwise)
 
     @staticmethod
     def start(state: FrameState) -> "FrameVars":

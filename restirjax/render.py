@@ -18,7 +18,7 @@ import numpy as np
 from .accel import Accel, build_accel
 from .integrators import rtxdi
 from .integrators.gbuffer import gbuffer_pass
-from .integrators.pt import PTConfigError, PTParams, PTStatic, pt_pass
+from .integrators.pt import PTConfigError, PTParams, PTStatic, pt_pass, vertex_zeros
 from .integrators.pt import make_params as make_pt_params
 from .integrators.vanilla import nee_pass
 from .knobs import knob
@@ -170,13 +170,18 @@ class FrameStats:
     vc_halvings: jax.Array
     vc_live_keys: jax.Array
     vc_flips: jax.Array
+    # pt only: the per-bounce counter table (integrators/pt.py VERTEX_FIELDS x (max_bounces + 1)); not a
+    # STAT_FIELDS scalar; ``stats_summary`` names its entries pt_{field}_b{k}
+    pt_vertex: Any = None
 
     @staticmethod
-    def zeros() -> "FrameStats":
-        return FrameStats(*(jnp.int32(0),) * len(STAT_FIELDS))
+    def zeros(cfg: "RenderConfig | None" = None) -> "FrameStats":
+        """Zero stats (with ``cfg`` of variant pt: with a zero per-bounce table, the structure its frames have)."""
+        pv = vertex_zeros(cfg.pt) if cfg is not None and cfg.pt is not None else None
+        return FrameStats(*(jnp.int32(0),) * len(STAT_FIELDS), pt_vertex=pv)
 
 
-STAT_FIELDS = tuple(f.name for f in dataclasses.fields(FrameStats))
+STAT_FIELDS = tuple(f.name for f in dataclasses.fields(FrameStats) if f.name != "pt_vertex")
 VC_FIELDS = tuple(k for k in STAT_FIELDS if k.startswith("vc_"))
 
 
@@ -184,8 +189,10 @@ def sum_stats(frames) -> FrameStats:
     """Exact 64-bit host totals (numpy int64 fields) of a sequence of ``FrameStats`` (device int32 or
     host values; fetched from the device in one ``device_get``)."""
     frames = jax.device_get(list(frames))
+    pv = [f.pt_vertex for f in frames if f.pt_vertex is not None]
     return FrameStats(*(np.sum(np.asarray([getattr(f, k) for f in frames], np.int64).reshape(-1), dtype=np.int64)
-                        for k in STAT_FIELDS))
+                        for k in STAT_FIELDS),
+                      pt_vertex=np.sum(np.asarray(pv, np.int64), axis=0, dtype=np.int64) if pv else None)
 
 
 def passes(cfg: RenderConfig) -> tuple:
@@ -218,18 +225,19 @@ def prepare(scene, cfg: RenderConfig):
     return scene
 
 
-def frame_stats(cfg: RenderConfig, c: Counters, L) -> FrameStats:
+def frame_stats(cfg: RenderConfig, c: Counters, L, pt_vertex=None) -> FrameStats:
     """The frame's stats from its stages' counters (every ray: camera + shadow + BSDF)."""
     return FrameStats(shaded=c.shaded, shadow_rays=c.shadow_rays, vis_queries=c.vis_queries,
                       rays=(cfg.n_pixels + c.shadow_rays + c.bsdf_rays).astype(jnp.int32),
                       nonfinite=jnp.sum(jnp.any(~jnp.isfinite(L), axis=-1)).astype(jnp.int32),
-                      pool_collisions=c.pool_collisions, **{k: getattr(c, k) for k in VC_FIELDS})
+                      pool_collisions=c.pool_collisions, **{k: getattr(c, k) for k in VC_FIELDS},
+                      pt_vertex=pt_vertex)
 
 
 def _frame(cfg: RenderConfig, scene, accel, state, params, frame_index):
     fin = FrameIn(scene=scene, accel=accel, state=state, params=params, frame=frame_index)
     v = run_stages(passes(cfg), cfg, fin, FrameVars.start(state))
-    return v.next, v.L.reshape(cfg.height, cfg.width, 3), frame_stats(cfg, v.counters, v.L)
+    return v.next, v.L.reshape(cfg.height, cfg.width, 3), frame_stats(cfg, v.counters, v.L, v.pt_vertex)
 
 
 # Module-level jitted entry points: their caches persist across calls and Hydra jobs in one process.
@@ -249,7 +257,7 @@ def _accumulate(cfg: RenderConfig, scene, accel, state, params, frame0, n_frames
         L = jnp.where(jnp.isfinite(L), L, 0.0)  # counted in s.nonfinite, never averaged in silently
         tot = jax.tree.map(lambda a, b: a + b, tot, s)
         return st, acc + L, acc2 + L * L, tot
-    zero = FrameStats.zeros()
+    zero = FrameStats.zeros(cfg)
     acc0 = jnp.zeros((cfg.height, cfg.width, 3), jnp.float32)
     return jax.lax.fori_loop(0, n_frames, body, (state, acc0, acc0, zero))
 
@@ -304,7 +312,32 @@ def stats_summary(total: FrameStats, cfg: RenderConfig, n_frames: int) -> dict[s
         if t["vc_obs"] + t["vc_collisions"] else 0.0,
         "vc_live_keys_mean": t["vc_live_keys"] / max(n_frames, 1),
         "vc_obs_per_key": t["vc_obs"] / t["vc_live_keys"] if t["vc_live_keys"] else 0.0,
+        **pt_bounce_stats(total, cfg, n_frames),
     }
+
+
+def pt_bounce_stats(total: FrameStats, cfg: RenderConfig, n_frames: int) -> dict[str, float]:
+    """pt's per-bounce columns (pathtracing.md §1.6), k = 0 ... pt.max_bounces (vertex x_{k+1}; a sweep over
+    pt.bounces keeps the same keys): the totals ``pt_{alive,shadow_rays,bsdf_rays,rr_kills}_b{k}`` and
+    ``pt_rays_b{k}`` (shadow + BSDF rays at x_{k+1}: rays = camera rays + sum_k pt_rays_b{k}), and the rates
+    ``pt_rays_per_px_b{k}``, ``pt_shadow_rays_per_px_b{k}``, ``pt_alive_pct_b{k}`` (lanes alive at x_{k+1},
+    % of pixels).  Empty for the other integrators."""
+    if total.pt_vertex is None:
+        return {}
+    from .integrators.pt import VERTEX_FIELDS
+
+    t = np.asarray(total.pt_vertex, np.int64)
+    n = cfg.n_pixels * max(n_frames, 1)
+    out = {}
+    for k in range(t.shape[1]):
+        col = dict(zip(VERTEX_FIELDS, (int(x) for x in t[:, k])))
+        out.update({f"pt_{f}_b{k}": float(v) for f, v in col.items()})
+        rays = col["shadow_rays"] + col["bsdf_rays"]
+        out[f"pt_rays_b{k}"] = float(rays)
+        out[f"pt_rays_per_px_b{k}"] = rays / n
+        out[f"pt_shadow_rays_per_px_b{k}"] = col["shadow_rays"] / n
+        out[f"pt_alive_pct_b{k}"] = 100.0 * col["alive"] / n
+    return out
 
 
 def render(scene, cfg: RenderConfig, spp: int, *, seed: int = 0, warmup: int = 0,

@@ -1,6 +1,6 @@
 """The path tracer ``pt`` (pathtracing.md §7): T1 closed-cube furnace against its analytic answer, T2 black
 albedo exact, T3 b = 0 = vanilla bit for bit, T4 no recompiles over the traced pt knobs (and b's image
-independent of the static capacity), T5 counters in the furnace, T13 determinism; the pt knobs and the
+independent of the static capacity), T5 counters in the furnace (the scalars and the per-bounce table), T13 determinism; the pt knobs and the
 per-b reference key.
 
 Statistical tests: T1 only.  Each furnace case Z-tests the image mean of F frames (F independent per-frame
@@ -29,7 +29,7 @@ from restirjax import knobs as K
 from restirjax import reference as R
 from restirjax import render
 from restirjax.accel import build_accel
-from restirjax.integrators.pt import PTStatic
+from restirjax.integrators.pt import VERTEX_FIELDS, PTStatic
 from restirjax.pipeline import FrameState
 from restirjax.scene import load_scene
 from restirjax.scene.scene import CameraSpec, Environment, Material, make_scene
@@ -72,7 +72,7 @@ def frame_means(cfg, scene, accel, params, frame0):
     def body(tot, i):
         _, L, s = render._frame(cfg, scene, accel, FrameState(), params, frame0 + i)
         return jax.tree.map(lambda a, b: a + b, tot, s), (jnp.mean(L[..., 0]), jnp.min(L), jnp.max(L), s.nonfinite)
-    tot, out = jax.lax.scan(body, render.FrameStats.zeros(), jnp.arange(FRAMES, dtype=jnp.uint32))
+    tot, out = jax.lax.scan(body, render.FrameStats.zeros(cfg), jnp.arange(FRAMES, dtype=jnp.uint32))
     return out, tot
 
 
@@ -107,7 +107,9 @@ def _furnace_grid(cases):
 
 def _check_counters(tot, b, exact):
     """T5: rays = N + shadow + bsdf summed over the vertices; vis_queries = live vertices; with every lane
-    alive through x_{b+1} (``exact``), vis_queries = bsdf rays = N (b + 1) per frame."""
+    alive through x_{b+1} (``exact``), vis_queries = bsdf rays = N (b + 1) per frame.  The per-bounce table
+    (pt.VERTEX_FIELDS, column k = x_{k+1}) sums to the scalars; lanes alive never increase with k and are 0
+    past b; RR off: alive = N at every k <= b, and no roulette kills."""
     n = FRAMES * N_PX
     bsdf = int(tot.rays) - n - int(tot.shadow_rays)
     assert 0 < int(tot.shadow_rays) <= int(tot.vis_queries)
@@ -115,6 +117,12 @@ def _check_counters(tot, b, exact):
         assert int(tot.vis_queries) == n * (b + 1) and bsdf == n * (b + 1), (b, int(tot.vis_queries), bsdf)
     else:
         assert n <= int(tot.vis_queries) <= n * (b + 1) and n <= bsdf <= n * (b + 1), b
+    pv = dict(zip(VERTEX_FIELDS, np.asarray(tot.pt_vertex, np.int64)))
+    assert pv["alive"].sum() == int(tot.vis_queries) and pv["shadow_rays"].sum() == int(tot.shadow_rays)
+    assert pv["bsdf_rays"].sum() == bsdf and np.all(np.diff(pv["alive"]) <= 0) and not np.any(pv["alive"][b + 1:])
+    assert pv["alive"][0] == n
+    if exact:
+        assert np.all(pv["alive"][:b + 1] == n) and not np.any(pv["rr_kills"]), b
 
 
 def _check_grid(res):
@@ -212,7 +220,7 @@ def test_T3_max_bounces_0_build_equals_vanilla():
 
 
 def test_T4_T13_no_recompiles_and_determinism():
-    """T4: every traced pt knob (b 0..8, rr, rr_start, rr_pmax) and the seed and frame compile nothing new.
+    """T4: every traced pt knob (b 0..8, rr, rr_start, rr_pmax, only_bounce) and the seed and frame compile nothing new.
     T13: same config and seed, same bits (image and counters); another seed, another image."""
     c = K.configure("pt", {"sampler": "power"}, 12, 12)
     cfg = c.cfg
@@ -223,7 +231,7 @@ def test_T4_T13_no_recompiles_and_determinism():
     images = set()
     for b in range(9):
         for i, kw in enumerate(({"rr": False}, {"rr": True, "rr_start": 1, "rr_pmax": 0.5},
-                                {"rr": True, "rr_start": 4, "rr_pmax": 1.0})):
+                                {"rr": True, "rr_start": 4, "rr_pmax": 1.0, "only_bounce": b - 1})):
             p = render.make_params(3 * b + i, cfg, pt={"bounces": b, **kw})
             _, L, _ = render.frame(cfg, sc, accel, FrameState(), p, jnp.uint32(b + 1))
             images.add(np.asarray(L).tobytes())
@@ -279,7 +287,8 @@ def test_pt_knobs_round_trip_and_other_integrators_refuse_them():
     c = K.configure("pt", {"pt.bounces": 2, "pt.rr": False, "pt.rr_pmax": 0.9, "sampler": "light_bvh"}, 8, 8)
     eff = dict(c.effective)
     assert eff.pop("pt.rr_pmax") == pytest.approx(0.9, rel=1e-6)  # a float32 leaf read back
-    assert eff == {"sampler": "light_bvh", "pt.max_bounces": 8, "pt.bounces": 2, "pt.rr": False, "pt.rr_start": 3}
+    assert eff == {"sampler": "light_bvh", "pt.max_bounces": 8, "pt.bounces": 2, "pt.rr": False, "pt.rr_start": 3,
+                   "pt.only_bounce": -1}
     assert c.cfg.pt == PTStatic(8) and c.cfg.sampler == "light_bvh"
     assert K.configure("pt", {"pt.max_bounces": 2}, 8, 8).effective["pt.bounces"] == 2  # default b capped
     assert not any(k.startswith("pt.") for k in K.configure("vanilla", {}, 8, 8).effective)

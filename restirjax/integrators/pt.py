@@ -30,7 +30,10 @@ a function of (seed, frame, stream, vertex j, pixel): j = 1 uses ``rng.NEE_SAMPL
 exactly as vanilla; j >= 2 draws (N, 3) tables from ``rng.PT_NEE_SAMPLE`` / ``rng.PT_BSDF_SAMPLE`` at
 index j; the roulette draws ``rng.PT_RR_DRAW`` at index j.  Nothing depends on lane order.
 
-Counters: ``vis_queries`` (live vertices), ``shadow_rays`` and ``bsdf_rays`` are sums over the vertices.
+Counters: ``vis_queries`` (live vertices), ``shadow_rays`` and ``bsdf_rays`` are sums over the vertices; the
+per-bounce table (``VERTEX_FIELDS``: alive, shadow_rays, bsdf_rays, rr_kills at each vertex x_{k+1}, k = 0 ...
+max_bounces) reaches the render's stats as ``pt_{field}_b{k}`` (``render.stats_summary``).  ``pt.only_bounce``
+= k renders only bounce k's terms beta_{k+1} (D_{k+1} + E_{k+2}) of the same paths (§1.6).
 
 Visibility cache: ``pt`` is not one of the cache's hosts (``viscache.config.HOSTS``), so ``configure`` and
 the ladder never give it one (step 17 lists its cache variants as skipped).  A ``RenderConfig`` built by
@@ -91,10 +94,27 @@ class PTParams:
     rr_start: jax.Array = knob(3, "pt.rr_start", "int", 1, MAX_BOUNCES + 1, used_by=PT,
                                doc="first vertex j whose continuation is rouletted (>= 2 keeps b = 0 = vanilla)")
     rr_pmax: jax.Array = knob(0.95, "pt.rr_pmax", "float", 1e-6, 1.0, used_by=PT,
-                              doc="survival cap, in (0, 1]: P = min(rr_pmax, max_c beta) (0.95 as Mitsuba, 1 ~ pbrt)")
+                              doc="survival cap: P = min(rr_pmax, max_c beta) (0.95 as Mitsuba, 1 ~ pbrt); the spec's "
+                                  "(0, 1] floored at 1e-6 so a survivor's weight 1/P stays finite in float32")
+    only_bounce: jax.Array = knob(-1, "pt.only_bounce", "int", -1, MAX_BOUNCES, used_by=PT,
+                                  doc="k >= 0: keep only the paths with exactly k indirect bounces, "
+                                      "beta_{k+1} (D_{k+1} + E_{k+2}) (no visible emission); -1: all.  The paths "
+                                      "and counters do not change, so the images of k = 0 ... b plus L_e sum to "
+                                      "the full image")
 
 
-PARAM_DTYPES = {"bounces": jnp.int32, "rr": jnp.bool_, "rr_start": jnp.int32, "rr_pmax": jnp.float32}
+PARAM_DTYPES = {"bounces": jnp.int32, "rr": jnp.bool_, "rr_start": jnp.int32, "rr_pmax": jnp.float32,
+                "only_bounce": jnp.int32}
+
+# Per-bounce counters (pathtracing.md §1.6): rows of ``trace_paths``' (len(VERTEX_FIELDS), max_bounces + 1)
+# int32 table; column k is vertex x_{k+1} (bounce k; column 0 is the primary hit x_1, camera rays are not
+# in the table).  ``render.stats_summary`` names them ``pt_{field}_b{k}``.
+VERTEX_FIELDS = (
+    "alive",  # lanes with a surface at x_{k+1} (the vertex's DI queries: vis_queries summed over k)
+    "shadow_rays",  # shadow rays traced at x_{k+1} (sum over k = FrameStats.shadow_rays)
+    "bsdf_rays",  # BSDF rays traced from x_{k+1} (continuation or emission; sum + camera + shadow = rays)
+    "rr_kills",  # lanes whose BSDF ray from x_{k+1} the roulette refused (a valid sample that was needed)
+)
 
 
 def check_params(st: PTStatic, values: dict) -> dict:
@@ -139,17 +159,39 @@ def _next_vertex(scene, g: GBuffer, wi, h, alive) -> GBuffer:
                    depth=jnp.where(alive, h.t, jnp.inf), Le=g.Le)
 
 
+def vertex_zeros(st: PTStatic) -> jax.Array:
+    """An empty per-bounce counter table (len(VERTEX_FIELDS), st.max_bounces + 1)."""
+    return jnp.zeros((len(VERTEX_FIELDS), st.max_bounces + 1), jnp.int32)
+
+
+def _vertex_counts(t) -> jax.Array:
+    """One vertex's column of the per-bounce table, from its ``VertexTerms`` (gate extra: (1/P, kills))."""
+    c = t.counters
+    return jnp.stack([c.vis_queries, c.shadow_rays, c.bsdf_rays, jnp.sum(t.gate[1]).astype(jnp.int32)])
+
+
 def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParams, seed, frame, qr=None):
     """Radiance (N, 3) of b-bounce paths from the G-buffer ``g``, the frame's ``Counters`` (vis_queries,
-    shadow_rays, bsdf_rays summed over the vertices) and x_1's shadow ``VisAnswer`` (the cache's records)."""
+    shadow_rays, bsdf_rays summed over the vertices), x_1's shadow ``VisAnswer`` (the cache's records) and
+    the per-bounce counter table (``VERTEX_FIELDS`` x (max_bounces + 1), column k = vertex x_{k+1}).
+
+    ``p.only_bounce`` = k >= 0 keeps only the terms beta_{k+1} (D_{k+1} + E_{k+2}) (a select: the paths, their
+    random numbers and the counters are those of the full image)."""
     f = scene.features
     n_px = g.hit.shape[0]
     zero3 = jnp.zeros((n_px, 3), jnp.float32)
-    if f.n_lights == 0:  # nothing emits: vanilla's answer
-        return g.Le, Counters.zeros().set(vis_queries=jnp.sum(g.hit)), None
+    only = jnp.asarray(p.only_bounce, jnp.int32)
+    if f.n_lights == 0:  # nothing emits: vanilla's answer (black without visible emission)
+        n_hit = jnp.sum(g.hit).astype(jnp.int32)
+        return (jnp.where(only < 0, g.Le, zero3), Counters.zeros().set(vis_queries=n_hit), None,
+                vertex_zeros(st).at[0, 0].set(n_hit))
     emitters = f.n_emissive > 0 or f.has_env  # what a BSDF ray can hit
     b = jnp.clip(jnp.asarray(p.bounces, jnp.int32), 0, st.max_bounces)
     bound = st.max_bounces + 2  # vertex indices j in [1, max_bounces + 1]
+
+    def keep(j):
+        """Whether vertex x_j's terms (bounce j - 1) go into the image."""
+        return (only < 0) | (only == j - 1)
 
     def gate_at(j, beta):
         """The BSDF ray from x_j: traced where it may continue (j <= b) or find emission, and where it
@@ -162,13 +204,13 @@ def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
             survive = u_rr < P  # P = 1: always (u < 1)
             inv_p = jnp.where(survive, 1.0 / jnp.where(survive, P, 1.0), 0.0)
             need = (j <= b) | emitters
-            return survive & need, inv_p
+            return survive & need, (inv_p, ok & need & ~survive)
         return gate
 
     def step(j, g, beta, terms):
         """beta_{j+1} and x_{j+1} (alive lanes) after the BSDF ray of x_j."""
         alive = terms.traced & (terms.hit.tri >= 0) & (j <= b)
-        beta_n = beta * terms.weight * terms.gate[:, None]
+        beta_n = beta * terms.weight * terms.gate[0][:, None]
         alive = alive & jnp.any(beta_n > 0, axis=-1)
         return _next_vertex(scene, g, terms.wi, terms.hit, alive), jnp.where(alive[:, None], beta_n, 0.0)
 
@@ -177,38 +219,43 @@ def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
     one = jnp.ones((n_px, 3), jnp.float32)
     t1 = shade_vertex(scene, accel, g, sampler, u_l, u_b, qr, 0, gate=gate_at(1, one))
     g = t1.g  # through the routine's fusion barrier, as vanilla reads it
-    L = g.Le + jnp.where(g.hit[:, None], t1.L_light + t1.L_bsdf * t1.gate[:, None], zero3)
+    # only_bounce: selects (exact), so at -1 the sums are vanilla's, bit for bit
+    L = jnp.where(only < 0, g.Le, zero3) + jnp.where(g.hit[:, None] & keep(1), t1.L_light + t1.L_bsdf * t1.gate[0][:, None],
+                                                      zero3)
     counters = t1.counters
+    per_vertex = vertex_zeros(st).at[:, 0].set(_vertex_counts(t1))
     if st.max_bounces == 0:
-        return L, counters, t1.ans
+        return L, counters, t1.ans, per_vertex
     g2, beta2 = step(1, g, one, t1)
 
     # ---- x_2 ... x_{b+1}: one traced body ----
     def cond(c):
-        j, _L, _beta, gj, _cnt = c
+        j, _L, _beta, gj, _cnt, _pv = c
         return (j <= b + 1) & jnp.any(gj.hit)
 
     def body(c):
-        j, L, beta, gj, cnt = c
+        j, L, beta, gj, cnt, pv = c
         u_l = rng.uniform(rng.PT_NEE_SAMPLE, seed, frame, (n_px, 3), j, bound=bound)
         u_b = rng.uniform(rng.PT_BSDF_SAMPLE, seed, frame, (n_px, 3), j, bound=bound)
         # secondary vertices always trace (no cache querier: see the module docstring)
         t = shade_vertex(scene, accel, gj, sampler, u_l, u_b, None, 0, gate=gate_at(j, beta))
-        L = L + beta * (t.L_light + t.L_bsdf * t.gate[:, None])
+        L = L + jnp.where(keep(j), beta * (t.L_light + t.L_bsdf * t.gate[0][:, None]), zero3)
         g_n, beta_n = step(j, t.g, beta, t)
-        return j + 1, L, beta_n, g_n, cnt + t.counters
+        pv = jax.lax.dynamic_update_slice(pv, _vertex_counts(t)[:, None], (0, j - 1))
+        return j + 1, L, beta_n, g_n, cnt + t.counters, pv
 
-    _, L, _, _, counters = jax.lax.while_loop(cond, body, (jnp.int32(2), L, beta2, g2, counters))
-    return L, counters, t1.ans
+    _, L, _, _, counters, per_vertex = jax.lax.while_loop(
+        cond, body, (jnp.int32(2), L, beta2, g2, counters, per_vertex))
+    return L, counters, t1.ans, per_vertex
 
 
 def pt_pass(cfg, fin, v):
     """Stage: the path tracer from the G-buffer (the radiance and its ray counts)."""
-    L, c, ans = trace_paths(fin.scene, fin.accel, v.g, cfg.sampler, cfg.pt, fin.params.pt, fin.params.seed,
-                            fin.frame, vc_stage.querier(cfg, fin, v))
+    L, c, ans, per_vertex = trace_paths(fin.scene, fin.accel, v.g, cfg.sampler, cfg.pt, fin.params.pt,
+                                        fin.params.seed, fin.frame, vc_stage.querier(cfg, fin, v))
     v = vc_stage.take(cfg, v, ans, aov=True)
-    return v.replace(L=L, counters=v.counters + c)
+    return v.replace(L=L, counters=v.counters + c, pt_vertex=per_vertex)
 
 
-__all__ = ["MAX_BOUNCES", "PTConfigError", "PTParams", "PTStatic", "check_params", "make_params", "pt_pass",
-           "trace_paths"]
+__all__ = ["MAX_BOUNCES", "PTConfigError", "PTParams", "PTStatic", "VERTEX_FIELDS", "check_params", "make_params",
+           "pt_pass", "trace_paths", "vertex_zeros"]
