@@ -39,7 +39,7 @@ def _project(scene, p):
 def test_names_and_labels():
     assert SCENE_NAMES[:7] == ("cornell_1al", "cornell_1pl", "cornell_3al", "cornell_32pl", "sponza",
                                "bistro_interior", "bistro_exterior")
-    assert set(SCENE_NAMES[7:]) == set(proxies.PROXIES)
+    assert set(SCENE_NAMES[7:]) == set(proxies.PROXIES) | {"cornell_glossy"}
     assert scene_label("sponza") == "Sponza (Crytek, decimated 63k)"
     for n in proxies.PROXIES:
         assert "(proxy)" in scene_label(n)

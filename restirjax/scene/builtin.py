@@ -1,4 +1,4 @@
-"""The four built-in Cornell boxes (Cornell Program of Computer Graphics measured data, millimetres).
+"""The built-in Cornell boxes: the four of the matrix and ``cornell_glossy`` (Cornell Program of Computer Graphics measured data, millimetres).
 
 Geometry and the camera are the published measured numbers, written here so that nothing is read at
 run time.  Colours are Mitsuba 3's RGB set.  Every quad becomes two triangles whose right-hand winding
@@ -7,7 +7,7 @@ normal points into the room (walls, floor, ceiling), out of the blocks, and down
 Camera: (278, 273, -800) looking +z, up +y, vertical fov 39.3077 deg (square film).  With
 ``right = forward x up = -x`` the red wall (x ~ 550) lies on the image's left.
 
-All four scenes emit the same total power (per RGB channel) as ``cornell_1al``:
+All five scenes emit the same total power (per RGB channel) as ``cornell_1al``:
 ``pi * A * L`` for the measured 130 x 105 mm light quad with L = (18.387, 13.9873, 6.75357).
 """
 from __future__ import annotations
@@ -75,20 +75,20 @@ def _quad_tris(quad, facing) -> np.ndarray:
     return tris
 
 
-def _room_and_blocks():
+def _room_and_blocks(floor_mat=_M_WHITE, tall_mat=_M_WHITE):
     """Triangles (T, 3, 3) and material ids (T,) of walls, floor, ceiling and the two blocks."""
     inward = lambda c: ROOM_CENTER - c  # noqa: E731
     tris, mats = [], []
-    for quad, mat in ((_FLOOR, _M_WHITE), (_CEILING, _M_WHITE), (_BACK, _M_WHITE),
+    for quad, mat in ((_FLOOR, floor_mat), (_CEILING, _M_WHITE), (_BACK, _M_WHITE),
                       (_RIGHT_GREEN, _M_GREEN), (_LEFT_RED, _M_RED)):
         tris.append(_quad_tris(quad, inward))
         mats += [mat, mat]
-    for block in (_SHORT_BLOCK, _TALL_BLOCK):
+    for block, mat in ((_SHORT_BLOCK, _M_WHITE), (_TALL_BLOCK, tall_mat)):
         pts = np.asarray(block, np.float64).reshape(-1, 3)
         centre = 0.5 * (pts.min(0) + pts.max(0))
         for quad in block:
             tris.append(_quad_tris(quad, lambda c, centre=centre: c - centre))
-            mats += [_M_WHITE, _M_WHITE]
+            mats += [mat, mat]
     return np.concatenate(tris), mats
 
 
@@ -97,14 +97,17 @@ def _ceiling_quad(cx, cz, sx, sz, y=LIGHT_Y):
     return [(x0, y, z0), (x1, y, z0), (x1, y, z1), (x0, y, z1)]
 
 
-def _build(name, label, light_quads=(), point_lights=()):
-    """``light_quads``: sequence of (quad, radiance) emitting downward (-y)."""
-    tris, mats = _room_and_blocks()
+def _build(name, label, light_quads=(), point_lights=(), extra_materials=(), floor_mat=_M_WHITE, tall_mat=_M_WHITE):
+    """``light_quads``: sequence of (quad, radiance) emitting downward (-y).  ``extra_materials`` come after
+    white, red, green (ids 3, 4, ...), for ``floor_mat`` / ``tall_mat``; the lights' materials after them."""
+    tris, mats = _room_and_blocks(floor_mat, tall_mat)
     materials = [Material(WHITE, name="white"), Material(RED, name="red"), Material(GREEN, name="green")]
+    materials += list(extra_materials)
+    n_surf = len(materials)
     all_tris = [tris]
     for quad, rad in light_quads:
         materials.append(Material(LIGHT_SURFACE, emission=tuple(float(x) for x in rad),
-                                  name=f"light{len(materials) - 3}"))
+                                  name=f"light{len(materials) - n_surf}"))
         all_tris.append(_quad_tris(quad, (0.0, -1.0, 0.0)))
         mats += [len(materials) - 1] * 2
     tv = np.concatenate(all_tris)
@@ -136,11 +139,28 @@ _3AL_CENTRES = ((150.0, 150.0), (278.0, 410.0), (410.0, 170.0))
 _3AL_TINTS = np.array([[1.35, 1.0, 0.6], [1.0, 1.0, 1.0], [0.65, 1.0, 1.4]])
 
 
-def cornell_3al() -> Scene:
+def _3al_quads():
     scale = LIGHT_AREA / (3 * _3AL_SIZE**2)
-    quads = [(_ceiling_quad(cx, cz, _3AL_SIZE, _3AL_SIZE), LIGHT_RADIANCE * scale * t)
-             for (cx, cz), t in zip(_3AL_CENTRES, _3AL_TINTS)]
-    return _build("cornell_3al", "Cornell box, 3 area lights", light_quads=quads)
+    return [(_ceiling_quad(cx, cz, _3AL_SIZE, _3AL_SIZE), LIGHT_RADIANCE * scale * t)
+            for (cx, cz), t in zip(_3AL_CENTRES, _3AL_TINTS)]
+
+
+def cornell_3al() -> Scene:
+    return _build("cornell_3al", "Cornell box, 3 area lights", light_quads=_3al_quads())
+
+
+# cornell_glossy (pathtracing.md §6): cornell_3al with a GGX floor (specular weight s = 0.8, alpha = 0.1, the
+# white diffuse albedo under the remaining 1 - s) and a pure-GGX tall block (s = 1, alpha = 0.3); the GGX
+# lobe is restirjax.bsdf's (Smith G, Schlick F with F0 = 0.04, untinted).  The one built-in with
+# ``has_glossy``: roughness-dependent rules (level rules, reconnection criteria) have something to act on.
+GLOSSY_FLOOR = dict(specular=0.8, roughness=0.1)
+GLOSSY_TALL = dict(specular=1.0, roughness=0.3)
+
+
+def cornell_glossy() -> Scene:
+    extra = [Material(WHITE, name="glossy_floor", **GLOSSY_FLOOR), Material(WHITE, name="glossy_tall", **GLOSSY_TALL)]
+    return _build("cornell_glossy", "Cornell box, 3 area lights, glossy floor and tall block",
+                  light_quads=_3al_quads(), extra_materials=extra, floor_mat=3, tall_mat=4)
 
 
 def _32pl_lights():
@@ -172,4 +192,5 @@ BUILTIN = {
     "cornell_1pl": cornell_1pl,
     "cornell_3al": cornell_3al,
     "cornell_32pl": cornell_32pl,
+    "cornell_glossy": cornell_glossy,
 }

@@ -28,7 +28,8 @@ SCENES_DIR = Path(__file__).resolve().parents[2] / "scenes"
 MATRIX = ("cornell_1al", "cornell_1pl", "cornell_3al", "cornell_32pl", "sponza", "bistro_interior",
           "bistro_exterior")
 PROXY_NAMES = ("sponza_proxy", "bistro_interior_proxy", "bistro_exterior_proxy")
-SCENE_NAMES = MATRIX + PROXY_NAMES
+EXTRA_NAMES = ("cornell_glossy",)  # built-ins outside the matrix (pathtracing.md §6: the GGX rows)
+SCENE_NAMES = MATRIX + PROXY_NAMES + EXTRA_NAMES
 
 _ASSET_YAML = {"sponza": "sponza.yaml", "bistro_interior": "bistro_interior.yaml",
                "bistro_exterior": "bistro_exterior.yaml"}
@@ -44,6 +45,7 @@ _LABELS = {
     "sponza_proxy": "Sponza-like courtyard (proxy)",
     "bistro_interior_proxy": "Bistro-like interior (proxy)",
     "bistro_exterior_proxy": "Bistro-like street (proxy)",
+    "cornell_glossy": "Cornell box, 3 area lights, glossy floor and tall block",
 }
 
 
