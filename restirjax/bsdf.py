@@ -40,9 +40,12 @@ def bsdf_eval(scene, mat, n, wo, wi):
     alpha = scene.mat_roughness[mat]
     h = normalize(wi + wo)
     cos_h = dot(n, h)
-    f_schlick = F0_DIELECTRIC + (1.0 - F0_DIELECTRIC) * (1.0 - jnp.clip(dot(wo, h), 0.0, 1.0)) ** 5
-    spec = _ggx_d(cos_h, alpha) * _smith_g1(cos_i, alpha) * _smith_g1(cos_o, alpha) * f_schlick
-    spec = safe_div(spec, 4.0 * cos_i * cos_o)
+    # Written symmetric in (wo, wi), so f(wo, wi) == f(wi, wo) bit for bit (reciprocity, T7): Schlick's
+    # cos(wo, h) = cos(wi, h) in exact arithmetic, here their mean; the products are grouped per pair.
+    cos_d = 0.5 * (dot(wo, h) + dot(wi, h))
+    f_schlick = F0_DIELECTRIC + (1.0 - F0_DIELECTRIC) * (1.0 - jnp.clip(cos_d, 0.0, 1.0)) ** 5
+    spec = _ggx_d(cos_h, alpha) * (_smith_g1(cos_i, alpha) * _smith_g1(cos_o, alpha)) * f_schlick
+    spec = safe_div(spec, 4.0 * (cos_i * cos_o))
     f = (1.0 - s) * albedo * INV_PI + s * spec[:, None]
     return jnp.where(up[:, None], f, 0.0)
 
