@@ -155,22 +155,30 @@ def test_matches_brute(accels, rays, brute_results):
 
 _slow = pytest.mark.slow
 VARIANTS = [
-    # most of the stack in global scratch, vector fetches, the leaf loop at half the lanes
-    pallas_mod.PallasConfig(k_reg=2, node_vec=True, tri_perm=False, leaf_frac=0.5),
+    # most of the stack in global scratch, vector fetches, the leaf loop at half the lanes, 2 steps a test
+    pallas_mod.PallasConfig(k_reg=2, node_vec=True, tri_perm=False, leaf_frac=0.5, unroll=2),
     pytest.param(pallas_mod.PallasConfig(k_reg=32), marks=_slow),  # all of the stack in registers
     pytest.param(pallas_mod.PallasConfig(block=64, num_warps=2, k_reg=1), marks=_slow),
+    # a lane-private queue of 4 rays a lane (barycentrics after the kernel), stack spilling
+    pallas_mod.PallasConfig(rays_per_lane=4, k_reg=4),
+    pytest.param(pallas_mod.PallasConfig(rays_per_lane=2, node_vec=True, leaf_frac=0.5, unroll=2), marks=_slow),
 ]
 
 
-@pytest.mark.parametrize("cfg", VARIANTS, ids=["k2vec", "k32", "b64k1"])
+@pytest.mark.parametrize("cfg", VARIANTS, ids=["k2vec", "k32", "b64k1", "q4k4", "q2vec"])
 def test_variants_give_the_same_hits(accels, rays, brute_results, cfg):
     ch, oc = _fns(cfg)
     h = jax.tree.map(np.asarray, ch(accels["pallas"], *rays))
     occ = np.asarray(oc(accels["pallas"], *rays))
     _assert_matches(h, occ, *brute_results)
     ref = jax.tree.map(np.asarray, _ch(accels["pallas"], *rays))
-    for f in ("t", "tri", "b1", "b2"):  # identical arithmetic: bit-identical hits
+    for f in ("t", "tri"):  # identical arithmetic: bit-identical hits
         assert np.array_equal(getattr(h, f), getattr(ref, f)), f
+    for f in ("b1", "b2"):  # the queue kernel's barycentrics come from tri.intersect after the kernel
+        if cfg.rays_per_lane:
+            np.testing.assert_allclose(getattr(h, f), getattr(ref, f), rtol=1e-5, atol=1e-6)
+        else:
+            assert np.array_equal(getattr(h, f), getattr(ref, f)), f
 
 
 def _check_watertight(tv, o, d):
@@ -277,7 +285,8 @@ def test_lowers_for_triton_without_a_gpu(accels, rays, monkeypatch):
 
     monkeypatch.setattr(reg.gpu_info_lib, "get_gpu_info", lambda *a, **k: _Info())
     args = (accels["pallas"],) + tuple(jnp.asarray(x[:256]) for x in rays)
-    for cfg in (pallas_mod.DEFAULT_CONFIG, pallas_mod.PallasConfig(k_reg=2, node_vec=True, tri_perm=False)):
+    for cfg in (pallas_mod.DEFAULT_CONFIG, pallas_mod.PallasConfig(k_reg=2, node_vec=True, tri_perm=False, unroll=2),
+                pallas_mod.PallasConfig(rays_per_lane=8, k_reg=4, node_vec=True)):
         for any_hit in (False, True):
             f = jax.jit(lambda *a, c=cfg, h=any_hit: pallas_mod._traverse(*a, any_hit=h, cfg=c, interpret=False))
             text = f.trace(*args).lower(lowering_platforms=("cuda",)).as_text()

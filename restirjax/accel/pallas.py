@@ -28,6 +28,7 @@ import numpy as np
 from jax import lax
 
 from .base import Accel, AccelBackend, AccelOptions, Hit, register_backend
+from . import tri as tri_mod
 from .bvh_build import cached_build
 
 _BOX_EPS = 4e-7  # as bvh._BOX_EPS
@@ -48,7 +49,13 @@ class PallasConfig:
     entries held in registers (deeper ones go to global scratch); ``node_vec``: fetch a node as four
     16-byte vectors (else 14 scalar loads); ``tri_perm``: fetch triangle coordinates in the ray's axis
     order (9 scalar loads, no selects; else 3 vector loads and selects); ``leaf_frac``: the leaf loop
-    starts once this fraction of the lanes hold a postponed leaf (1.0: once no lane is searching).
+    starts once this fraction of the lanes hold a postponed leaf (1.0: once no lane is searching);
+    ``unroll``: inner-node steps per iteration of the inner loop (its all-lanes test runs once per
+    ``unroll`` steps; a lane that is done or holds two leaves idles through the extra steps);
+    ``rays_per_lane``: 0: one ray a lane, the program ends when its slowest ray does; ``n >= 1``: each
+    lane traces ``n`` rays in turn, starting its next one as soon as it has finished one (a lane-private
+    ray queue, so a warp's lanes stay busy; closest hit then writes t and the triangle and the
+    barycentrics are computed after the kernel).
     """
 
     block: int = 32
@@ -57,12 +64,18 @@ class PallasConfig:
     node_vec: bool = False
     tri_perm: bool = True
     leaf_frac: float = 1.0
+    unroll: int = 1
+    rays_per_lane: int = 0
 
     def __post_init__(self):
         if self.block < 1 or self.block & (self.block - 1):
             raise ValueError(f"block={self.block} must be a power of two")
         if self.k_reg < 1:
             raise ValueError("k_reg must be >= 1")
+        if self.unroll < 1:
+            raise ValueError("unroll must be >= 1")
+        if self.rays_per_lane < 0:
+            raise ValueError("rays_per_lane must be >= 0")
 
 
 DEFAULT_CONFIG = PallasConfig()
@@ -178,9 +191,8 @@ class _Mem:
         return [p.reshape(b) for p in jnp.split(v, 4, axis=1)]
 
     def store(self, ref, idx, val, mask):
-        if self.interpret:
-            i = jnp.where(mask, idx, 0)
-            ref[i] = jnp.where(mask, val, ref[i])
+        if self.interpret:  # masked-off lanes write out of bounds (dropped), never onto another lane's slot
+            ref[...] = ref[...].at[jnp.where(mask, idx, ref.shape[0])].set(val, mode="drop")
         else:
             self.plgpu.store(ref.at[idx], val, mask=mask)
 
@@ -307,7 +319,7 @@ def _make_kernel(cfg: PallasConfig, any_hit: bool, n_pad: int, g_levels: int, le
                 c = c & (_count(pend != NONE) < leaf_thr)
             return c
 
-        def inner_body(s):
+        def inner_step(s):
             node, pend, sp, stk, bt, bi = s
             mq = node == POP
             top, stk, sp = pop(stk, sp, mq)
@@ -327,6 +339,11 @@ def _make_kernel(cfg: PallasConfig, any_hit: bool, n_pad: int, g_levels: int, le
             pend = jnp.where(mp, node, pend)
             node = jnp.where(mp, POP, node)
             return node, pend, sp, stk, bt, bi
+
+        def inner_body(s):
+            for _ in range(cfg.unroll):
+                s = inner_step(s)
+            return s
 
         def leaf_cond(s):
             return _any(s[1] != NONE)
@@ -382,6 +399,209 @@ def _make_kernel(cfg: PallasConfig, any_hit: bool, n_pad: int, g_levels: int, le
     return kernel
 
 
+def _ray_setup(ox, oy, oz, dx, dy, dz, t_lo):
+    """tri.ray_space and the slab test's inverse direction for (B,) ray columns -> (ray tuple, valid)."""
+    i32 = jnp.int32
+    ax, ay, az = jnp.abs(dx), jnp.abs(dy), jnp.abs(dz)
+    kz = jnp.where((ax >= ay) & (ax >= az), 0, jnp.where(ay >= az, 1, 2)).astype(i32)
+    kx = jnp.where(kz == 2, 0, kz + 1).astype(i32)
+    ky = jnp.where(kx == 2, 0, kx + 1).astype(i32)
+    dkz = _sel(kz, dx, dy, dz)
+    swap = dkz < 0
+    kx, ky = jnp.where(swap, ky, kx), jnp.where(swap, kx, ky)
+    valid = (dkz != 0) & (jnp.abs(dkz) < jnp.inf)
+    sz = jnp.where(valid, 1.0 / jnp.where(valid, dkz, 1.0), 0.0)
+    sx = jnp.where(valid, _sel(kx, dx, dy, dz) * sz, 0.0)
+    sy = jnp.where(valid, _sel(ky, dx, dy, dz) * sz, 0.0)
+    okx, oky, okz = _sel(kx, ox, oy, oz), _sel(ky, ox, oy, oz), _sel(kz, ox, oy, oz)
+    ix, iy, iz = _safe_inv(dx), _safe_inv(dy), _safe_inv(dz)
+    return (ox, oy, oz, ix, iy, iz, t_lo, kx, ky, kz, sx, sy, sz, okx, oky, okz), valid
+
+
+def _make_queue_kernel(cfg: PallasConfig, any_hit: bool, n_lanes: int, g_levels: int, leaf_size: int,
+                       interpret: bool):
+    """``rays_per_lane = R >= 1``: a program's lane ``l`` traces rays ``l, l + B, ..., l + (R-1) B`` of
+    its block one after another; a lane that has finished writes its result and loads its next ray
+    after each leaf phase.  Closest hit writes t and the leaf-order triangle (-1: miss)."""
+    B, K, R = cfg.block, cfg.k_reg, cfg.rays_per_lane
+    mem = _Mem(interpret)
+    i32 = jnp.int32
+    leaf_thr = max(1, min(B, int(np.ceil(cfg.leaf_frac * B))))
+
+    def kernel(ox_r, oy_r, oz_r, dx_r, dy_r, dz_r, t0_r, t1_r, node_r, tri_r, *outs):
+        if any_hit:
+            (occ_r, *rest) = outs
+        else:
+            (t_r, i_r, *rest) = outs
+        st_r = rest[0] if g_levels else None
+        li = lax.iota(i32, B)
+        lane = pl_program_id() * B + li
+
+        def tri_test(ray, ti, m, tmax):
+            ox, oy, oz, ix, iy, iz, t_lo, kx, ky, kz, sx, sy, sz, okx, oky, okz = ray
+            base = ti * _TRI_STRIDE
+            pts = []
+            for vo in (0, 3, 6):
+                qx = mem.load(tri_r, base + vo + kx, m, 0.0) - okx
+                qy = mem.load(tri_r, base + vo + ky, m, 0.0) - oky
+                qz = mem.load(tri_r, base + vo + kz, m, 0.0) - okz
+                pts.append((qx - sx * qz, qy - sy * qz, sz * qz))
+            (ax_, ay_, az_), (bx_, by_, bz_), (cx_, cy_, cz_) = pts
+            u = _edge(cx_, cy_, bx_, by_)
+            v = _edge(ax_, ay_, cx_, cy_)
+            w = _edge(bx_, by_, ax_, ay_)
+            mixed = ((u < 0) | (v < 0) | (w < 0)) & ((u > 0) | (v > 0) | (w > 0))
+            det = u + v + w
+            ok = ~mixed & (det != 0) & m
+            inv = 1.0 / jnp.where(ok, det, 1.0)
+            t = (u * az_ + v * bz_ + w * cz_) * inv
+            return ok & (t > t_lo) & (t < tmax), t
+
+        def push(stk, sp, m, val):
+            if g_levels:
+                spill = m & (sp >= K)
+                mem.store(st_r, (sp - K) * n_lanes + lane, stk[K - 1], spill)
+            new = (val,) + stk[:-1]
+            stk = tuple(jnp.where(m, a, b) for a, b in zip(new, stk))
+            return stk, sp + m.astype(i32)
+
+        def pop(stk, sp, m):
+            top = stk[0]
+            if g_levels:
+                fm = m & (sp > K)
+                fill = mem.load(st_r, (sp - 1 - K) * n_lanes + lane, fm, DONE)
+            else:
+                fill = jnp.full((B,), DONE, i32)
+            new = stk[1:] + (fill,)
+            stk = tuple(jnp.where(m, a, b) for a, b in zip(new, stk))
+            return top, stk, sp - (m & (sp > 0)).astype(i32)
+
+        def slab(ray, lo_x, hi_x, lo_y, hi_y, lo_z, hi_z, tmax):
+            ox, oy, oz, ix, iy, iz, t_lo = ray[:7]
+            tx0, tx1 = (lo_x - ox) * ix, (hi_x - ox) * ix
+            ty0, ty1 = (lo_y - oy) * iy, (hi_y - oy) * iy
+            tz0, tz1 = (lo_z - oz) * iz, (hi_z - oz) * iz
+            tn = jnp.maximum(jnp.maximum(jnp.minimum(tx0, tx1), jnp.minimum(ty0, ty1)),
+                             jnp.maximum(jnp.minimum(tz0, tz1), t_lo))
+            tf = jnp.minimum(jnp.minimum(jnp.maximum(tx0, tx1), jnp.maximum(ty0, ty1)), jnp.maximum(tz0, tz1))
+            tf = jnp.minimum(tf + jnp.abs(tf) * _BOX_EPS, tmax)
+            return tn <= tf, tn
+
+        def fetch_node(node, m):
+            if cfg.node_vec:
+                r = node * 4
+                f = []
+                for q in range(4):
+                    f += mem.load4(node_r, r + q, m, 0.0)
+            else:
+                base = node * _NODE_STRIDE
+                f = [mem.load(node_r, base + j, m, 0.0) for j in range(14)]
+            return f, lax.bitcast_convert_type(f[12], i32), lax.bitcast_convert_type(f[13], i32)
+
+        # state: j (the lane's ray slot), ray (16), node, pend, sp, stack (K), bt, bi
+        def inner_cond(s):
+            node, pend = s[2], s[3]
+            c = _any((pend == NONE) & (node != DONE))
+            if leaf_thr < B:
+                c = c & (_count(pend != NONE) < leaf_thr)
+            return c
+
+        def inner_step(s):
+            j, ray, node, pend, sp, stk, bt, bi = s
+            mq = node == POP
+            top, stk, sp = pop(stk, sp, mq)
+            node = jnp.where(mq, top, node)
+            mi = (node >= 0) & (node != DONE)
+            f, rl, rr = fetch_node(node, mi)
+            hl, tl = slab(ray, f[0], f[1], f[2], f[3], f[8], f[9], bt)
+            hr, tr = slab(ray, f[4], f[5], f[6], f[7], f[10], f[11], bt)
+            hl, hr = hl & mi, hr & mi
+            both = hl & hr
+            r_first = both & (tr < tl)
+            near = jnp.where(hl & ~r_first, rl, rr)
+            far = jnp.where(r_first, rl, rr)
+            stk, sp = push(stk, sp, both, far)
+            node = jnp.where(mi, jnp.where(hl | hr, near, POP), node)
+            mp = (node <= -2) & (pend == NONE)
+            pend = jnp.where(mp, node, pend)
+            node = jnp.where(mp, POP, node)
+            return j, ray, node, pend, sp, stk, bt, bi
+
+        def inner_body(s):
+            for _ in range(cfg.unroll):
+                s = inner_step(s)
+            return s
+
+        def leaf_cond(s):
+            return _any(s[3] != NONE)
+
+        def leaf_body(s):
+            j, ray, node, pend, sp, stk, bt, bi = s
+            m = pend != NONE
+            code = -2 - pend
+            first = code >> _LEAF_BITS
+            cnt = code & ((1 << _LEAF_BITS) - 1)
+            found = jnp.zeros((B,), jnp.bool_)
+            for k in range(leaf_size):
+                ti = first + k
+                hit, t = tri_test(ray, ti, m & (k < cnt), bt)
+                if any_hit:
+                    found = found | hit
+                else:
+                    bt = jnp.where(hit, t, bt)
+                    bi = jnp.where(hit, ti, bi)
+            if any_hit:
+                bi = jnp.where(found, 1, bi)
+                node = jnp.where(found, DONE, node)
+                m = m & ~found
+                pend = jnp.where(found, NONE, pend)
+            nl = m & (node <= -2)
+            pend = jnp.where(nl, node, jnp.where(m, NONE, pend))
+            node = jnp.where(nl, POP, node)
+            return j, ray, node, pend, sp, stk, bt, bi
+
+        def refill(s):
+            j, ray, node, pend, sp, stk, bt, bi = s
+            fin = (node == DONE) & (pend == NONE) & (j < R)
+            wm = fin & (j >= 0)
+            idx = li + B * j
+            if any_hit:
+                mem.store(occ_r, idx, (bi >= 0).astype(i32), wm)
+            else:
+                mem.store(t_r, idx, jnp.where(bi >= 0, bt, jnp.inf), wm)
+                mem.store(i_r, idx, bi, wm)
+            j = jnp.where(fin, j + 1, j)
+            lm = fin & (j < R)
+            idx = li + B * j
+            cols = [mem.load(r, idx, lm, 0.0) for r in (ox_r, oy_r, oz_r, dx_r, dy_r, dz_r, t0_r, t1_r)]
+            new, valid = _ray_setup(*cols[:7])
+            ray = tuple(jnp.where(lm, a, b) for a, b in zip(new, ray))
+            alive = valid & (cols[7] > cols[6])
+            node = jnp.where(lm, jnp.where(alive, 0, DONE), node)
+            sp = jnp.where(lm, 0, sp)
+            stk = tuple(jnp.where(lm, DONE, e) for e in stk)
+            bt = jnp.where(lm, cols[7], bt)
+            bi = jnp.where(lm, -1, bi)
+            return j, ray, node, pend, sp, stk, bt, bi
+
+        def outer_cond(s):
+            return _any(s[0] < R)
+
+        def outer_body(s):
+            s = lax.while_loop(inner_cond, inner_body, s)
+            s = lax.while_loop(leaf_cond, leaf_body, s)
+            return refill(s)
+
+        zf = jnp.zeros((B,), jnp.float32)
+        zi = jnp.zeros((B,), i32)
+        ray0 = tuple(zi if k in (7, 8, 9) else zf for k in range(16))
+        s0 = (jnp.full((B,), -1, i32), ray0, jnp.full((B,), DONE, i32), jnp.full((B,), NONE, i32), zi,
+              tuple(jnp.full((B,), DONE, i32) for _ in range(K)), zf, jnp.full((B,), -1, i32))
+        lax.while_loop(outer_cond, outer_body, refill(s0))
+
+    return kernel
+
+
 def pl_program_id():
     from jax.experimental import pallas as pl
     return pl.program_id(0)
@@ -399,8 +619,10 @@ def _traverse(accel: Accel, o, d, t_min, t_max, any_hit: bool, cfg: PallasConfig
     if interpret is None:
         interpret = _interpret_default()
     n = o.shape[0]
-    B = cfg.block
-    n_pad = max(B, -(-n // B) * B)
+    B, R = cfg.block, cfg.rays_per_lane
+    per_prog = B * max(1, R)
+    n_pad = max(per_prog, -(-n // per_prog) * per_prog)
+    n_prog = n_pad // per_prog
     pad = n_pad - n
     f32 = jnp.float32
 
@@ -410,45 +632,62 @@ def _traverse(accel: Accel, o, d, t_min, t_max, any_hit: bool, cfg: PallasConfig
 
     cols = [p(o[:, j]) for j in range(3)] + [p(d[:, j]) for j in range(3)] + [p(t_min), p(t_max)]
     g_levels = max(0, accel.stack_size + 1 - cfg.k_reg)
+    n_lanes = n_prog * B  # a lane's spilled stack entries: st[level * n_lanes + lane]
     nodes = accel.nodes_f
     tris = accel.tris
-    if cfg.node_vec:
-        nodes = nodes.reshape(-1, 4)
-    else:
-        nodes = nodes.reshape(-1)
-    if cfg.tri_perm:
-        tris = tris.reshape(-1)
-    else:
-        tris = tris.reshape(-1, 4)
+    nodes = nodes.reshape(-1, 4) if cfg.node_vec else nodes.reshape(-1)
+    tris = tris.reshape(-1) if (cfg.tri_perm or R) else tris.reshape(-1, 4)
     pid = accel.prim_id
 
     def full(a):
         return pl.BlockSpec(a.shape, lambda i, nd=a.ndim: (0,) * nd)
 
-    ray = pl.BlockSpec((B,), lambda i: (i,))
+    ray = pl.BlockSpec((per_prog,), lambda i: (i,))
     if any_hit:
         out_shape = [jax.ShapeDtypeStruct((n_pad,), jnp.int32)]
+    elif R:
+        out_shape = [jax.ShapeDtypeStruct((n_pad,), f32), jax.ShapeDtypeStruct((n_pad,), jnp.int32)]
     else:
         out_shape = [jax.ShapeDtypeStruct((n_pad,), f32), jax.ShapeDtypeStruct((n_pad,), jnp.int32),
                      jax.ShapeDtypeStruct((n_pad,), f32), jax.ShapeDtypeStruct((n_pad,), f32)]
     out_specs = [ray] * len(out_shape)
     if g_levels:
-        out_shape.append(jax.ShapeDtypeStruct((g_levels * n_pad,), jnp.int32))
-        out_specs.append(pl.BlockSpec((g_levels * n_pad,), lambda i: (0,)))
-    kernel = _make_kernel(cfg, any_hit, n_pad, g_levels, accel.leaf_size, interpret)
+        out_shape.append(jax.ShapeDtypeStruct((g_levels * n_lanes,), jnp.int32))
+        out_specs.append(pl.BlockSpec((g_levels * n_lanes,), lambda i: (0,)))
+    if R:
+        kernel = _make_queue_kernel(cfg, any_hit, n_lanes, g_levels, accel.leaf_size, interpret)
+        ins = (*cols, nodes, tris)
+    else:
+        kernel = _make_kernel(cfg, any_hit, n_lanes, g_levels, accel.leaf_size, interpret)
+        ins = (*cols, nodes, tris, pid)
     kw = {}
     if not interpret:
         from jax.experimental.pallas import triton as plgpu
         kw["compiler_params"] = plgpu.CompilerParams(num_warps=cfg.num_warps, num_stages=1)
     outs = pl.pallas_call(
-        kernel, grid=(n_pad // B,), in_specs=[ray] * 8 + [full(nodes), full(tris), full(pid)],
+        kernel, grid=(n_prog,), in_specs=[ray] * 8 + [full(x) for x in ins[8:]],
         out_specs=out_specs, out_shape=out_shape, interpret=interpret,
         name="rt_anyhit" if any_hit else "rt_closest", **kw,
-    )(*cols, nodes, tris, pid)
+    )(*ins)
     if any_hit:
         return outs[0][:n] > 0
+    if R:
+        return _finish_closest(accel, o, d, outs[0][:n], outs[1][:n])
     t, tri, b1, b2 = (x[:n] for x in outs[:4])
     return Hit(t=t, tri=tri, b1=b1, b2=b2)
+
+
+def _finish_closest(accel: Accel, o, d, t, li) -> Hit:
+    """Hit from the kernel's t and leaf-order triangle: the triangle id and the barycentrics of
+    ``tri.intersect`` on the hit triangle."""
+    hit = li >= 0
+    j = jnp.where(hit, li, 0)
+    v = accel.tris[j]
+    rs = tri_mod.ray_space(o.astype(jnp.float32), d.astype(jnp.float32))
+    _, _, b1, b2 = tri_mod.intersect(rs, (v[:, 0], v[:, 1], v[:, 2]), (v[:, 3], v[:, 4], v[:, 5]),
+                                     (v[:, 6], v[:, 7], v[:, 8]), -jnp.inf, jnp.inf)
+    return Hit(t=jnp.where(hit, t, jnp.inf), tri=jnp.where(hit, accel.prim_id[j], -1),
+               b1=jnp.where(hit, b1, 0.0), b2=jnp.where(hit, b2, 0.0))
 
 
 def closest_hit(accel: Accel, o, d, t_min, t_max, cfg: PallasConfig | None = None,
