@@ -28,7 +28,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from . import __version__ as LADDER_VERSION
 from . import budget as B
-from . import tables
+from . import shared_fs, tables
 from .config import (LadderConfigError, RunSpec, StepUnavailable, as_list, budgets, check_knob, knob_values,
                      resolution, sampler_used, step_tag, to_runtime, validate)
 from .steps import plan_variants
@@ -37,42 +37,21 @@ log = logging.getLogger("ladder")
 ROOT = Path(__file__).resolve().parents[1]
 
 # ---------------------------------------------------------------------------------------------------
-# Small I/O helpers (every result is written atomically: temp file + os.replace)
+# Small I/O helpers (every result is written atomically, with host-unique temp names: ladder.shared_fs)
 
 
 def atomic_write_text(path: Path, text: str) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-    return path
+    return shared_fs.atomic_write_text(path, text)
 
 
 def atomic_write_parquet(path: Path, df) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    df.to_parquet(tmp, index=False)
-    os.replace(tmp, path)
-    return path
+    return shared_fs.atomic_write_parquet(path, df)
 
 
-@contextlib.contextmanager
 def file_lock(path: Path):
-    """An exclusive advisory lock (parallel launcher jobs building the same reference wait)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        import fcntl
-    except ImportError:  # pragma: no cover - non-POSIX
-        yield
-        return
-    with open(path, "a") as f:
-        fcntl.flock(f, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(f, fcntl.LOCK_UN)
+    """An exclusive lock across processes and hosts (a lease file; NFS-safe, no fcntl): parallel launcher
+    jobs building the same reference wait for the first; a dead holder's lock is taken over."""
+    return shared_fs.file_lock(path)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -425,7 +404,8 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
     rows, rendered, skipped, failed = [], 0, 0, 0
     bar = _progress(len(runs), f"step {step_tag(st.id)}", cfg.progress)
     calib_memo = {}
-    for run in runs:
+    queue = shared_fs.RunQueue(runs)  # a run another job is rendering comes round again at the end
+    for run in queue:
         sc = scene_of[run.scene_used]
         cal = None
         akey = (run.scene_used, run.accel, run.bvh_compact, run.embree_threads)
@@ -438,13 +418,17 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
             run = dataclasses.replace(run, spp=B.frames_for_budget(run.budget_ms, cal["ms_per_frame"]))
         h = config_hash(run, sc, cfg, env["device"])
         rec_path = rec_dir / f"{h}.json"
-        if rec_path.exists() and not cfg.force:
-            rec = load_record(rec_path, h, rec_dir / f"{h}.exr" if run.seed == int(cfg.seed0) else None)
-            if rec is not None:
-                rows.append(rec)
-                skipped += 1
-                bar.update(1)
-                continue
+        # an earlier record, or another job's (claimed: it renders it; this job takes it up after the others)
+        rec = queue.reuse(rec_path, h, lambda: load_record(rec_path, h, rec_dir / f"{h}.exr"
+                                                           if run.seed == int(cfg.seed0) else None), bool(cfg.force))
+        if rec is shared_fs.LATER:
+            continue
+        if rec is not None:
+            rows.append(rec)
+            skipped += 1
+            failed += rec["status"] != "ok"  # only another job's record of this sweep can be a failed one
+            bar.update(1)
+            continue
         t0 = time.perf_counter()
         if akey not in accels:
             accels[akey] = make_accel(sc, run)

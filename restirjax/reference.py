@@ -15,6 +15,13 @@ A rendered reference with NaN/Inf values (in the mean or dropped from its frames
 entirely black or constant (a broken scene would otherwise score as perfect against it) raises
 :class:`InvalidReference`; such a render is never written to the cache.  A cached file that is
 unreadable or fails the same checks is moved aside (``<name>.corrupt-<timestamp>``) and rendered afresh.
+
+Several jobs (on several hosts) may share one references folder.  Every file is written atomically under
+a unique temporary name, the variance and settings first and the mean last: the mean's presence is what
+makes a reference cached, so a reader never uses a half-written one.  A variance or settings file
+without its mean is a build in progress (or one that was killed): it is left alone and overwritten.  Two
+jobs that build the same reference at once (the ladder serialises them with a lock, other callers may
+not) render it identically (fixed seed, same code) and the last writer's files win whole.
 """
 from __future__ import annotations
 
@@ -24,6 +31,8 @@ import hashlib
 import json
 import logging
 import os
+import socket
+import tempfile
 from pathlib import Path
 from typing import Iterable
 
@@ -202,10 +211,10 @@ def ensure_reference(scene, width: int, height: int, *, spp: int = DEFAULT_SPP, 
     key = reference_key(scene, width, height, spp, sampler, integrator, bounces)
     d = reference_dir(results_dir) / scene.name
     path, vpath, meta = d / f"{key}.exr", d / f"{key}.var.exr", d / f"{key}.json"
-    if path.exists() or vpath.exists():
+    if path.exists():  # the mean is written last: without it there is no cached reference (yet)
         why = None
-        if not path.exists() or not vpath.exists():
-            why = f"incomplete cached reference ({(vpath if path.exists() else path).name} is missing)"
+        if not vpath.exists():
+            why = f"incomplete cached reference ({vpath.name} is missing)"
         else:
             try:
                 return _read_cached(scene, width, height, path, vpath, meta)
@@ -252,14 +261,29 @@ def ensure_reference(scene, width: int, height: int, *, spp: int = DEFAULT_SPP, 
     check_reference(mean32, var32, f"reference for scene {scene.name!r} at {width}x{height} ({spp} spp, "
                     f"sampler {sampler}{what})", dropped=nonfinite)
     d.mkdir(parents=True, exist_ok=True)
+    # variance and settings first, the mean last (its presence commits the reference; module docstring)
     write_exr(vpath, var32)
+    _atomic_write_text(meta, json.dumps({"scene": scene.name, "label": scene.label, "content_hash": scene.content_hash,
+                                         "width": width, "height": height, "spp": spp, "sampler": sampler,
+                                         "seed": REFERENCE_SEED, "code_version": code_version(),
+                                         "nonfinite": nonfinite,
+                                         **({} if integrator == "vanilla" else {"integrator": integrator,
+                                                                                 "b": bounces})}, indent=1))
     write_exr(path, mean32)
-    tmp = meta.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps({"scene": scene.name, "label": scene.label, "content_hash": scene.content_hash,
-                               "width": width, "height": height, "spp": spp, "sampler": sampler,
-                               "seed": REFERENCE_SEED, "code_version": code_version(),
-                               "nonfinite": nonfinite,
-                               **({} if integrator == "vanilla" else {"integrator": integrator, "b": bounces})},
-                              indent=1))
-    os.replace(tmp, meta)
     return mean32, var32, path
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` under a temporary name unique to this host and process (``O_EXCL``), then rename it."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{socket.gethostname()}.{os.getpid()}.", suffix=".tmp",
+                               dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
