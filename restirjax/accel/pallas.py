@@ -590,7 +590,7 @@ def _make_queue_kernel(cfg: PallasConfig, any_hit: bool, n_lanes: int, g_levels:
         def outer_body(s):
             s = lax.while_loop(inner_cond, inner_body, s)
             s = lax.while_loop(leaf_cond, leaf_body, s)
-            return refill(s)
+            return lax.cond(_any((s[2] == DONE) & (s[3] == NONE) & (s[0] < R)), refill, lambda s: s, s)
 
         zf = jnp.zeros((B,), jnp.float32)
         zi = jnp.zeros((B,), i32)
