@@ -13,6 +13,7 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
+from .cluster import prepare_job, register_resolvers
 from .config import LadderConfigError, StepUnavailable, register_configs
 
 log = logging.getLogger("ladder")
@@ -24,6 +25,7 @@ EXIT_IO = 4  # an output (the results folder, a record, an image) cannot be writ
 state = {"job_started": False, "refused": 0, "failed": 0}  # this process's jobs
 
 register_configs()
+register_resolvers()  # ${ladder_gpus_per_job:} (ladder_ray's num_gpus)
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
 
 
@@ -32,6 +34,7 @@ def app(cfg: DictConfig):
     state["job_started"] = True
     hc = HydraConfig.get()
     multirun = hc.mode is not None and hc.mode.name == "MULTIRUN"
+    prepare_job(hc, hc.runtime.output_dir)  # before JAX initialises: its GPU, no preallocation, job.json
     from restirjax.reference import InvalidReference
 
     from .runner import run_step
