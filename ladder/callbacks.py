@@ -38,6 +38,8 @@ def expected_jobs(config: DictConfig) -> int | None:
         from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
         from hydra.core.override_parser.overrides_parser import OverridesParser
 
+        if not str(config.hydra.sweeper._target_).endswith("BasicSweeper"):
+            return None  # e.g. Optuna: the number of trials is its own
         ov = list(config.hydra.overrides.task)
         parsed = OverridesParser.create().parse_overrides(ov)
         return sum(len(b) for b in BasicSweeper.split_arguments(parsed, None))

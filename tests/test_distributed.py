@@ -310,3 +310,26 @@ def test_concurrent_jobs_render_each_run_once_and_aggregate_to_the_single_proces
     agg = collect(shared / "step_00")
     key = lambda d: d[DETERMINISTIC].sort_values("config_hash").reset_index(drop=True)  # noqa: E731
     pd.testing.assert_frame_equal(key(agg), key(one))
+
+
+def test_expected_jobs_counts_the_basic_sweepers_expansion():
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from omegaconf import open_dict
+
+    from ladder.callbacks import expected_jobs
+    from ladder.config import register_configs
+
+    register_configs()
+    GlobalHydra.instance().clear()
+    try:
+        with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
+            cfg = compose("ladder", overrides=["step=step_00"], return_hydra_config=True)
+    finally:
+        GlobalHydra.instance().clear()
+    with open_dict(cfg):
+        cfg.hydra.overrides.task = ["step=step_00", "spp=1,2,4", "scene=cornell_1al,cornell_3al"]
+    assert expected_jobs(cfg) == 6
+    with open_dict(cfg):
+        cfg.hydra.sweeper._target_ = "hydra_plugins.hydra_optuna_sweeper.optuna_sweeper.OptunaSweeper"
+    assert expected_jobs(cfg) is None  # another sweeper decides its own number of trials
