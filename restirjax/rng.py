@@ -51,11 +51,13 @@ VISCACHE = 11  # visibility cache: one trace decision per query, per (cache stag
 PT_NEE = 16  # 3 per pixel per vertex: light selection, uv on the light
 PT_BSDF = 17  # 3 per pixel per vertex: BSDF direction, lobe choice
 PT_RR = 18  # 1 per pixel per vertex (j >= 1): Russian roulette
+PT_DI = 20  # pt.di_secondary = ris: 4 per pixel per (vertex j >= 2, candidate)
 
 STAGES = {"CAMERA": CAMERA, "NEE": NEE, "BSDF": BSDF, "RESTIR_TILES": RESTIR_TILES, "RESTIR_INITIAL": RESTIR_INITIAL,
           "RESTIR_TEMPORAL": RESTIR_TEMPORAL, "RESTIR_SPATIAL": RESTIR_SPATIAL, "RESTIR_POOL": RESTIR_POOL,
           "RESTIR_PREPASS": RESTIR_PREPASS, "RESTIR_POOL_INSERT": RESTIR_POOL_INSERT,
-          "VISCACHE": VISCACHE, "PT_NEE": PT_NEE, "PT_BSDF": PT_BSDF, "PT_RR": PT_RR}
+          "VISCACHE": VISCACHE, "PT_NEE": PT_NEE, "PT_BSDF": PT_BSDF, "PT_RR": PT_RR,
+          "PT_DI": PT_DI}
 
 _FOLD_MAX = 2**32  # fold_in data is a uint32
 
@@ -187,6 +189,9 @@ PT_NEE_SAMPLE = declare("pt.nee", PT_NEE, 0, PT_MAX_VERTICES,
 PT_BSDF_SAMPLE = declare("pt.bsdf", PT_BSDF, 0, PT_MAX_VERTICES,
                          "(N, 3) per path vertex j >= 2 at index j: BSDF direction, lobe choice")
 PT_RR_DRAW = declare("pt.rr", PT_RR, 0, PT_MAX_VERTICES, "(N,) per path vertex j >= 1 at index j: Russian roulette")
+PT_DI_CANDIDATES = 32  # most RIS candidates per secondary vertex (pt.max_local_secondary <= this)
+PT_DI_SAMPLE = declare("pt.di", PT_DI, 0, PT_MAX_VERTICES * PT_DI_CANDIDATES,
+                       "(N, 4) per (path vertex j >= 2, candidate i) at index j * 32 + i: light choice, uv, selection")
 
 
 # ---- Keys ----------------------------------------------------------------------------------------

@@ -288,7 +288,8 @@ def test_pt_knobs_round_trip_and_other_integrators_refuse_them():
     eff = dict(c.effective)
     assert eff.pop("pt.rr_pmax") == pytest.approx(0.9, rel=1e-6)  # a float32 leaf read back
     assert eff == {"sampler": "light_bvh", "pt.max_bounces": 8, "pt.bounces": 2, "pt.rr": False, "pt.rr_start": 3,
-                   "pt.only_bounce": -1}
+                   "pt.only_bounce": -1, "pt.di_secondary": "vanilla", "pt.di_mis": "none", "pt.max_local_secondary": 8,
+                   "pt.n_local_secondary": 4}
     assert c.cfg.pt == PTStatic(8) and c.cfg.sampler == "light_bvh"
     assert K.configure("pt", {"pt.max_bounces": 2}, 8, 8).effective["pt.bounces"] == 2  # default b capped
     assert not any(k.startswith("pt.") for k in K.configure("vanilla", {}, 8, 8).effective)

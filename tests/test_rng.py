@@ -155,6 +155,11 @@ def _max_configs():
     for v in ("vanilla", "rtxdi_library"):
         cfg = next(c for n, c in out if n == v)
         out.append((v + "+viscache", dataclasses.replace(cfg, viscache=vc)))
+    # pt's RIS at secondary vertices (pt.di_secondary = ris) at its candidate capacity
+    from restirjax.integrators.pt import PTStatic
+
+    out.append(("pt+ris", render.RenderConfig(variant="pt", width=RES, height=RES,
+                                              pt=PTStatic(di_secondary="ris", max_local_secondary=rng.PT_DI_CANDIDATES))))
     return out
 
 

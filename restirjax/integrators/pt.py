@@ -48,17 +48,24 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from .. import rng
+from .. import rayquery, rng
+from ..bsdf import bsdf_eval, bsdf_pdf, bsdf_sample
 from ..geometry import offset_origin
 from ..knobs import knob
+from ..lights.lights import emitted, env_pdf, env_radiance, triangle_light_pdf
+from ..lights.samplers import light_pmf, sample_light
 from ..pipeline import Counters
-from ..sampling import dot
+from ..restir import reservoir as rs
+from ..restir.bridge import evaluate, surface_of
+from ..sampling import dot, power_heuristic, safe_div
 from ..types import pytree_dataclass
 from ..viscache import stage as vc_stage
 from .gbuffer import GBuffer
-from .vanilla import shade_vertex, vanilla_uniforms
+from .vanilla import VertexTerms, shade_vertex, vanilla_uniforms
 
 MAX_BOUNCES = rng.PT_MAX_VERTICES - 2  # 64: NEE at j <= 65 stays inside the streams' capacity
+DI_SECONDARY = ("vanilla", "ris")  # pathtracing.md §1.2 (pool: §3.1, not implemented)
+DI_MIS = ("none", "proxy")
 PT = ("pt",)
 
 
@@ -76,11 +83,29 @@ class PTStatic:
 
     max_bounces: int = knob(8, "pt.max_bounces", "int", 0, MAX_BOUNCES, used_by=PT,
                             doc="static capacity of pt.bounces (the while loop's bound; 0: no loop is compiled)")
+    di_secondary: str = knob("vanilla", "pt.di_secondary", "choice", choices=DI_SECONDARY, used_by=PT,
+                             doc="DI estimator at x_j, j >= 2: vanilla (NEE + MIS with the BSDF ray, as x_1) | ris "
+                                 "(fresh K-candidate RIS from the light sampler, one shadow ray, no MIS: the BSDF ray "
+                                 "leaving x_j adds no emission and is traced only to continue); pool: not yet")
+    max_local_secondary: int = knob(8, "pt.max_local_secondary", "int", 1, rng.PT_DI_CANDIDATES, used_by=PT,
+                                    doc="static capacity of pt.n_local_secondary (the RIS candidate loop's bound)")
+    di_mis: str = knob("none", "pt.di_mis", "choice", choices=DI_MIS, used_by=PT,
+                       doc="MIS of a RIS vertex against its BSDF ray (pt.di_secondary = ris; inert with vanilla): "
+                           "none (RIS weight 1, BSDF-hit emission 0) | proxy (power heuristic with the light "
+                           "sampler's density pmf pdf_omega on both sides: bounded where light sampling alone "
+                           "has infinite variance, e.g. next to an emitting wall)")
 
     def __post_init__(self):
         m = self.max_bounces
         if isinstance(m, bool) or not isinstance(m, int) or not 0 <= m <= MAX_BOUNCES:
             raise PTConfigError("pt.max_bounces", m, f"an integer in [0, {MAX_BOUNCES}]")
+        if self.di_secondary not in DI_SECONDARY:
+            raise PTConfigError("pt.di_secondary", self.di_secondary, f"one of {list(DI_SECONDARY)}")
+        if self.di_mis not in DI_MIS:
+            raise PTConfigError("pt.di_mis", self.di_mis, f"one of {list(DI_MIS)}")
+        c = self.max_local_secondary
+        if isinstance(c, bool) or not isinstance(c, int) or not 1 <= c <= rng.PT_DI_CANDIDATES:
+            raise PTConfigError("pt.max_local_secondary", c, f"an integer in [1, {rng.PT_DI_CANDIDATES}]")
 
 
 @pytree_dataclass
@@ -101,10 +126,13 @@ class PTParams:
                                       "beta_{k+1} (D_{k+1} + E_{k+2}) (no visible emission); -1: all.  The paths "
                                       "and counters do not change, so the images of k = 0 ... b plus L_e sum to "
                                       "the full image")
+    n_local_secondary: jax.Array = knob(4, "pt.n_local_secondary", "int", 1, rng.PT_DI_CANDIDATES, used_by=PT,
+                                        doc="RIS candidates per secondary vertex (pt.di_secondary = ris; inert with "
+                                            "vanilla); at most pt.max_local_secondary")
 
 
 PARAM_DTYPES = {"bounces": jnp.int32, "rr": jnp.bool_, "rr_start": jnp.int32, "rr_pmax": jnp.float32,
-                "only_bounce": jnp.int32}
+                "only_bounce": jnp.int32, "n_local_secondary": jnp.int32}
 
 # Per-bounce counters (pathtracing.md §1.6): rows of ``trace_paths``' (len(VERTEX_FIELDS), max_bounces + 1)
 # int32 table; column k is vertex x_{k+1} (bounce k; column 0 is the primary hit x_1, camera rays are not
@@ -138,6 +166,12 @@ def check_params(st: PTStatic, values: dict) -> dict:
     if out["bounces"] > st.max_bounces:
         raise PTConfigError("pt.bounces", out["bounces"],
                             f"an integer in [0, pt.max_bounces={st.max_bounces}] (raise pt.max_bounces, a static knob)")
+    if "n_local_secondary" not in values:
+        out["n_local_secondary"] = min(out["n_local_secondary"], st.max_local_secondary)
+    if out["n_local_secondary"] > st.max_local_secondary:
+        raise PTConfigError("pt.n_local_secondary", out["n_local_secondary"],
+                            f"an integer in [1, pt.max_local_secondary={st.max_local_secondary}] (raise "
+                            f"pt.max_local_secondary, a static knob)")
     return out
 
 
@@ -170,6 +204,73 @@ def _vertex_counts(t) -> jax.Array:
     return jnp.stack([c.vis_queries, c.shadow_rays, c.bsdf_rays, jnp.sum(t.gate[1]).astype(jnp.int32)])
 
 
+def ris_vertex(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParams, seed, frame, j, u_b, gate):
+    """x_j's terms with ``pt.di_secondary = ris`` (§1.2): K = ``pt.n_local_secondary`` candidates (light from
+    ``sampler`` conditioned on (x_j, n_j), a uniform uv on it; source density pmf in the (light, uv) measure,
+    target p_hat = lum(F), F = L f cos / pdf_omega as ``restir.bridge.evaluate``), streamed into one reservoir,
+    W = sum w / (K p_hat(y)), one shadow ray to the winner: D_j = F(y) V(y) W w_l(y), unbiased over every
+    light (p_hat > 0 wherever F > 0; E[g(Y) W] = integral of g).
+
+    ``pt.di_mis = none``: w_l = 1 and the emission the BSDF ray from x_j finds has weight 0, so ``L_bsdf`` is
+    0 and the ray is traced only where the path continues.  ``proxy``: w_l = h_2(q_l, p_b) at the winner and
+    the BSDF-hit emission gets h_2(p_b, q_l), with the proxy density q_l = pmf(light | x_j, n_j) pdf_omega,
+    evaluated the same way on both sides (vanilla's MIS; 1 and 0 for delta lights and the sun).  The BSDF
+    sample, its weight and the gate are those of ``vanilla.shade_vertex``."""
+    f = scene.features
+    n_px = g.hit.shape[0]
+    s = surface_of(g)
+    K = jnp.clip(jnp.asarray(p.n_local_secondary, jnp.int32), 1, st.max_local_secondary)
+    C = rng.PT_DI_CANDIDATES
+    proxy = st.di_mis == "proxy"
+
+    def cand(i, r):
+        u = rng.uniform(rng.PT_DI_SAMPLE, seed, frame, (n_px, 4), j * C + i, bound=rng.PT_MAX_VERTICES * C)
+        light, pmf = sample_light(sampler, scene, g.x, g.n, u[:, 0])
+        _F, ph, _ls, live = evaluate(scene, s, light, u[:, 1:3])
+        live = live & (pmf > 0)
+        return rs.stream(r, jnp.where(live, light, -1), u[:, 1:3], ph, safe_div(1.0, pmf), u[:, 3], 0.0)
+
+    r = rs.finalize(jax.lax.fori_loop(0, K, cand, rs.empty(n_px)), 1.0, K.astype(jnp.float32))
+    F, _ph, ls, live = evaluate(scene, s, r.light, r.uv)
+    live = live & (r.W > 0)
+    vis, n_shadow = rayquery.shadow(accel, scene, g.x, g.n, ls.wi, ls.dist, live)
+    w_l = jnp.ones(n_px)
+    emitters = f.n_emissive > 0 or f.has_env
+    if proxy and emitters:
+        li = jnp.where(r.light >= 0, r.light, 0)
+        mis_able = (~ls.delta) & ((li < f.n_emissive) | (f.has_env & (li == f.env_index)))
+        q_l = light_pmf(sampler, scene, g.x, g.n, li) * ls.pdf
+        w_l = jnp.where(mis_able, power_heuristic(q_l, bsdf_pdf(scene, g.mat, g.n, g.wo, ls.wi)), 1.0)
+    L_light = jnp.where((live & vis)[:, None], F * (r.W * w_l)[:, None], 0.0)
+
+    wi, p_b = bsdf_sample(scene, g.mat, g.n, g.wo, u_b)
+    cos_b = dot(g.n, wi)
+    ok = g.hit & (p_b > 0) & (cos_b > 0)
+    weight = bsdf_eval(scene, g.mat, g.n, g.wo, wi) * safe_div(cos_b, p_b)[:, None]
+    mask, extra = gate(weight, ok)
+    traced = ok & mask
+    h, n_bsdf = rayquery.closest(accel, scene, g.x, g.n, wi, traced)
+    L_bsdf = jnp.zeros_like(L_light)
+    if proxy and emitters:  # the emission the BSDF ray finds, weighted against the proxy density (as vanilla)
+        contrib = jnp.zeros_like(L_light)
+        if f.n_emissive > 0:
+            hit_tri = jnp.where(traced, h.tri, -1)
+            tri = jnp.clip(hit_tri, 0, f.n_tris - 1)
+            cos_l = -dot(scene.tri_normal[tri], wi)
+            lt = scene.tri_light[tri]
+            hit_l = (hit_tri >= 0) & (lt >= 0)
+            q = light_pmf(sampler, scene, g.x, g.n, lt) * triangle_light_pdf(scene, lt, h.t, cos_l)
+            contrib = contrib + jnp.where(hit_l[:, None], emitted(scene, hit_tri, cos_l) *
+                                          power_heuristic(p_b, q)[:, None], 0.0)
+        if f.has_env:
+            miss = traced & (h.tri < 0)
+            q = light_pmf(sampler, scene, g.x, g.n, jnp.full(n_px, f.env_index)) * env_pdf(scene, wi)
+            contrib = contrib + jnp.where(miss[:, None], env_radiance(scene, wi) * power_heuristic(p_b, q)[:, None], 0.0)
+        L_bsdf = jnp.where(traced[:, None], contrib * weight, 0.0)
+    counters = Counters.zeros().set(vis_queries=jnp.sum(g.hit), shadow_rays=n_shadow, bsdf_rays=n_bsdf)
+    return VertexTerms(L_light, L_bsdf, counters, None, wi, weight, traced, h, extra, g)
+
+
 def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParams, seed, frame, qr=None):
     """Radiance (N, 3) of b-bounce paths from the G-buffer ``g``, the frame's ``Counters`` (vis_queries,
     shadow_rays, bsdf_rays summed over the vertices), x_1's shadow ``VisAnswer`` (the cache's records) and
@@ -193,9 +294,9 @@ def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
         """Whether vertex x_j's terms (bounce j - 1) go into the image."""
         return (only < 0) | (only == j - 1)
 
-    def gate_at(j, beta):
-        """The BSDF ray from x_j: traced where it may continue (j <= b) or find emission, and where it
-        survives the roulette.  Returns (mask, 1/P)."""
+    def gate_at(j, beta, collect=emitters):
+        """The BSDF ray from x_j: traced where it may continue (j <= b) or find emission (``collect``: x_j's DI
+        estimator weights that emission), and where it survives the roulette.  Returns (mask, (1/P, kills))."""
         u_rr = rng.uniform(rng.PT_RR_DRAW, seed, frame, (n_px,), j, bound=bound)
 
         def gate(weight, ok):
@@ -203,7 +304,7 @@ def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
             P = jnp.where(p.rr & (j >= p.rr_start), jnp.minimum(p.rr_pmax, q), 1.0)
             survive = u_rr < P  # P = 1: always (u < 1)
             inv_p = jnp.where(survive, 1.0 / jnp.where(survive, P, 1.0), 0.0)
-            need = (j <= b) | emitters
+            need = (j <= b) | collect
             return survive & need, (inv_p, ok & need & ~survive)
         return gate
 
@@ -235,10 +336,14 @@ def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
 
     def body(c):
         j, L, beta, gj, cnt, pv = c
-        u_l = rng.uniform(rng.PT_NEE_SAMPLE, seed, frame, (n_px, 3), j, bound=bound)
+        u_l = rng.uniform(rng.PT_NEE_SAMPLE, seed, frame, (n_px, 3), j, bound=bound) if st.di_secondary == "vanilla" else None
         u_b = rng.uniform(rng.PT_BSDF_SAMPLE, seed, frame, (n_px, 3), j, bound=bound)
         # secondary vertices always trace (no cache querier: see the module docstring)
-        t = shade_vertex(scene, accel, gj, sampler, u_l, u_b, None, 0, gate=gate_at(j, beta))
+        if st.di_secondary == "ris":
+            t = ris_vertex(scene, accel, gj, sampler, st, p, seed, frame, j, u_b,
+                           gate_at(j, beta, collect=emitters and st.di_mis == "proxy"))
+        else:
+            t = shade_vertex(scene, accel, gj, sampler, u_l, u_b, None, 0, gate=gate_at(j, beta))
         L = L + jnp.where(keep(j), beta * (t.L_light + t.L_bsdf * t.gate[0][:, None]), zero3)
         g_n, beta_n = step(j, t.g, beta, t)
         pv = jax.lax.dynamic_update_slice(pv, _vertex_counts(t)[:, None], (0, j - 1))
@@ -257,5 +362,5 @@ def pt_pass(cfg, fin, v):
     return v.replace(L=L, counters=v.counters + c, pt_vertex=per_vertex)
 
 
-__all__ = ["MAX_BOUNCES", "PTConfigError", "PTParams", "PTStatic", "VERTEX_FIELDS", "check_params", "make_params",
-           "pt_pass", "trace_paths", "vertex_zeros"]
+__all__ = ["DI_MIS", "DI_SECONDARY", "MAX_BOUNCES", "PTConfigError", "PTParams", "PTStatic", "VERTEX_FIELDS", "check_params", "make_params",
+           "pt_pass", "ris_vertex", "trace_paths", "vertex_zeros"]
