@@ -437,14 +437,18 @@ def budget_table(df: pd.DataFrame, metric: str, budget: float, baseline: str) ->
     return _delta_table(df, metric, budget, baseline, "budget_ms", f"{float(budget):g} ms", cell)
 
 
+DRIFT = 1.25  # achieved / budget above this: the run's frames were slower than its calibration said
+
+
 def budget_timing_table(df: pd.DataFrame) -> str:
     """``| Scene | Variant | budget ms | frames | calib ms | ms | IQR ms | achieved ms |`` for budget runs:
     the calibrated ms/frame that set the frame count, what the frames then measured (median, IQR) and
-    the achieved total (mean over seeds; frames × calib ms ≤ budget unless one frame exceeds it)."""
+    the achieved total (mean over seeds; frames × calib ms ≤ budget unless one frame exceeds it) and its
+    ratio to the budget; cells more than ``DRIFT`` over it are counted in a line under the table."""
     knobs = knob_columns(df)
     keys, cells = _cells(df, knobs)
     variants = _ordered(df["variant"])
-    rows = []
+    rows, over = [], 0
     for key, label in cells:
         sub = _select(df, keys, key)
         for b in sorted(pd.to_numeric(sub["budget_ms"]).unique()):
@@ -453,10 +457,18 @@ def budget_timing_table(df: pd.DataFrame) -> str:
                 if len(r) == 0:
                     continue
                 frames = "/".join(f"x{f}" for f in sorted({int(x) for x in r["spp"]}))
+                ach = _mean(r, "total_ms")
+                over += bool(ach > DRIFT * b)
                 rows.append([label, v, f"{b:g}", frames, fmt(_mean(r, "calib_ms"), "ms_per_frame"),
                              fmt(_mean(r, "ms_per_frame"), "ms_per_frame"), fmt(_mean(r, "ms_iqr"), "ms_iqr"),
-                             fmt(_mean(r, "total_ms"), "total_ms")])
-    return md_table(["Scene", "Variant", "budget ms", "frames", "calib ms", "ms", "IQR ms", "achieved ms"], rows)
+                             fmt(ach, "total_ms"), fmt_ratio(ach / b)])
+    out = md_table(["Scene", "Variant", "budget ms", "frames", "calib ms", "ms", "IQR ms", "achieved ms",
+                    "achieved / budget"], rows)
+    if over:
+        out += (f"\n{_plural(over, 'cell', 'cells')} ran more than {100 * (DRIFT - 1):.0f} % over budget: the frames "
+                "took longer than at calibration (a busier device, or a cache not yet at steady state); compare "
+                "those cells by their achieved ms, or re-run on a quiet device.")
+    return out
 
 
 def pareto_points(df: pd.DataFrame, metric: str = "err_pct") -> pd.DataFrame:
