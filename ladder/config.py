@@ -193,7 +193,7 @@ MAX_SPP = 1 << 20
 MAX_SEEDS = 1000
 MAX_WARMUP = 1 << 20
 TABLE_KINDS = ("metrics", "delta", "ratio", "timing", "equal_time", "pareto", "parity", "cache", "identical",
-               "optimum")
+               "optimum", "per_bounce")
 TABLE_METRICS = ("err_pct", "art5", "rmse", "relmse", "psnr", "flip", "bias_pct", "ms_per_frame", "rays_traced_pct",
                  "shadow_rays_per_px", "rays_per_px", "mrays_per_s", "vc_traced_pct", "vc_collision_pct",
                  "vc_live_keys_mean", "vc_obs_per_key", "vc_halvings", "vc_flips")

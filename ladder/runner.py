@@ -481,6 +481,7 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
                                                  "rays_traced_pct", "shadow_rays_per_px", "rays_per_px",
                                                  "pool_collisions")},
             **{k: float(res.stats.get(k, float("nan"))) for k in VC_ROW_STATS},
+            **pt_bounce_row(res.stats),
             "vc_margin": res.vc_margin, "image_hash": res.image_hash, "stats_hash": res.stats_hash,
             "nonfinite": nonfinite, "status": status, "config_hash": h, **env,
             "render_s": time.perf_counter() - t0,
@@ -567,6 +568,17 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
     log.info("step %s done: %d runs (%d rendered, %d reused, %d failed) in %.1f s -> %s", step_tag(st.id),
              len(runs), rendered, skipped, failed, summary["wall_s"], out_dir)
     return summary
+
+
+PT_BOUNCE_RATES = ("rays_per_px", "shadow_rays_per_px", "alive_pct")  # per vertex x_{k+1}: pathtracing.md §1.6
+
+
+def pt_bounce_row(stats: dict) -> dict:
+    """pt's per-bounce columns ``rays_per_px_b{k}``, ``shadow_rays_per_px_b{k}``, ``alive_pct_b{k}`` (vertex
+    x_{k+1}, k = 0 … pt.max_bounces: the same columns over a bounce sweep; 0 beyond the run's b) from the
+    render's ``pt_*_b{k}`` stats; nothing for the other integrators."""
+    return {k[3:]: float(v) for k, v in stats.items()
+            if k.startswith("pt_") and k[3:].rsplit("_b", 1)[0] in PT_BOUNCE_RATES and k[3:].rsplit("_b", 1)[-1].isdigit()}
 
 
 def frame_time_stats(frame_ms) -> dict:

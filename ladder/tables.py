@@ -409,6 +409,35 @@ def equal_time_table(df: pd.DataFrame, metric: str = "err_pct", baseline: str | 
     return md_table(header, rows)
 
 
+PER_BOUNCE_METRICS = ("rays_per_px", "rays_traced_pct", "err_pct", "psnr", "relmse")
+
+
+def per_bounce_table(df: pd.DataFrame, spp: int) -> str:
+    """``| Scene | Variant | b | rays/px | rays% | err% | psnr | relmse | rays/px at x_1 / x_2 / … |`` at one spp:
+    the path tracer's rows by bounce count (``pt.bounces``), each error against reference(b), and the rays
+    per pixel at each vertex (``rays_per_px_b{k}``, vertex x_{k+1}, up to the row's b)."""
+    if "pt.bounces" not in df.columns:
+        return "No path-tracer rows (no `pt.bounces` column)."
+    d = df[(df["spp"] == spp) & df["pt.bounces"].notna()]
+    others = [k for k in knob_columns(df) if k != "pt.bounces"]
+    names = knob_names(others)
+    rows = []
+    group = ["scene_label", "variant", *others, "pt.bounces"]
+    for key, g in d.groupby(group, sort=False, dropna=False):
+        scene, var, *kv, b = key
+        b = int(b)
+        label = var + (" · " + ", ".join(f"{n}={_knob_value(v)}" for n, v in zip(names, kv) if not _missing(v))
+                       if any(not _missing(v) for v in kv) else "")
+        per = [_mean(g, f"rays_per_px_b{k}") for k in range(b + 1)]
+        rows.append([scene, label, str(b), *(fmt(_mean(g, m), m) for m in PER_BOUNCE_METRICS),
+                     " / ".join(fmt(x, "rays_per_px") for x in per)])
+    so = {x: i for i, x in enumerate(_ordered(r[0] for r in rows))}
+    vo = {x: i for i, x in enumerate(_ordered(r[1] for r in rows))}
+    rows.sort(key=lambda r: (so[r[0]], vo[r[1]], int(r[2])))
+    return md_table(["Scene", "Variant", "b", *(LABELS.get(m, m) for m in PER_BOUNCE_METRICS),
+                     "rays/px at x_1 / x_2 / …"], rows)
+
+
 def budget_runs(df: pd.DataFrame) -> pd.DataFrame:
     """The rows of budget runs (``budget_ms`` recorded and > 0)."""
     if "budget_ms" not in df.columns:
@@ -722,6 +751,9 @@ def render_tables_md(df: pd.DataFrame, meta: dict) -> str:
                     parity_table(p["baseline_cfg"], p["ours_cfg"], f"{baseline}", p["ours"]), "",
                     f"## Quality status at x{hs} ({p['ours']} against {baseline})", "",
                     quality_status_table(ok, p["ours"], baseline, hs), ""]
+        elif kind == "per_bounce":
+            out += [f"## Per bounce at x{hs} (errors against the pt reference of each row's b)", "",
+                    per_bounce_table(ok, hs), ""]
         elif kind == "cache":
             out += [f"## Visibility cache (mean over {nseed} seed{'s' if nseed != 1 else ''}; observations per "
                     "live key per frame)", "", cache_table(ok), ""]

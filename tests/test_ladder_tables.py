@@ -151,3 +151,22 @@ def test_knob_names_disambiguate_colliding_keys():
 
     assert knob_names(["pool.k_pool", "pool.bayer_n"]) == ["k_pool", "bayer_n"]
     assert knob_names(["pool.m_cap", "restir.m_cap", "pool.k_pre"]) == ["pool.m_cap", "restir.m_cap", "k_pre"]
+
+
+def test_per_bounce_table_and_row_columns():
+    from ladder.runner import pt_bounce_row
+
+    stats = {"pt_rays_per_px_b0": 1.5, "pt_rays_per_px_b1": 0.5, "pt_alive_pct_b1": 40.0, "pt_rays_b0": 9.0,
+             "pt_shadow_rays_per_px_b0": 1.0, "rays_per_px": 3.0}
+    assert pt_bounce_row(stats) == {"rays_per_px_b0": 1.5, "rays_per_px_b1": 0.5, "alive_pct_b1": 40.0,
+                                    "shadow_rays_per_px_b0": 1.0}
+    assert pt_bounce_row({"rays_per_px": 2.0}) == {}  # not a pt row: no per-bounce columns
+    rows = [{"scene_label": "S", "variant": "pt", "spp": 4, "seed": s, "pt.bounces": b, "rays_per_px": 2.0 + b,
+             "rays_traced_pct": 50.0, "err_pct": 3.0 - b, "psnr": 20.0, "relmse": 0.5, "rays_per_px_b0": 1.5,
+             "rays_per_px_b1": 0.5 * (b >= 1), "status": "ok"} for b in (1, 0) for s in range(2)]
+    rows.append({"scene_label": "S", "variant": "vanilla", "spp": 4, "seed": 0, "err_pct": 9.0, "status": "ok"})
+    assert tables.per_bounce_table(pd.DataFrame(rows), 4) == """\
+| Scene | Variant | b | rays/px | rays% | err% | psnr | relmse | rays/px at x_1 / x_2 / … |
+|---|---|---|---|---|---|---|---|---|
+| S | pt | 0 | 2.000 | 50.00 | 3.00 | 20.00 | 0.5000 | 1.500 |
+| S | pt | 1 | 3.000 | 50.00 | 2.00 | 20.00 | 0.5000 | 1.500 / 0.500 |"""

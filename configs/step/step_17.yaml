@@ -15,7 +15,9 @@ step:
   sweep: 
     pt.bounces: [0, 1, 4]
   tables:
-    kinds: [metrics, delta, ratio]
+    kinds: [per_bounce, delta, ratio, equal_time]
+    delta_metrics: [err_pct, psnr, relmse]
+    ratio_metrics: [rays_per_px, rays_traced_pct]
   carries_in: [viscache.ct, viscache.vt]
   carries_out: []
 scene: [sponza, bistro_interior]
