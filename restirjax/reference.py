@@ -33,6 +33,7 @@ import logging
 import os
 import socket
 import tempfile
+import time
 from pathlib import Path
 from typing import Iterable
 
@@ -233,6 +234,7 @@ def ensure_reference(scene, width: int, height: int, *, spp: int = DEFAULT_SPP, 
     else:
         cfg = RenderConfig(variant="vanilla", sampler=sampler, width=width, height=height)
         pt_knobs = None
+    t0 = time.perf_counter()
     scene = prepare_scene(scene, sampler)
     accel = accel if accel is not None else build_accel(scene)
     params = make_params(REFERENCE_SEED, cfg, pt=pt_knobs)
@@ -270,6 +272,8 @@ def ensure_reference(scene, width: int, height: int, *, spp: int = DEFAULT_SPP, 
                                          **({} if integrator == "vanilla" else {"integrator": integrator,
                                                                                  "b": bounces})}, indent=1))
     write_exr(path, mean32)
+    log.info("reference %s rendered (%dx%d, %d spp%s) in %.1f s -> %s", scene.name, width, height, spp, what,
+             time.perf_counter() - t0, path)
     return mean32, var32, path
 
 

@@ -142,6 +142,22 @@ def test_run_queue_defers_a_run_another_job_holds_and_reuses_its_record(tmp_path
     assert not list(tmp_path.glob("*.lease"))
 
 
+def test_jax_cache_entries_are_written_atomically(tmp_path, monkeypatch):
+    from jax._src import lru_cache
+
+    from ladder import cluster
+
+    cluster.patch_jax_cache()
+    names = []
+    real = S.temp_name
+    monkeypatch.setattr(S, "temp_name", lambda p: names.append(real(p)) or names[-1])
+    c = lru_cache.LRUCache(str(tmp_path), max_size=-1)
+    c.put("k1", b"compiled")
+    c.put("k1", b"other")  # an existing entry is kept, as JAX does
+    assert c.get("k1") == b"compiled" and len(names) == 1 and S.HOST in names[0].name
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["k1-cache"]
+
+
 # ---------------------------------------------------------------------------------------------------
 # One GPU per job, no preallocation
 
@@ -297,6 +313,7 @@ def test_concurrent_jobs_render_each_run_once_and_aggregate_to_the_single_proces
     sums = [json.loads((shared / "step_00" / f"w{i}" / "summary.json").read_text()) for i in range(3)]
     assert sum(x["rendered"] for x in sums) == 4 and all(x["total"] == 4 and x["failed"] == 0 for x in sums)
     # one reference, built once (the others waited for it), never a half-written file left behind
+    assert sum(o.count("reference cornell_1al rendered") for o in outs) == 1
     ref_dir = shared / "references" / "cornell_1al"
     assert sorted(p.suffix for p in ref_dir.iterdir()) == [".exr", ".exr", ".json"]
     assert not list((shared / "step_00" / "runs").glob("*.lease")) and not list(shared.rglob("*.tmp"))

@@ -82,9 +82,10 @@ def ray_cluster(tmp_path):
         for p in reversed(procs):
             with __import__("contextlib").suppress(ProcessLookupError):
                 os.killpg(p.pid, signal.SIGTERM)
-        for p in reversed(procs):  # `ray start --block` stops its node on SIGTERM; what is left after 10 s is killed
+        deadline = time.time() + 10  # `ray start --block` stops its node on SIGTERM; what is left after 10 s is killed
+        for p in reversed(procs):
             try:
-                p.wait(timeout=10)
+                p.wait(timeout=max(0.1, deadline - time.time()))
             except subprocess.TimeoutExpired:
                 pass
             with __import__("contextlib").suppress(ProcessLookupError):
@@ -286,3 +287,26 @@ def test_ladder_slurm_sbatch_script(tmp_path, fake_slurm, monkeypatch):
                  "#SBATCH --array=0-2%2", "#SBATCH --time=30", "module load cuda/12"):
         assert want in lines, (want, lines)
     assert not any(x.startswith("#SBATCH --gpus-per-node") for x in lines)
+
+
+# ---------------------------------------------------------------------------------------------------
+# joblib: two concurrent jobs sharing a run
+
+
+@pytest.mark.slow
+def test_joblib_jobs_sharing_a_run_render_it_once(tmp_path):
+    pytest.importorskip("hydra_plugins.hydra_joblib_launcher")
+    t0 = time.time()
+    cmd = [sys.executable, "-m", "ladder", "-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", *TINY,
+           "spp=[1,2],[2,4]", "name=jl", f"results_dir={tmp_path}", f"jax_cache_dir={tmp_path / 'jc'}"]
+    p = subprocess.run(cmd, cwd=ROOT, env=_env(tmp_path), capture_output=True, text=True, timeout=500)
+    print(f"joblib sweep (2 jobs, 1 shared run): {time.time() - t0:.1f} s")
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    sweep = tmp_path / "step_00" / "multirun_jl"
+    sums = [json.loads((sweep / str(i) / "summary.json").read_text()) for i in range(2)]
+    assert [s["total"] for s in sums] == [2, 2] and sum(s["rendered"] for s in sums) == 3  # x2 once, not twice
+    infos = [json.loads((sweep / str(i) / "job.json").read_text()) for i in range(2)]
+    assert all(i["launcher"] == "JoblibLauncher" and i["xla_preallocate"] == "false" for i in infos)
+    agg = pd.read_parquet(sweep / "aggregate.parquet")
+    assert sorted(agg["spp"]) == [1, 2, 4] and agg["config_hash"].is_unique
+    assert p.stderr.count("[ladder] job ") == 2 and "[ladder] all 2 job(s) finished" in p.stderr
