@@ -194,8 +194,8 @@ def _frames_equal(scene, sampler, seeds=(0, 1, 2), res=12, pt_static=None):
 
 T3_FAST = [("cornell_1al", "power"), ("cornell_1pl", "uniform"), ("cornell_32pl", "light_bvh"),
            ("envmap_floor", "pdf_mipmap")]
-T3_SLOW = [(s, smp) for s in ("cornell_1al", "cornell_1pl", "cornell_32pl", "cornell_3al", "sponza_proxy",
-                              "envmap_floor") for smp in ("uniform", "power", "light_bvh", "pdf_mipmap")
+T3_SLOW = [(s, smp) for s in ("cornell_1al", "cornell_1pl", "cornell_32pl", "cornell_3al", "cornell_glossy",
+                              "sponza_proxy", "envmap_floor") for smp in ("uniform", "power", "light_bvh", "pdf_mipmap")
            if (s, smp) not in T3_FAST]
 
 
