@@ -15,6 +15,7 @@ tests (60 x 5.7e-7 = 3e-5 < ALPHA); chi^2, 19 cases Sidak-corrected to ALPHA (te
 """
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import types
@@ -257,3 +258,44 @@ def test_sampler_extremes_are_finite():
         assert np.all(np.isfinite(p)) and np.all(p >= 0) and np.all(np.isfinite(f)), (GRID[i], th)
         w = f * (np.maximum(wi[:, 2], 0.0) / np.where(p > 0, p, 1.0))[:, None]
         assert np.all(np.isfinite(w[p > 0])), (GRID[i], th)
+
+
+# ---------------------------------------------------------------------------------------------------
+# the s = 1 furnace (T7's last item)
+
+
+@pytest.mark.slow
+@pytest.mark.stat(1)
+def test_glossy_furnace_stays_below_the_max_albedo_series():
+    """tests/test_pt's closed cube with a pure-GGX wall material (s = 1, alpha 0.3, unit emission): the image
+    mean of 256 frames at b = 4 (RR off) stays below sum_{k=0}^{b+1} rho_max^k, rho_max the largest directional
+    albedo over theta_o in {0, 10, ..., 80, 85, 88, 89, 89.9} deg (2^18 samples, + 5 sigma; +1 % because the
+    true maximum may lie between grid points), one-sided at 5 sigma (2.9e-7 < ALPHA).  Also finite; lanes alive never increase along the
+    path (GGX samples below the surface end it)."""
+    from restirjax import render
+    from restirjax.accel import build_accel
+    from restirjax.integrators.pt import VERTEX_FIELDS, PTStatic
+
+    import test_pt as tp
+
+    a, b = 0.3, 4
+    thetas = list(range(0, 81, 10)) + [85.0, 88.0, 89.0, 89.9]
+    est = _albedo_estimates(lobes([(a, 1.0)]), [0] * len(thetas), [wo_at(t) for t in thetas], jax.random.key(5),
+                            1 << 18, uniform=False)
+    rho_max = 1.01 * max(m + 5 * se for m, se in est)
+    assert rho_max < 1.0
+    sc0 = tp.furnace()
+    sc0 = sc0.replace(mat_specular=jnp.ones_like(sc0.mat_specular), mat_roughness=jnp.full_like(sc0.mat_roughness, a))
+    sc0 = dataclasses.replace(sc0, features=dataclasses.replace(sc0.features, has_glossy=True))
+    cfg = render.RenderConfig(variant="pt", sampler="power", width=tp.RES, height=tp.RES, pt=PTStatic(b))
+    sc = render.prepare(sc0, cfg)
+    p = render.make_params(9, cfg, pt={"bounces": b, "rr": False})
+    (m, _lo, _hi, nf), tot = tp.frame_means(cfg, sc, build_accel(sc), p, jnp.uint32(0))
+    m = np.asarray(m, np.float64)
+    bound = sum(rho_max ** k for k in range(b + 2))
+    assert int(np.sum(nf)) == 0
+    assert m.mean() <= bound + 5.0 * m.std(ddof=1) / math.sqrt(len(m)), (m.mean(), bound, rho_max)
+    assert m.mean() > 1.0  # the walls do reflect
+    alive = np.asarray(tot.pt_vertex)[VERTEX_FIELDS.index("alive")]
+    # GGX samples below the surface end their lane (no RR here): alive falls, but never rises
+    assert alive[0] == tp.FRAMES * tp.N_PX and np.all(np.diff(alive) <= 0) and alive[b] > 0, alive
