@@ -151,7 +151,10 @@ def preset_values(cls, integrator: str) -> dict[str, Any]:
 
 # Declared knobs whose consumer is not implemented yet: the ladder accepts them in step files so such
 # steps can list themselves as unavailable.  (``pt.bounces`` lives on ``PTParams`` since the path tracer.)
-PENDING: tuple[Knob, ...] = ()
+PENDING: tuple[Knob, ...] = (
+    Knob("pt.di_primary", "choice", choices=("vanilla", "restir_3d", "rtxdi_falcor"), used_by=("pt",),
+         doc="the DI variant at x_1 inside a path (pathtracing.md §1.2; not implemented: step 19's last row)"),
+)
 
 
 def _collect() -> dict[str, Knob]:
