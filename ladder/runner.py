@@ -414,7 +414,8 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
                 accels[akey] = make_accel(sc, run)
             cal = B.calibrate(run, sc, accels[akey], results_dir=results_dir, device=env["device"],
                               device_kind=env["device_kind"], code=code_version(everything=True),
-                              frames=int(cfg.budget_calib_frames), write_text=atomic_write_text, memo=calib_memo)
+                              frames=int(cfg.budget_calib_frames), write_text=atomic_write_text, memo=calib_memo,
+                              force=bool(cfg.force))
             run = dataclasses.replace(run, spp=B.frames_for_budget(run.budget_ms, cal["ms_per_frame"]))
         h = config_hash(run, sc, cfg, env["device"])
         rec_path = rec_dir / f"{h}.json"

@@ -58,6 +58,8 @@ def test_budget_runs_are_planned_without_frames_and_hash_apart(make_cfg, tmp_pat
 
     a, b = (r for r in runs if r.variant == "vanilla" and r.seed == 0)
     assert runner.config_hash(a, Sc, cfg) != runner.config_hash(b, Sc, cfg)
+    # a timing row is never reused on another device: the device is part of every run's hash
+    assert runner.config_hash(a, Sc, cfg, "gpu:NVIDIA H100") != runner.config_hash(a, Sc, cfg, "gpu:NVIDIA H200")
 
 
 # ---------------------------------------------------------------------------------------------------
