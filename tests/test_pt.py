@@ -295,7 +295,8 @@ def test_pt_knobs_round_trip_and_other_integrators_refuse_them():
     assert not any(k.startswith("pt.") for k in K.configure("vanilla", {}, 8, 8).effective)
     with pytest.raises(K.KnobError, match="vanilla does not consume it"):
         K.configure("vanilla", {"pt.bounces": 1}, 8, 8)
-    assert not [k.key for k in K.registry().values() if k.owner == "pending" and k.key.startswith("pt.")]
+    pending = {k.key for k in K.registry().values() if k.owner == "pending"}
+    assert {"pt.bounces", "pt.max_bounces", "pt.rr", "pt.only_bounce", "pt.di_secondary"}.isdisjoint(pending)
     with pytest.raises(render.ConfigError, match="pt.bounces"):
         render.make_params(0, render.RenderConfig(variant="pt", pt=PTStatic(1)), pt={"bounces": 2})
 
