@@ -35,6 +35,12 @@ per-bounce table (``VERTEX_FIELDS``: alive, shadow_rays, bsdf_rays, rr_kills at 
 max_bounces) reaches the render's stats as ``pt_{field}_b{k}`` (``render.stats_summary``).  ``pt.only_bounce``
 = k renders only bounce k's terms beta_{k+1} (D_{k+1} + E_{k+2}) of the same paths (§1.6).
 
+DI at secondary vertices (§1.2, static ``pt.di_secondary``): ``vanilla`` (the vertex routine above at every
+vertex) or ``ris`` (``ris_vertex``: fresh RIS over ``pt.n_local_secondary`` candidates from the light sampler,
+stream ``rng.PT_DI_SAMPLE`` at index j * 32 + i, one shadow ray; ``pt.di_mis`` none: no MIS with the BSDF ray,
+which then adds no emission and is not traced at x_{b+1}; proxy: power heuristic with the sampler's density
+pmf pdf_omega on both sides).  ``pool`` (§3.1) is not implemented.
+
 Visibility cache: ``pt`` is not one of the cache's hosts (``viscache.config.HOSTS``), so ``configure`` and
 the ladder never give it one (step 17 lists its cache variants as skipped).  A ``RenderConfig`` built by
 hand with ``viscache`` set gets the cache at x_1 only (stage ``nee``, vertex 0, as in vanilla); queries at
