@@ -310,3 +310,25 @@ def test_joblib_jobs_sharing_a_run_render_it_once(tmp_path):
     agg = pd.read_parquet(sweep / "aggregate.parquet")
     assert sorted(agg["spp"]) == [1, 2, 4] and agg["config_hash"].is_unique
     assert p.stderr.count("[ladder] job ") == 2 and "[ladder] all 2 job(s) finished" in p.stderr
+
+
+@pytest.mark.slow
+def test_a_killed_job_is_reported_with_its_log(tmp_path):
+    """A job whose process dies (SIGKILL: the OOM killer, a lost node) ends the multirun; the launching
+    terminal still lists the jobs that did not finish, each with its log file."""
+    pytest.importorskip("hydra_plugins.hydra_joblib_launcher")
+    args = [a for a in TINY if not a.startswith("warmup=")] + ["warmup=400"]
+    cmd = [sys.executable, "-m", "ladder", "-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", *args,
+           "spp=1,2", "name=kill", f"results_dir={tmp_path}", f"jax_cache_dir={tmp_path / 'jc'}"]
+    p = subprocess.Popen(cmd, cwd=ROOT, env=_env(tmp_path), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    job = tmp_path / "step_00" / "multirun_kill" / "1" / "job.json"
+    deadline = time.time() + 300
+    while not job.exists() and p.poll() is None and time.time() < deadline:
+        time.sleep(0.2)
+    assert job.exists(), "job 1 never started"
+    time.sleep(1)
+    os.kill(json.loads(job.read_text())["pid"], signal.SIGKILL)
+    _out, err = p.communicate(timeout=300)
+    assert p.returncode != 0
+    assert "job(s) did not finish cleanly (the multirun stopped early)" in err, err[-3000:]
+    assert "job 1: did not finish" in err and f"log: {job.parent / 'ladder.log'}" in err
