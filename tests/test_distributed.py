@@ -99,6 +99,17 @@ def test_lease_of_a_dead_process_on_this_host_is_taken_over_at_once(tmp_path):
     lease.release()
 
 
+def test_lease_of_another_host_is_taken_over_only_after_its_ttl(tmp_path):
+    path = tmp_path / "z.lease"
+    path.write_text(json.dumps({"host": "other-node", "pid": 1, "token": "theirs", "ttl": 60}))
+    lease = S.Lease(path, ttl=60)
+    assert not lease.try_acquire()  # fresh: its owner (on a host we cannot see) is alive
+    old = time.time() - 61
+    os.utime(path, (old, old))  # no refresh for longer than its ttl: the owner is gone
+    assert lease.try_acquire() and json.loads(path.read_text())["token"] == lease.token
+    lease.release()
+
+
 def _locked_increment(path, counter, n):
     for _ in range(n):
         with S.file_lock(path):
