@@ -79,6 +79,7 @@ def _moments(cfg, sc, accel, seed, b, **pt):
     return m, var / FRAMES, jax.device_get(tot)
 
 
+@pytest.mark.slow  # ~45 s CPU: two compiles and 2 x 512 frames
 @pytest.mark.stat(1)
 def test_ris_none_matches_vanilla_di_and_saves_the_last_bsdf_ray():
     """cornell_1al, 8 x 8, b = 2, 512 frames each, independent seeds: ris (K = 4, di_mis none) vs vanilla DI at every
