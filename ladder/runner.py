@@ -8,7 +8,6 @@ sweep loses at most the run in flight.  The job's folder (Hydra's output dir) th
 """
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import datetime as _dt
 import functools
@@ -89,6 +88,8 @@ def environment() -> dict[str, Any]:
         pass
     return {
         "device": f"{dev.platform}:{dev.device_kind}" + (f" ({cpu})" if dev.platform == "cpu" else ""),
+        # which card of the host (not in ``device``: that is hashed, and identical cards share records)
+        "device_id": int(dev.id), "cuda_visible_devices": os.environ.get("CUDA_VISIBLE_DEVICES", ""),
         "device_kind": str(dev.device_kind), "platform": dev.platform, "jax_version": jax.__version__,
         "jaxlib_version": jaxlib.__version__, "numpy_version": np.__version__, "restirjax_version": rj,
         "ladder_version": LADDER_VERSION, "git_commit": commit, "git_dirty": dirty, "host": platform.node(),
@@ -405,7 +406,9 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
     bar = _progress(len(runs), f"step {step_tag(st.id)}", cfg.progress)
     calib_memo = {}
     queue = shared_fs.RunQueue(runs)  # a run another job is rendering comes round again at the end
+    plan_pos, row_pos = {id(r): i for i, r in enumerate(runs)}, []  # rows keep the plan's order
     for run in queue:
+        pos = plan_pos[id(run)]
         sc = scene_of[run.scene_used]
         cal = None
         akey = (run.scene_used, run.accel, run.bvh_compact, run.embree_threads)
@@ -426,6 +429,7 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
             continue
         if rec is not None:
             rows.append(rec)
+            row_pos.append(pos)
             skipped += 1
             failed += rec["status"] != "ok"  # only another job's record of this sweep can be a failed one
             bar.update(1)
@@ -492,6 +496,7 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
             write_exr(rec_dir / f"{h}.exr", res.image)
         atomic_write_text(rec_path, json.dumps(row, default=_json_default))
         rows.append(row)
+        row_pos.append(pos)
         rendered += 1
         bar.update(1)
         msg = (f"{run.scene_used} {run.variant} x{run.spp} seed {run.seed}: err% {m['err_pct']:.2f} "
@@ -500,6 +505,7 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
                f"rays% {row['rays_traced_pct']:.1f} | {row['render_s']:.1f} s [{h}]")
         (log.error if status != "ok" else log.info)(msg + ("" if status == "ok" else f" — {status}"))
     bar.close()
+    rows = [r for _i, r in sorted(zip(row_pos, rows), key=lambda t: t[0])]  # (a deferred run came last)
 
     df = pd.DataFrame(rows)
     atomic_write_parquet(out_dir / "metrics.parquet", df)
