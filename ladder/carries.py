@@ -93,7 +93,7 @@ def decide(df, step) -> dict[str, dict]:
         if "from" in r:
             vals = _values(sub[sub["variant"] == r["from"]], key)
             if len(vals) == 1:
-                out[key] = {"value": _plain(vals[0]), "rule": f"the value of variant {r['from']}"}
+                out[key] = {"value": _plain(vals[0], key), "rule": f"the value of variant {r['from']}"}
             continue
         if r.get("spp") is not None:
             sub = sub[sub["spp"] == int(r["spp"])]
@@ -117,14 +117,22 @@ def decide(df, step) -> dict[str, dict]:
                     choice = v
                     break
         where = f" at x{int(r['spp'])}" if r.get("spp") is not None else ""
-        out[key] = {"value": _plain(choice), "rule": f"{pick} {m}{where}",
-                    "evidence": {str(_plain(v)): x for v, x in means.items()}}
+        out[key] = {"value": _plain(choice, key), "rule": f"{pick} {m}{where}",
+                    "evidence": {str(_plain(v, key)): x for v, x in means.items()}}
     return out
 
 
-def _plain(v: Any) -> Any:
+def _plain(v: Any, key: str = "") -> Any:
+    """A plain Python value of knob ``key``: an int knob's value stays an int (a column with NaN rows, e.g.
+    a knob only some variants consume, holds it as a float)."""
     if isinstance(v, np.generic):
-        return v.item()
+        v = v.item()
+    if key and isinstance(v, float) and v.is_integer():
+        from restirjax.knobs import registry
+
+        k = registry().get(key)
+        if k is not None and k.kind == "int":
+            return int(v)
     return v
 
 

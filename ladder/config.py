@@ -207,9 +207,13 @@ def knob_registry():
 
 def check_knob(key: str, value: Any, where: str = "") -> Any:
     """Validate one knob value against its declaration; returns it as a plain Python value."""
+    from restirjax.knobs import PENDING_CHOICES
+
     k = knob_registry().get(key)
     if k is None:
         raise LadderConfigError(where + key, value, f"not a declared knob; known knobs: {', '.join(knob_registry())}")
+    if isinstance(value, str) and value in PENDING_CHOICES.get(key, {}):
+        return value  # a declared but pending choice: its variant lists itself as unavailable (ladder.steps)
     try:
         return k.check(value)
     except ValueError:

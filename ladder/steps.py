@@ -73,6 +73,12 @@ def variant_availability(v, sweep=None) -> tuple[bool, str]:
             if v.integrator not in HOSTS:
                 return False, (f"feature 'viscache' not implemented for integrator {v.integrator!r} (the cache at "
                                "path vertices: issue 18)")
+    from restirjax.knobs import PENDING_CHOICES
+
+    for key, val in params.items():
+        why = PENDING_CHOICES.get(key, {}).get(val) if isinstance(val, str) else None
+        if why:
+            return False, f"{key}={val}: {why}"
     return knob_availability(list(params) + list(dict(sweep or {})))
 
 

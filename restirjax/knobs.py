@@ -56,7 +56,9 @@ class Knob:
     pow2: bool = False  # integers only: a power of two (or 0 when ``lo`` is 0: "auto")
     inf_ok: bool = False  # floats only: +inf is allowed (``.inf`` in YAML: "never")
     used_by: tuple = ()  # integrators that consume it
-    when: Callable | None = None  # (resolved RestirStatic) -> bool: consumed only under this switch
+    when: Callable | None = None  # (the owner's resolved static config) -> bool: consumed only under this switch
+    when_params: Callable | None = None  # (the owner's traced params) -> bool: inert otherwise (left out of the
+    #                                      effective values, so a sweep over it renders such a run once)
     when_doc: str = ""  # the switch, for messages ("pool.prepass=true")
     hi_field: str = ""  # a field of the resolved static config that bounds the value (cross-knob rule)
     capacity: str = ""  # a RestirStatic capacity field raised to hold the value (traced counts)
@@ -151,6 +153,12 @@ def preset_values(cls, integrator: str) -> dict[str, Any]:
 
 # Declared knobs whose consumer is not implemented yet: the ladder accepts them in step files so such
 # steps can list themselves as unavailable.  (``pt.bounces`` lives on ``PTParams`` since the path tracer.)
+# Declared choices of a knob whose implementation is not there yet: a step variant that names one lists
+# itself as unavailable (``ladder.steps``); anywhere else the value is refused with the allowed choices.
+PENDING_CHOICES: dict[str, dict[str, str]] = {
+    "pt.di_secondary": {"pool": "the cell pool at secondary vertices (pathtracing.md §3.1) is not implemented yet"},
+}
+
 PENDING: tuple[Knob, ...] = (
     Knob("pt.di_primary", "choice", choices=("vanilla", "restir_3d", "rtxdi_falcor"), used_by=("pt",),
          doc="the DI variant at x_1 inside a path (pathtracing.md §1.2; not implemented: step 19's last row)"),
@@ -194,15 +202,15 @@ PT_OWNERS = ("pt_static", "pt_params")
 TRACED_OWNERS = ("params", "vc_params", "pt_params")
 
 
-def consumes(k: Knob, integrator: str, st=None, vc=None) -> bool:
+def consumes(k: Knob, integrator: str, st=None, vc=None, pt=None) -> bool:
     """Whether ``integrator`` (with resolved static config ``st``; ``vc``: its ``VisCacheStatic``, None
-    without the ``viscache`` feature) consumes knob ``k``."""
+    without the ``viscache`` feature; ``pt``: its ``PTStatic``) consumes knob ``k``."""
     if integrator not in k.used_by:
         return False
     if k.owner in VC_OWNERS:
         return vc is not None and (k.when is None or bool(k.when(vc)))
     if k.owner in PT_OWNERS:
-        return k.when is None
+        return k.when is None or pt is None or bool(k.when(pt))
     return k.when is None or st is None or bool(k.when(st))
 
 
@@ -288,7 +296,7 @@ def configure(integrator: str, knob_values: dict[str, Any], width: int, height: 
     unused = []
     for key in knob_values:
         k = reg[key]
-        if not consumes(k, integrator, st, vc):
+        if not consumes(k, integrator, st, vc, pts):
             if strict:
                 if k.owner in VC_OWNERS and integrator in k.used_by and vc is None:
                     why = f"{integrator} consumes it only with features: [viscache]"
@@ -299,7 +307,7 @@ def configure(integrator: str, knob_values: dict[str, Any], width: int, height: 
                 raise KnobError(where + key, knob_values[key], f"{why}; it is consumed by {k.consumers()}")
             unused.append(key)
     for k in reg.values():
-        if k.hi_field and consumes(k, integrator, st, vc):
+        if k.hi_field and consumes(k, integrator, st, vc, pts):
             src = param_kw if k.owner == "params" else static_kw
             bound = getattr(st, k.hi_field)
             if src.get(k.field) is not None and src[k.field] > bound:
@@ -329,8 +337,12 @@ def effective_values(rc, params) -> dict[str, Any]:
     st = rc.restir
     vc = getattr(rc, "viscache", None)
     for k in registry().values():
-        if k.owner == "pending" or not consumes(k, rc.variant, st, vc):
+        if k.owner == "pending" or not consumes(k, rc.variant, st, vc, getattr(rc, "pt", None)):
             continue
+        if k.when_params is not None:  # inert under the traced values it was given (e.g. rr_start at pt.rr off)
+            src = {"params": params.restir, "vc_params": params.viscache, "pt_params": params.pt}.get(k.owner)
+            if src is not None and not bool(k.when_params(src)):
+                continue
         if k.owner == "render":
             v = getattr(rc, k.field)
         elif k.owner == "static":
@@ -357,5 +369,5 @@ def effective_values(rc, params) -> dict[str, Any]:
 
 
 __all__ = ["Knob", "KnobError", "Configured", "configure", "effective_values", "registry", "consumes",
-           "knob", "knobs", "preset", "preset_values", "PENDING", "RTXDI_PRESETS", "POOL_VARIANTS",
+           "knob", "knobs", "preset", "preset_values", "PENDING", "PENDING_CHOICES", "RTXDI_PRESETS", "POOL_VARIANTS",
            "RESTIR_VARIANTS", "ALL_VARIANTS"]

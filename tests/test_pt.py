@@ -284,12 +284,15 @@ def test_bad_pt_config_names_the_key(kv, key):
 
 
 def test_pt_knobs_round_trip_and_other_integrators_refuse_them():
-    c = K.configure("pt", {"pt.bounces": 2, "pt.rr": False, "pt.rr_pmax": 0.9, "sampler": "light_bvh"}, 8, 8)
+    c = K.configure("pt", {"pt.bounces": 2, "pt.rr": True, "pt.rr_pmax": 0.9, "sampler": "light_bvh"}, 8, 8)
     eff = dict(c.effective)
     assert eff.pop("pt.rr_pmax") == pytest.approx(0.9, rel=1e-6)  # a float32 leaf read back
-    assert eff == {"sampler": "light_bvh", "pt.max_bounces": 8, "pt.bounces": 2, "pt.rr": False, "pt.rr_start": 3,
-                   "pt.only_bounce": -1, "pt.di_secondary": "vanilla", "pt.di_mis": "none", "pt.max_local_secondary": 8,
-                   "pt.n_local_secondary": 4}
+    assert eff == {"sampler": "light_bvh", "pt.max_bounces": 8, "pt.bounces": 2, "pt.rr": True, "pt.rr_start": 3,
+                   "pt.only_bounce": -1, "pt.di_secondary": "vanilla"}  # the ris knobs are inert with vanilla DI
+    # knobs made inert by the values they are given are left out of the effective values (the row and the
+    # run's hash), so a sweep over rr_start / rr_pmax at pt.rr = false renders such a run once
+    off = K.configure("pt", {"pt.rr": False, "pt.rr_pmax": 0.9, "pt.rr_start": 5}, 8, 8).effective
+    assert off == K.configure("pt", {"pt.rr": False}, 8, 8).effective and "pt.rr_start" not in off
     assert c.cfg.pt == PTStatic(8) and c.cfg.sampler == "light_bvh"
     assert K.configure("pt", {"pt.max_bounces": 2}, 8, 8).effective["pt.bounces"] == 2  # default b capped
     assert not any(k.startswith("pt.") for k in K.configure("vanilla", {}, 8, 8).effective)

@@ -120,7 +120,11 @@ def test_ris_knobs():
         K.configure("pt", {"pt.di_secondary": "ris", "pt.n_local_secondary": 9}, 8, 8)
     with pytest.raises(K.KnobError, match=r"^pt.di_secondary='pool' is not allowed"):
         K.configure("pt", {"pt.di_secondary": "pool"}, 8, 8)
-    assert K.configure("pt", {"pt.max_local_secondary": 2}, 8, 8).effective["pt.n_local_secondary"] == 2
+    assert K.configure("pt", {"pt.di_secondary": "ris", "pt.max_local_secondary": 2}, 8,
+                       8).effective["pt.n_local_secondary"] == 2
+    with pytest.raises(K.KnobError, match=r"^pt.n_local_secondary=3 is not allowed: pt consumes it only with "
+                                          r"pt.di_secondary=ris"):
+        K.configure("pt", {"pt.n_local_secondary": 3}, 8, 8)  # inert with vanilla DI: refused when set directly
     cfg = render.RenderConfig(variant="pt", width=6, height=6, pt=PTStatic(2, di_secondary="ris", max_local_secondary=8))
     sc = render.prepare(load_scene("cornell_1al"), cfg)
     accel = build_accel(sc)

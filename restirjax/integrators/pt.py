@@ -94,8 +94,10 @@ class PTStatic:
                                  "(fresh K-candidate RIS from the light sampler, one shadow ray, no MIS: the BSDF ray "
                                  "leaving x_j adds no emission and is traced only to continue); pool: not yet")
     max_local_secondary: int = knob(8, "pt.max_local_secondary", "int", 1, rng.PT_DI_CANDIDATES, used_by=PT,
+                                    when=lambda st: st.di_secondary == "ris", when_doc="pt.di_secondary=ris",
                                     doc="static capacity of pt.n_local_secondary (the RIS candidate loop's bound)")
     di_mis: str = knob("none", "pt.di_mis", "choice", choices=DI_MIS, used_by=PT,
+                       when=lambda st: st.di_secondary == "ris", when_doc="pt.di_secondary=ris",
                        doc="MIS of a RIS vertex against its BSDF ray (pt.di_secondary = ris; inert with vanilla): "
                            "none (RIS weight 1, BSDF-hit emission 0) | proxy (power heuristic with the light "
                            "sampler's density pmf pdf_omega on both sides: bounded where light sampling alone "
@@ -123,8 +125,10 @@ class PTParams:
                                   "pbrt maxdepth = b + 1, Mitsuba max_depth = b + 2); at most pt.max_bounces")
     rr: jax.Array = knob(True, "pt.rr", "bool", used_by=PT, doc="Russian roulette on the continuation")
     rr_start: jax.Array = knob(3, "pt.rr_start", "int", 1, MAX_BOUNCES + 1, used_by=PT,
+                               when_params=lambda p: bool(p.rr), when_doc="pt.rr=true",
                                doc="first vertex j whose continuation is rouletted (>= 2 keeps b = 0 = vanilla)")
     rr_pmax: jax.Array = knob(0.95, "pt.rr_pmax", "float", 1e-6, 1.0, used_by=PT,
+                              when_params=lambda p: bool(p.rr), when_doc="pt.rr=true",
                               doc="survival cap: P = min(rr_pmax, max_c beta) (0.95 as Mitsuba, 1 ~ pbrt); the spec's "
                                   "(0, 1] floored at 1e-6 so a survivor's weight 1/P stays finite in float32")
     only_bounce: jax.Array = knob(-1, "pt.only_bounce", "int", -1, MAX_BOUNCES, used_by=PT,
@@ -133,6 +137,7 @@ class PTParams:
                                       "and counters do not change, so the images of k = 0 ... b plus L_e sum to "
                                       "the full image")
     n_local_secondary: jax.Array = knob(4, "pt.n_local_secondary", "int", 1, rng.PT_DI_CANDIDATES, used_by=PT,
+                                        when=lambda st: st.di_secondary == "ris", when_doc="pt.di_secondary=ris",
                                         doc="RIS candidates per secondary vertex (pt.di_secondary = ris; inert with "
                                             "vanilla); at most pt.max_local_secondary")
 

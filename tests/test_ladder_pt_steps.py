@@ -1,0 +1,59 @@
+"""The path tracer's ladder steps (17, 19, 20): pending rows skipped with their reason, inert knobs planned once,
+int carries stay ints."""
+import pandas as pd
+import pytest
+
+from ladder import carries as C
+from ladder import config as lc
+from ladder import runner, steps
+
+
+def _plan(cfg):
+    plan = steps.plan_variants(cfg.step, runner.select_variants(cfg), True)
+    scenes = [(s, s, None, []) for s in lc.as_list(cfg.scene)]
+    return plan, runner.plan_runs(cfg, scenes, plan.run, warn=False)
+
+
+def test_step20_skips_the_pending_pool_row_and_plans_inert_knobs_once(make_cfg, tmp_path):
+    plan, runs = _plan(make_cfg("step=20", "scene=cornell_1al", "seeds=1", "spp=[4]", f"results_dir={tmp_path}"))
+    assert [lab for lab, _ in plan.skipped] == ["di_pool"]
+    assert "pt.di_secondary=pool" in plan.skipped[0][1] and "not implemented" in plan.skipped[0][1]
+    by = {}
+    for r in runs:
+        by.setdefault(r.variant, []).append(r)
+    # pt.n_local_secondary 1/4/8 x pt.bounces 1/4: the vanilla-DI row does not consume K, so it renders once per b
+    assert len(by["di_vanilla"]) == 2 and len(by["di_ris"]) == len(by["di_ris_proxy"]) == 6
+    assert all("pt.n_local_secondary" not in r.knob_dict() for r in by["di_vanilla"])
+    assert sorted({r.knob_dict()["pt.n_local_secondary"] for r in by["di_ris"]}) == [1, 4, 8]
+
+
+def test_a_pending_choice_set_directly_is_a_config_error(make_cfg, tmp_path):
+    cfg = make_cfg("step=17", "scene=cornell_1al", "pt.di_secondary=pool", f"results_dir={tmp_path}")
+    lc.validate(cfg)  # declared, so the config itself is well formed ...
+    with pytest.raises(lc.LadderConfigError) as e:  # ... but nothing can render it
+        _plan(cfg)
+    assert e.value.key == "pt.di_secondary" and "['vanilla', 'ris']" in str(e.value)
+
+
+def test_rr_knobs_at_rr_off_are_inert_in_a_sweep(make_cfg, tmp_path):
+    cfg = make_cfg("step=17", "scene=cornell_1al", "variant=pt_vanilla", "seeds=1", "spp=[4]", "pt.rr=false",
+                   "pt.rr_start=[1,3,5]", f"results_dir={tmp_path}")
+    _plan_, runs = _plan(cfg)
+    assert len(runs) == 3  # b = 0 / 1 / 4 once each, not x3 rr_start values
+    assert all("pt.rr_start" not in r.knob_dict() for r in runs)
+
+
+def test_step19_lists_the_primary_di_row_as_pending(make_cfg, tmp_path):
+    plan, runs = _plan(make_cfg("step=19", "scene=cornell_1al", "seeds=1", "spp=[4]", f"results_dir={tmp_path}"))
+    assert dict(plan.skipped) == {"pt_bvh_restir3d": "knob 'pt.di_primary' is not implemented yet"}
+    assert {r.sampler for r in runs} == {"power", "light_bvh", "pdf_mipmap"} and len(runs) == 6
+
+
+def test_an_int_carry_stays_an_int_when_its_column_has_nan_rows(make_cfg):
+    st = make_cfg("step=20").step
+    rows = [{"variant": v, "spp": 16, "seed": s, "pt.di_secondary": d, "pt.n_local_secondary": k, "err_pct": e + s * 0.01}
+            for v, d, k, e in (("di_vanilla", "vanilla", float("nan"), 5.0), ("di_ris", "ris", 1.0, 4.0),
+                               ("di_ris", "ris", 4.0, 4.0), ("di_ris", "ris", 8.0, 3.0)) for s in range(3)]
+    out = C.decide(pd.DataFrame(rows), st)
+    assert out["pt.n_local_secondary"]["value"] == 8 and isinstance(out["pt.n_local_secondary"]["value"], int)
+    assert out["pt.di_secondary"]["value"] == "ris"
