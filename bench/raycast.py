@@ -10,8 +10,8 @@ after a warm-up, synchronised with ``block_until_ready``; ``--calls K`` times K 
 sample (one synchronisation), so a GPU's ~0.5 ms dispatch and sync is amortised.  For Embree it also
 times embreex called directly (one serial ``run`` on the same numpy rays) and prints jit / direct.
 ``--pallas-configs`` adds rows for Pallas kernel variants (``PallasConfig`` fields, e.g.
-``k4:k_reg=4,node_vec=1``); ``--check N`` compares every row's hits on the first N rays of each set
-with the JAX BVH's (without compaction; triangle and occlusion mismatches, largest relative t
+``k4:k_reg=4,node_vec=1``); ``--check N`` compares every row's hits on N rays of each set (every
+(batch / N)-th ray) with the JAX BVH's (without compaction; triangle and occlusion mismatches, largest relative t
 difference).
 """
 from __future__ import annotations
@@ -149,8 +149,10 @@ def _pallas_config(spec):
 
 
 def _check(ref, got, n):
-    """Mismatches of ``got`` against ``ref`` ((Hit, occluded) pairs) on the first n rays."""
-    (hr, orf), (hg, og) = [(jax.tree.map(lambda x: np.asarray(x)[:n], h), np.asarray(o)[:n]) for h, o in (ref, got)]
+    """Mismatches of ``got`` against ``ref`` ((Hit, occluded) pairs) on n rays spread evenly over the batch."""
+    step = max(1, np.asarray(ref[1]).shape[0] // max(n, 1))
+    sub = lambda x: np.asarray(x)[::step][:n]  # noqa: E731
+    (hr, orf), (hg, og) = [(jax.tree.map(sub, h), sub(o)) for h, o in (ref, got)]
     both = (hr.tri >= 0) & (hg.tri >= 0)
     diff = hr.tri != hg.tri
     # a different triangle at the same t (to float32 rounding) is a tie (shared edge / vertex)
@@ -184,7 +186,7 @@ def main(argv=None):
     ap.add_argument("--pallas-configs", nargs="*", default=[], metavar="NAME:key=value,...",
                     help="extra rows: Pallas kernel variants (PallasConfig fields)")
     ap.add_argument("--check", type=int, default=0, metavar="N",
-                    help="compare each row's hits with the JAX BVH's on the first N rays of each set")
+                    help="compare each row's hits with the JAX BVH's on N rays of each set, spread over the batch")
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
     variants = [(b, b, None) for b in a.backends]
@@ -206,7 +208,7 @@ def main(argv=None):
              "|---|---:|---|---:|---:|---:|---:|---:|"]
     direct = ["", f"Embree inside jit (pure_callback, {threads} threads) vs embreex called directly (one serial `run`), Mrays/s:", "",
               "| scene | rays | query | direct | in jit | jit / direct |", "|---|---|---|---:|---:|---:|"]
-    checks = ["", f"Hits against the JAX BVH on the first {a.check} rays of each set (tri: other triangle; "
+    checks = ["", f"Hits against the JAX BVH on {a.check} rays of each set (every (batch / {a.check})-th ray) (tri: other triangle; "
               "not tie: other triangle at another t; occ: occlusion differs; rel t: largest relative t "
               "difference where the triangle is the same):", "",
               "| scene | backend | rays | tri | not tie | occ | rel t |", "|---|---|---|---:|---:|---:|---:|"]
