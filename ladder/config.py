@@ -346,6 +346,7 @@ def validate(cfg: DictConfig) -> None:
     from restirjax.scene import SCENE_NAMES
 
     check_output_names(cfg.name, cfg.results_dir)
+    check_unknown_keys(cfg)
     scenes = as_list(cfg.scene)
     if not scenes:
         raise LadderConfigError("scene", cfg.scene, f"a scene name or a non-empty list of: {', '.join(SCENE_NAMES)}")
@@ -429,6 +430,38 @@ def validate(cfg: DictConfig) -> None:
         if not any(name in (v.label, v.integrator) for v in st.variants):
             known = sorted(set(labels) | {v.integrator for v in st.variants})
             raise LadderConfigError("variant", name, f"a label or integrator of step {st.id}: {known}")
+
+
+def _unknown_keys(node, schema, prefix: str = "") -> list[tuple[str, Any]]:
+    """Keys of ``node`` that the typed schema does not declare (``+key=value`` adds them past Hydra's struct
+    check); open dicts of the schema (``step.sweep``, ``step.carry_rules``, a variant's ``params``) hold any key."""
+    out = []
+    if not isinstance(node, DictConfig) or not isinstance(schema, DictConfig):
+        return out
+    if OmegaConf.get_type(schema) in (dict, None):
+        return out  # an open dict: its keys are data
+    declared = set(schema.keys())  # (``k in schema`` is False for a declared key whose default is MISSING)
+    for k in node.keys():
+        if k not in declared:
+            out.append((prefix + str(k), OmegaConf.select(node, str(k), throw_on_missing=False)))
+        elif prefix + str(k) == "step.variants" and isinstance(node._get_node(k), ListConfig):
+            vschema = OmegaConf.structured(VariantCfg)
+            for i, v in enumerate(node._get_node(k)):
+                out += _unknown_keys(v, vschema, f"step.variants[{i}].")
+        else:
+            out += _unknown_keys(node._get_node(k), schema._get_node(k), f"{prefix}{k}.")
+    return out
+
+
+def check_unknown_keys(cfg) -> None:
+    """A key no part of the ladder reads is an error, never silently ignored (a row must say what rendered)."""
+    unknown = _unknown_keys(cfg, OmegaConf.structured(LadderConfig))
+    for key, val in unknown:
+        if key.split(".", 1)[0] in KNOB_GROUPS:
+            known = ", ".join(k for k in knob_registry() if k.split(".", 1)[0] == key.split(".", 1)[0])
+            raise LadderConfigError(key, val, f"not a declared knob; declared {key.split('.', 1)[0]}.* knobs: {known}")
+        raise LadderConfigError(key, val, "not a ladder config key (see `ladder.config.LadderConfig` and "
+                                          "results/README.md)")
 
 
 def budgets(cfg) -> list[float]:

@@ -323,3 +323,16 @@ def test_nonfinite_metric_fails_the_run(make_cfg, monkeypatch, tmp_path):
     cfg = make_cfg("step=0", "scene=cornell_1al", "res=8", "spp=1", "seeds=1", "warmup=0", "flip=false",
                    "progress=false", "jax_cache=false", f"results_dir={tmp_path / 'n'}", "name=nan")
     assert runner.run_step(cfg, tmp_path / "n" / "out")["failed"] == 1
+
+
+@pytest.mark.parametrize("override,key", [("+pt.level_rule=cone", "pt.level_rule"), ("+foo=1", "foo"),
+                                          ("+step.variants.0.foo=1", "step.variants[0].foo"),
+                                          ("+reference.seed=3", "reference.seed")])
+def test_a_key_nothing_reads_is_refused_not_ignored(make_cfg, override, key):
+    """``+key=value`` passes Hydra's struct check; a key no part of the ladder reads must be an error (a row
+    would otherwise claim a setting that never rendered)."""
+    with pytest.raises(lc.LadderConfigError) as e:
+        lc.validate(make_cfg("step=17", override))
+    assert e.value.key == key
+    for step in ("step=14", "step=20"):  # open dicts (step.sweep, carry_rules, a variant's params) hold any key
+        lc.validate(make_cfg(step))
