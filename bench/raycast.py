@@ -270,6 +270,7 @@ def main(argv=None):
                 row += [float("nan")] * (4 - len(row))
             lines.append(f"| {scene.label} | {scene.features.n_tris} | {label} | {tb:.2f} | "
                          + " | ".join(f"{x:.3f}" if x < 1 else f"{x:.2f}" for x in row) + " |")
+            print(lines[-1], file=sys.stderr, flush=True)  # a row as soon as it is measured
     text = "\n".join(lines + (direct if "embree" in a.backends else []) + (checks if a.check else [])) + "\n"
     print(text)
     if a.out:
