@@ -27,6 +27,7 @@ from .pipeline import Counters, FrameIn, FrameState, FrameVars, Screen, run_stag
 from .restir.config import PRESETS, RestirConfigError, RestirParams, RestirStatic, check_params, make_restir_params
 from .types import pytree_dataclass
 from .viscache import stage as vc_stage
+from .viscache.config import MAX_VERTICES as VC_MAX_VERTICES
 from .viscache.config import VisCacheParams, VisCacheStatic
 
 VARIANTS = ("vanilla",) + tuple(PRESETS) + ("pt",)
@@ -75,6 +76,12 @@ class RenderConfig:
                 raise ConfigError(f"{k}={v!r} must be an integer in [1, {MAX_RESOLUTION}]")
         if self.viscache is not None and not isinstance(self.viscache, VisCacheStatic):
             raise ConfigError(f"viscache={self.viscache!r} must be a VisCacheStatic or None")
+        vc = self.viscache
+        if self.pt is not None and vc is not None and vc.on and vc.vis_secondary != "off" and \
+                self.pt.max_bounces >= VC_MAX_VERTICES:  # the cache's vertex index k = j - 1 < 64
+            raise PTConfigError("pt.max_bounces", self.pt.max_bounces,
+                                f"an integer in [0, {VC_MAX_VERTICES - 1}] with the visibility cache at secondary "
+                                f"vertices (pt.vis_secondary={vc.vis_secondary})")
 
     @property
     def n_pixels(self) -> int:

@@ -468,7 +468,7 @@ def test_traced_sweep_compiles_once_static_flip_adds_one():
     assert R.frame._cache_size() == n0, "a traced viscache knob recompiled frame"
     # every static key: a flip gives a different static config (jit keys its cache on RenderConfig equality),
     # and three of them (one of each kind: estimator, table layout, graph content) are compiled to show the +1
-    statics = [k.key for k in K.registry().values() if k.owner == "vc_static"]
+    statics = [k.key for k in K.registry().values() if k.owner == "vc_static" and "vanilla" in k.used_by]  # not pt's
     assert set(statics) == set(STATIC_FLIPS), statics
     for key, val in STATIC_FLIPS.items():
         c = configure("vanilla", {key: val}, res=8)

@@ -1,6 +1,6 @@
 # @package _global_
 # Step 17 — pathtracing.md §6.  pt_bvh is the added control (the sampler without the cache); the cache
-# variants run once the cache answers at every path vertex (until then they are listed as skipped).
+# variants answer the NEE shadow ray at every path vertex (pt.vis_secondary: readwrite: x_{j>=2} train it too).
 step:
   id: 17
   title: "Multibounce taxonomy"
@@ -9,8 +9,8 @@ step:
   variants:
     - {label: pt_vanilla, integrator: pt, sampler: power}
     - {label: pt_bvh, integrator: pt, sampler: light_bvh}
-    - {label: pt_cache_cv, integrator: pt, sampler: light_bvh, features: [viscache], params: {viscache.mode: cv_rr}}
-    - {label: pt_cache_skip, integrator: pt, sampler: light_bvh, features: [viscache], params: {viscache.mode: skip}}
+    - {label: pt_cache_cv, integrator: pt, sampler: light_bvh, features: [viscache], params: {viscache.mode: cv_rr, pt.vis_secondary: readwrite}}
+    - {label: pt_cache_skip, integrator: pt, sampler: light_bvh, features: [viscache], params: {viscache.mode: skip, pt.vis_secondary: readwrite}}
   baseline: pt_vanilla
   sweep: 
     pt.bounces: [0, 1, 4]

@@ -41,11 +41,21 @@ stream ``rng.PT_DI_SAMPLE`` at index j * 32 + i, one shadow ray; ``pt.di_mis`` n
 which then adds no emission and is not traced at x_{b+1}; proxy: power heuristic with the sampler's density
 pmf pdf_omega on both sides).  ``pool`` (§3.1) is not implemented.
 
-Visibility cache: ``pt`` is not one of the cache's hosts (``viscache.config.HOSTS``), so ``configure`` and
-the ladder never give it one (step 17 lists its cache variants as skipped).  A ``RenderConfig`` built by
-hand with ``viscache`` set gets the cache at x_1 only (stage ``nee``, vertex 0, as in vanilla); queries at
-x_{j >= 2} always trace (pathtracing.md §3.2's ``pt.vis_secondary = off``).  Answering them too needs the
-loop to carry the lane records of a fixed number of vertices into the frame's one update (issue 18).
+Visibility cache (pathtracing.md §3.2, viscache.md §3.4): ``pt`` is a cache host (``viscache.config.HOSTS``,
+ladder ``features: [viscache]``).  x_1's NEE shadow ray asks the cache as vanilla does (stage ``nee``, vertex
+0: b = 0 with the cache is vanilla with the cache, bit for bit).  x_j, j >= 2, asks it as stage ``nee``,
+vertex k = j - 1 (a traced index: the trace decision's stream is keyed by (seed, frame, stage, vertex), the
+receiver cell adds ``viscache.pt_level_offset`` levels at k >= 1), gated by the static ``pt.vis_secondary``
+(a ``VisCacheStatic`` field, so consumed only with the cache on): ``off`` -- x_{j >= 2} always trace;
+``read`` -- answered, their records dropped (the table learns from x_1 only: bitwise the table of ``off``);
+``readwrite`` -- the loop writes each vertex's lane records into row j - 2 of a (max_bounces, N) buffer
+(rows it does not reach carry no observation) and ``pt_pass`` hands them with x_1's to the frame's one update
+(one integer scatter, order-free).  The cache changes neither the path nor beta: a skip's error is scaled by
+beta_j; cv_rr (V̂ = mu + B (V - mu) / q) keeps every vertex's term unbiased.  ``ris`` vertices ask it for the
+winner's shadow ray the same way.  With the cache at x_{j >= 2}, ``pt.max_bounces`` <= 63 (the cache's
+vertex index k < 64).  Not yet: ``pt.cache_depth``.  At x_{j >= 2} a cache that trusts nothing (ct = inf)
+gives pt's radiance to float rounding, not bit for bit (its extra consumers of the light sample change XLA's
+fusion of the loop body); at x_1 the vertex routine's barrier keeps the bits.
 """
 from __future__ import annotations
 
@@ -65,6 +75,8 @@ from ..restir import reservoir as rs
 from ..restir.bridge import evaluate, surface_of
 from ..sampling import dot, power_heuristic, safe_div
 from ..types import pytree_dataclass
+from ..viscache import config as vc_config
+from ..viscache import query as vc_query
 from ..viscache import stage as vc_stage
 from .gbuffer import GBuffer
 from .vanilla import VertexTerms, shade_vertex, vanilla_uniforms
@@ -215,7 +227,7 @@ def _vertex_counts(t) -> jax.Array:
     return jnp.stack([c.vis_queries, c.shadow_rays, c.bsdf_rays, jnp.sum(t.gate[1]).astype(jnp.int32)])
 
 
-def ris_vertex(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParams, seed, frame, j, u_b, gate):
+def ris_vertex(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParams, seed, frame, j, u_b, gate, qr=None):
     """x_j's terms with ``pt.di_secondary = ris`` (§1.2): K = ``pt.n_local_secondary`` candidates (light from
     ``sampler`` conditioned on (x_j, n_j), a uniform uv on it; source density pmf in the (light, uv) measure,
     target p_hat = lum(F), F = L f cos / pdf_omega as ``restir.bridge.evaluate``), streamed into one reservoir,
@@ -226,7 +238,8 @@ def ris_vertex(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParams
     0 and the ray is traced only where the path continues.  ``proxy``: w_l = h_2(q_l, p_b) at the winner and
     the BSDF-hit emission gets h_2(p_b, q_l), with the proxy density q_l = pmf(light | x_j, n_j) pdf_omega,
     evaluated the same way on both sides (vanilla's MIS; 1 and 0 for delta lights and the sun).  The BSDF
-    sample, its weight and the gate are those of ``vanilla.shade_vertex``."""
+    sample, its weight and the gate are those of ``vanilla.shade_vertex``.  ``qr``: the visibility cache that
+    may answer the winner's shadow ray (stage ``nee``, vertex j - 1), or None."""
     f = scene.features
     n_px = g.hit.shape[0]
     s = surface_of(g)
@@ -244,7 +257,7 @@ def ris_vertex(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParams
     r = rs.finalize(jax.lax.fori_loop(0, K, cand, rs.empty(n_px)), 1.0, K.astype(jnp.float32))
     F, _ph, ls, live = evaluate(scene, s, r.light, r.uv)
     live = live & (r.W > 0)
-    vis, n_shadow = rayquery.shadow(accel, scene, g.x, g.n, ls.wi, ls.dist, live)
+    ans = rayquery.shadow_cached(qr, "nee", j - 1, accel, scene, g.x, g.n, r.light, ls.wi, ls.dist, live)
     w_l = jnp.ones(n_px)
     emitters = f.n_emissive > 0 or f.has_env
     if proxy and emitters:
@@ -252,7 +265,7 @@ def ris_vertex(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParams
         mis_able = (~ls.delta) & ((li < f.n_emissive) | (f.has_env & (li == f.env_index)))
         q_l = light_pmf(sampler, scene, g.x, g.n, li) * ls.pdf
         w_l = jnp.where(mis_able, power_heuristic(q_l, bsdf_pdf(scene, g.mat, g.n, g.wo, ls.wi)), 1.0)
-    L_light = jnp.where((live & vis)[:, None], F * (r.W * w_l)[:, None], 0.0)
+    L_light = rayquery.shadowed(ans, F * (r.W * w_l)[:, None], live)  # no cache: where(live & V, F W w_l, 0)
 
     wi, p_b = bsdf_sample(scene, g.mat, g.n, g.wo, u_b)
     cos_b = dot(g.n, wi)
@@ -278,14 +291,20 @@ def ris_vertex(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParams
             q = light_pmf(sampler, scene, g.x, g.n, jnp.full(n_px, f.env_index)) * env_pdf(scene, wi)
             contrib = contrib + jnp.where(miss[:, None], env_radiance(scene, wi) * power_heuristic(p_b, q)[:, None], 0.0)
         L_bsdf = jnp.where(traced[:, None], contrib * weight, 0.0)
-    counters = Counters.zeros().set(vis_queries=jnp.sum(g.hit), shadow_rays=n_shadow, bsdf_rays=n_bsdf)
-    return VertexTerms(L_light, L_bsdf, counters, None, wi, weight, traced, h, extra, g)
+    counters = Counters.zeros().set(vis_queries=jnp.sum(g.hit), bsdf_rays=n_bsdf) + ans.counters
+    return VertexTerms(L_light, L_bsdf, counters, ans, wi, weight, traced, h, extra, g)
 
 
 def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParams, seed, frame, qr=None):
     """Radiance (N, 3) of b-bounce paths from the G-buffer ``g``, the frame's ``Counters`` (vis_queries,
-    shadow_rays, bsdf_rays summed over the vertices), x_1's shadow ``VisAnswer`` (the cache's records) and
-    the per-bounce counter table (``VERTEX_FIELDS`` x (max_bounces + 1), column k = vertex x_{k+1}).
+    shadow_rays, bsdf_rays and the cache's vc_* query counters summed over the vertices), x_1's shadow
+    ``VisAnswer`` (its lane records and diagnostics), the per-bounce counter table (``VERTEX_FIELDS`` x
+    (max_bounces + 1), column k = vertex x_{k+1}) and the lane records of x_2 ... x_{max_bounces+1}
+    (``viscache.table.Records`` of max_bounces x N lanes, flattened; None unless ``qr`` is set with
+    ``pt.vis_secondary = readwrite``; rows of vertices the loop did not reach carry no observation).
+
+    ``qr``: the frame's visibility cache (None: none).  It answers x_1's NEE shadow ray (stage ``nee``, vertex
+    0, as vanilla) and, unless ``pt.vis_secondary = off``, x_j's (vertex j - 1, a traced index).
 
     ``p.only_bounce`` = k >= 0 keeps only the terms beta_{k+1} (D_{k+1} + E_{k+2}) (a select: the paths, their
     random numbers and the counters are those of the full image)."""
@@ -296,7 +315,7 @@ def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
     if f.n_lights == 0:  # nothing emits: vanilla's answer (black without visible emission)
         n_hit = jnp.sum(g.hit).astype(jnp.int32)
         return (jnp.where(only < 0, g.Le, zero3), Counters.zeros().set(vis_queries=n_hit), None,
-                vertex_zeros(st).at[0, 0].set(n_hit))
+                vertex_zeros(st).at[0, 0].set(n_hit), None)
     emitters = f.n_emissive > 0 or f.has_env  # what a BSDF ray can hit
     b = jnp.clip(jnp.asarray(p.bounces, jnp.int32), 0, st.max_bounces)
     bound = st.max_bounces + 2  # vertex indices j in [1, max_bounces + 1]
@@ -337,39 +356,54 @@ def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
     counters = t1.counters
     per_vertex = vertex_zeros(st).at[:, 0].set(_vertex_counts(t1))
     if st.max_bounces == 0:
-        return L, counters, t1.ans, per_vertex
+        return L, counters, t1.ans, per_vertex, None
     g2, beta2 = step(1, g, one, t1)
+
+    # the cache at x_{j >= 2} (pathtracing.md §3.2): off -> no querier; read -> answered, records dropped;
+    # readwrite -> every vertex's records, one buffer row per vertex, into the frame's one update
+    qr_sec = qr if qr is not None and qr.vc.vis_secondary != "off" else None
+    write = qr_sec is not None and qr.vc.vis_secondary == "readwrite" and qr.vc.answers("nee")
+    if qr_sec is not None and st.max_bounces + 1 > vc_config.MAX_VERTICES:
+        raise PTConfigError("pt.max_bounces", st.max_bounces,
+                            f"at most {vc_config.MAX_VERTICES - 1} with the visibility cache at secondary vertices "
+                            f"(pt.vis_secondary != off: the cache's vertex index k = j - 1 < {vc_config.MAX_VERTICES})")
+    recs = vc_query.empty_records(qr, st.max_bounces, n_px) if write else None
 
     # ---- x_2 ... x_{b+1}: one traced body ----
     def cond(c):
-        j, _L, _beta, gj, _cnt, _pv = c
+        j, _L, _beta, gj, _cnt, _pv, _recs = c
         return (j <= b + 1) & jnp.any(gj.hit)
 
     def body(c):
-        j, L, beta, gj, cnt, pv = c
+        j, L, beta, gj, cnt, pv, recs = c
         u_l = rng.uniform(rng.PT_NEE_SAMPLE, seed, frame, (n_px, 3), j, bound=bound) if st.di_secondary == "vanilla" else None
         u_b = rng.uniform(rng.PT_BSDF_SAMPLE, seed, frame, (n_px, 3), j, bound=bound)
-        # secondary vertices always trace (no cache querier: see the module docstring)
         if st.di_secondary == "ris":
             t = ris_vertex(scene, accel, gj, sampler, st, p, seed, frame, j, u_b,
-                           gate_at(j, beta, collect=emitters and st.di_mis == "proxy"))
+                           gate_at(j, beta, collect=emitters and st.di_mis == "proxy"), qr_sec)
         else:
-            t = shade_vertex(scene, accel, gj, sampler, u_l, u_b, None, 0, gate=gate_at(j, beta))
+            t = shade_vertex(scene, accel, gj, sampler, u_l, u_b, qr_sec, j - 1, gate=gate_at(j, beta))
         L = L + jnp.where(keep(j), beta * (t.L_light + t.L_bsdf * t.gate[0][:, None]), zero3)
         g_n, beta_n = step(j, t.g, beta, t)
         pv = jax.lax.dynamic_update_slice(pv, _vertex_counts(t)[:, None], (0, j - 1))
-        return j + 1, L, beta_n, g_n, cnt + t.counters, pv
+        if write:  # row j - 2 holds x_j's records (the loop visits each j once)
+            recs = jax.tree.map(lambda buf, r: buf.at[j - 2].set(r), recs, t.ans.rec)
+        return j + 1, L, beta_n, g_n, cnt + t.counters, pv, recs
 
-    _, L, _, _, counters, per_vertex = jax.lax.while_loop(
-        cond, body, (jnp.int32(2), L, beta2, g2, counters, per_vertex))
-    return L, counters, t1.ans, per_vertex
+    _, L, _, _, counters, per_vertex, recs = jax.lax.while_loop(
+        cond, body, (jnp.int32(2), L, beta2, g2, counters, per_vertex, recs))
+    if recs is not None:
+        recs = jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:]), recs)
+    return L, counters, t1.ans, per_vertex, recs
 
 
 def pt_pass(cfg, fin, v):
     """Stage: the path tracer from the G-buffer (the radiance and its ray counts)."""
-    L, c, ans, per_vertex = trace_paths(fin.scene, fin.accel, v.g, cfg.sampler, cfg.pt, fin.params.pt,
-                                        fin.params.seed, fin.frame, vc_stage.querier(cfg, fin, v))
-    v = vc_stage.take(cfg, v, ans, aov=True)
+    L, c, ans, per_vertex, recs = trace_paths(fin.scene, fin.accel, v.g, cfg.sampler, cfg.pt, fin.params.pt,
+                                              fin.params.seed, fin.frame, vc_stage.querier(cfg, fin, v))
+    v = vc_stage.take(cfg, v, ans, aov=True)  # x_1's records and the diagnostics AOVs
+    if recs is not None:  # x_2 ... x_{max_bounces+1}: into the same update (one scatter with x_1's)
+        v = v.replace(vc=v.vc + (recs,))
     return v.replace(L=L, counters=v.counters + c, pt_vertex=per_vertex)
 
 

@@ -25,8 +25,9 @@ DEFAULT_STAGES = {"skip": ("nee", "candidate", "final"), "cv_rr": ("nee", "final
 CV_STAGES = ("nee", "final")  # the stages whose visibility enters the estimate linearly (§1.1)
 MAX_CAPACITY_LOG2 = 26
 MAX_VERTICES = 64  # vertices k per stage (RNG stream layout: stage * MAX_VERTICES + k)
-# The integrators that host the cache (pt joins when it exists).
-HOSTS = ("vanilla", "rtxdi_falcor", "rtxdi_library", "restir_2d", "restir_3d")
+VIS_SECONDARY = ("off", "read", "readwrite")  # pt.vis_secondary (pathtracing.md §3.2)
+# The integrators that host the cache (pt: at every path vertex, gated by pt.vis_secondary).
+HOSTS = ("vanilla", "rtxdi_falcor", "rtxdi_library", "restir_2d", "restir_3d", "pt")
 
 
 class VisCacheConfigError(ValueError):
@@ -98,6 +99,13 @@ class VisCacheStatic:
     diagnostics: bool = knob(True, "viscache.diagnostics", "bool", used_by=HOSTS, when=_on,
                              when_doc="viscache.mode!=off",
                              doc="per-pixel AOVs, the mixed-key margin, vc_flips (false: out of the compiled graph)")
+    # pt's gating of the cache at x_j, j >= 2.  Declared here, not on PTStatic, so that it is consumed only by
+    # a pt variant *with* the cache (a knob's ``when`` sees its owner's static config: here VisCacheStatic).
+    vis_secondary: str = knob("readwrite", "pt.vis_secondary", "choice", choices=VIS_SECONDARY, used_by=("pt",),
+                              when=_on, when_doc="viscache.mode!=off",
+                              doc="the cache at path vertices x_j, j >= 2 (pathtracing.md §3.2): off (they always "
+                                  "trace; cache at x_1 only) | read (answered, their traced rays do not train it) | "
+                                  "readwrite (answered and recorded, every vertex's records in the frame's one update)")
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -113,6 +121,8 @@ class VisCacheStatic:
         c = self.capacity
         if not (isinstance(c, int) and (c == 0 or (1 <= c <= 1 << MAX_CAPACITY_LOG2 and c & (c - 1) == 0))):
             raise VisCacheConfigError("viscache.capacity", c, "0 (auto) or a power of two in [1, 2**26]")
+        if self.vis_secondary not in VIS_SECONDARY:
+            raise VisCacheConfigError("pt.vis_secondary", self.vis_secondary, f"one of {list(VIS_SECONDARY)}")
         if not (isinstance(self.bucket_slots, int) and 1 <= self.bucket_slots <= 32):
             raise VisCacheConfigError("viscache.bucket_slots", self.bucket_slots, "an integer in [1, 32]")
 
@@ -196,4 +206,4 @@ def make_params(**values) -> VisCacheParams:
 
 
 __all__ = ["VisCacheStatic", "VisCacheParams", "VisCacheConfigError", "make_params", "auto_capacity", "capacity_of",
-           "canonical_stages", "MODES", "STAGES", "HOSTS", "CV_STAGES", "MAX_VERTICES"]
+           "canonical_stages", "MODES", "STAGES", "HOSTS", "CV_STAGES", "MAX_VERTICES", "VIS_SECONDARY"]

@@ -68,12 +68,16 @@ class Address:
 
 
 def address(qr: Querier, scene, x, n, light, wi, dist, vertex: int) -> Address:
-    """Key (receiver cell A x light bucket B) of each query (spec §1.2)."""
+    """Key (receiver cell A x light bucket B) of each query (spec §1.2).  ``vertex``: the path vertex k (a
+    Python int, or a traced int32 inside pt's loop); k >= 1 adds ``viscache.pt_level_offset`` levels."""
     f = scene.features
     vc, p = qr.vc, qr.p
     base = qr.base
     d = jnp.sqrt(jnp.sum((x - qr.eye) ** 2, axis=-1))
-    off = p.pt_level_offset if vertex >= 1 else 0
+    if isinstance(vertex, int):
+        off = p.pt_level_offset if vertex >= 1 else 0
+    else:  # a traced path vertex (pt's loop counter)
+        off = jnp.where(vertex >= 1, p.pt_level_offset, 0)
     L_A = jnp.clip(hashgrid.level_of(p.footprint_px * d * qr.pix_scale, base) + off, 0, hashgrid.N_LEVELS - 1)
     sA = base * jnp.exp2(L_A.astype(jnp.float32))
     cA = jnp.floor(x / sA[:, None]).astype(jnp.int32)
@@ -134,8 +138,14 @@ def ask(qr: Querier, stage: str, vertex: int, scene, x, n, light, wi, dist, live
     """Address and decide the queries of one stage / vertex against the frame-start table; draw each
     query's trace decision (its own RNG stream: the cache never shifts another stage's numbers)."""
     vc, p, t = qr.vc, qr.p, qr.table
-    if not 0 <= vertex < MAX_VERTICES:
-        raise ValueError(f"viscache vertex {vertex} outside [0, {MAX_VERTICES})")
+    s = STAGES.index(stage)
+    if isinstance(vertex, int):
+        if not 0 <= vertex < MAX_VERTICES:
+            raise ValueError(f"viscache vertex {vertex} outside [0, {MAX_VERTICES})")
+        draw, bound = s * MAX_VERTICES + vertex, None
+    else:  # traced (pt's loop): the caller keeps 0 <= vertex < MAX_VERTICES (clipped here for the stream bound)
+        draw = s * MAX_VERTICES + jnp.clip(jnp.asarray(vertex, jnp.int32), 0, MAX_VERTICES - 1)
+        bound = (s + 1) * MAX_VERTICES
     a = address(qr, scene, x, n, light, wi, dist, vertex)
     slot, hit = T.lookup(t.key, a.h, a.chk, vc.bucket_slots)
     dcs = T.decide(t, slot, hit, p, vc, qr.frame.astype(jnp.int32))
@@ -145,7 +155,7 @@ def ask(qr: Querier, stage: str, vertex: int, scene, x, n, light, wi, dist, live
     else:  # cv_rr
         q = jnp.where(trusted, jnp.clip(p.q_scale * jnp.sqrt(jnp.maximum(dcs.mu * (1.0 - dcs.mu), 0.0)), p.q_min, 1.0),
                       1.0)
-    xi = rng.uniform(rng.VISCACHE_TRACE, qr.seed, qr.frame, live.shape, STAGES.index(stage) * MAX_VERTICES + vertex)
+    xi = rng.uniform(rng.VISCACHE_TRACE, qr.seed, qr.frame, live.shape, draw, bound=bound)
     traced = live & (xi < q)
     return Query(live=live, traced=traced, trusted=trusted, vis=dcs.vis, mu=dcs.mu, N=dcs.N, q=q, slot=slot,
                  margin=dcs.margin, addr=a)
@@ -192,6 +202,21 @@ def record(qr: Querier, qy: Query, V) -> T.Records:
     return r
 
 
+def empty_records(qr: Querier, rows: int, lanes: int) -> T.Records:
+    """``rows`` x ``lanes`` lane records that carry nothing (no observation, no decision, a miss): the
+    buffer pt's loop fills one row per secondary vertex; rows it never reaches leave the update as is."""
+    C = qr.table.capacity
+    z = jnp.zeros((rows, lanes), jnp.int32)
+    r = T.Records(h=z.astype(jnp.uint32), chk=z.astype(jnp.uint32) | jnp.uint32(1), slot=z + C,
+                  obs=jnp.zeros((rows, lanes), bool), V=z)
+    if qr.vc.gate_stats:
+        r = r.replace(u=jnp.zeros((rows, lanes, 3), jnp.int32), beta=z)
+    if qr.vc.diagnostics:
+        r = r.replace(trusted=jnp.zeros((rows, lanes), bool), decided=jnp.zeros((rows, lanes), bool),
+                      margin=jnp.full((rows, lanes), jnp.inf, jnp.float32))
+    return r
+
+
 def tier(qy: Query):
     """Diagnostics AOV: 0 miss / not live, 1 boot (untrusted hit), 2 trusted-vis, 3 trusted-occ, 4 probe."""
     hit = qy.live & (qy.N > 0)
@@ -201,4 +226,4 @@ def tier(qy: Query):
     return t.astype(jnp.int8)
 
 
-__all__ = ["Querier", "Query", "Address", "make_querier", "address", "ask", "estimate", "record", "writers", "tier"]
+__all__ = ["Querier", "Query", "Address", "make_querier", "address", "ask", "estimate", "record", "writers", "tier", "empty_records"]
