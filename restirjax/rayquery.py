@@ -17,7 +17,8 @@ Queries (N lanes; non-live lanes are not traced: their t_max is 0, they count 0 
 - ``camera(accel, o, d) -> (Hit, rays)``: primary rays from the camera (every lane is traced).
 - ``shadow_cached(qr, stage, vertex, accel, scene, x, n, light, wi, dist, live) -> VisAnswer``: a
   shadow query the visibility cache may answer (``restirjax.viscache``; ``qr`` None or a stage the
-  cache does not answer: exactly ``shadow``).  The answer carries the value the estimator uses
+  cache does not answer: exactly ``shadow``; ``qr.active`` false: traced as ``shadow``, no cache query and no
+  record).  The answer carries the value the estimator uses
   (``value``: V, or the cache's V̂), the binary answer (``visible``: for discards and MIS weights), the
   rays traced, the lane records for the frame's cache update and the cache counters.
 
@@ -107,12 +108,15 @@ def shadow_cached(qr, stage: str, vertex: int, accel, scene, x, n, light, wi, di
                          counters=Counters.zeros().set(shadow_rays=rays))
     from .viscache import query as vq
 
-    qy = vq.ask(qr, stage, vertex, scene, x, n, light, wi, dist, live)
-    vis, rays = shadow(accel, scene, x, n, wi, dist, qy.traced)
+    # qr.active false (pt.cache_depth): every live lane traces, none is a cache query or records
+    asked = live if qr.active is None else live & qr.active
+    qy = vq.ask(qr, stage, vertex, scene, x, n, light, wi, dist, asked)
+    traced = qy.traced if qr.active is None else qy.traced | (live & ~asked)
+    vis, rays = shadow(accel, scene, x, n, wi, dist, traced)
     value = vq.estimate(qr, qy, vis, stage)
-    visible = jnp.where(qy.traced | ~live, vis, qy.vis)  # skipped lanes are trusted: their verdict
-    skipped = live & ~qy.traced
-    c = Counters.zeros().set(shadow_rays=rays, vc_queries=jnp.sum(live), vc_traced=jnp.sum(qy.traced),
+    visible = jnp.where(traced | ~live, vis, qy.vis)  # skipped lanes are trusted: their verdict
+    skipped = live & ~traced
+    c = Counters.zeros().set(shadow_rays=rays, vc_queries=jnp.sum(asked), vc_traced=jnp.sum(qy.traced),
                              vc_skip_vis=jnp.sum(skipped & qy.vis), vc_skip_occ=jnp.sum(skipped & ~qy.vis),
                              vc_probes=jnp.sum(qy.trusted & qy.traced))
     rec = vq.record(qr, qy, vis & qy.traced)

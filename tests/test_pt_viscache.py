@@ -11,6 +11,8 @@ and, with ``pt.vis_secondary`` read / readwrite, at x_2 ... x_{b+1} (vertex j - 
 6. vis_secondary off / read / readwrite: read never writes from x_{j >= 2} (its table is off's, bitwise), while
    readwrite's table differs; read and readwrite answer queries at x_2 (vc_queries), off does not;
    viscache.pt_level_offset moves the keys at x_{j >= 2} only.
+7. pt.cache_depth = 1 is vis_secondary = off (table, counters; radiance to rounding); at b = 1 depth 2 is
+   depth 0 (every vertex), bit for bit.
 
 Paired design (as test_viscache_render.py): the cache draws its trace decisions from its own RNG stage and
 changes neither the path nor its throughput, so with the same seed the paths of a cached and an uncached
@@ -135,8 +137,8 @@ def test_skip_saves_shadow_rays_at_secondary_vertices():
 
 
 def test_traced_viscache_knobs_do_not_recompile_pt():
-    """pt 8², b = 1, readwrite: frames with ct, vt, q_min, footprint_px and pt_level_offset moved (cv_rr), and
-    pt.bounces moved, leave ``frame._cache_size()`` unchanged."""
+    """pt 8², b = 1, readwrite: frames with ct, vt, q_min, footprint_px, pt_level_offset and pt.cache_depth
+    moved (cv_rr), and pt.bounces moved, leave ``frame._cache_size()`` unchanged."""
     sc, acc = scene("cornell_3al")
     base = configure("pt", {**PT, "pt.bounces": 1, "viscache.mode": "cv_rr", "pt.vis_secondary": "readwrite"},
                      res=8)
@@ -145,7 +147,8 @@ def test_traced_viscache_knobs_do_not_recompile_pt():
     st, _, _ = R.frame(base.cfg, sc, acc, st, base.params, jnp.uint32(0))
     n0 = R.frame._cache_size()
     vc = base.params.viscache
-    for field, val in (("ct", 1.0), ("vt", 0.3), ("q_min", 0.5), ("footprint_px", 2.0), ("pt_level_offset", 2)):
+    for field, val in (("ct", 1.0), ("vt", 0.3), ("q_min", 0.5), ("footprint_px", 2.0), ("pt_level_offset", 2),
+                       ("cache_depth", 1)):
         p = base.params.replace(viscache=vc.replace(**{field: jnp.asarray(val, getattr(vc, field).dtype)}))
         R.frame(base.cfg, sc, acc, st, p, jnp.uint32(3))
     R.frame(base.cfg, sc, acc, st, base.params.replace(pt=base.params.pt.replace(bounces=jnp.int32(2))),
@@ -196,3 +199,25 @@ def test_ct_inf_at_secondary_vertices_matches_no_cache_to_rounding():
         assert np.array_equal(a[1][f], b[1][f]), f
         assert {k: a[2][f][k] for k in PRE_FIELDS} == {k: b[2][f][k] for k in PRE_FIELDS}, f
         assert b[2][f]["vc_traced"] == b[2][f]["vc_queries"] > 0, f
+
+
+def test_cache_depth():
+    """cornell_3al 16², b = 1, skip readwrite, 6 frames.  pt.cache_depth = 1: the table after every frame, every
+    counter and the per-bounce table equal pt.vis_secondary = off's (x_2 traces everything and records nothing),
+    the radiance to 1e-5 relative (the rounding reason of the ct = inf test).  pt.cache_depth = 2 answers x_2
+    as 0 (every vertex) does: bit for bit the same run."""
+    kn = {**PT, "pt.bounces": 1, "viscache.mode": "skip"}
+    off = run_pv(configure("pt", {**kn, "pt.vis_secondary": "off"}), "cornell_3al", 6)
+    d1 = run_pv(configure("pt", {**kn, "pt.cache_depth": 1}), "cornell_3al", 6)
+    d0 = run_pv(configure("pt", kn), "cornell_3al", 6)
+    d2 = run_pv(configure("pt", {**kn, "pt.cache_depth": 2}), "cornell_3al", 6)
+    for f in range(6):
+        for k in off[3][f]:
+            assert bits_equal(off[3][f][k], d1[3][f][k]), (f, k)
+        assert off[2][f] == d1[2][f], f
+        assert np.array_equal(off[1][f], d1[1][f]), f
+        np.testing.assert_allclose(d1[0][f], off[0][f], rtol=1e-5, atol=1e-6)
+        assert bits_equal(d0[0][f], d2[0][f]) and d0[2][f] == d2[2][f], f
+        for k in d0[3][f]:
+            assert bits_equal(d0[3][f][k], d2[3][f][k]), (f, k)
+    assert sum(s["vc_queries"] for s in d0[2]) > sum(s["vc_queries"] for s in d1[2])

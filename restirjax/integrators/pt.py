@@ -53,7 +53,9 @@ receiver cell adds ``viscache.pt_level_offset`` levels at k >= 1), gated by the 
 (one integer scatter, order-free).  The cache changes neither the path nor beta: a skip's error is scaled by
 beta_j; cv_rr (V̂ = mu + B (V - mu) / q) keeps every vertex's term unbiased.  ``ris`` vertices ask it for the
 winner's shadow ray the same way.  With the cache at x_{j >= 2}, ``pt.max_bounces`` <= 63 (the cache's
-vertex index k < 64).  Not yet: ``pt.cache_depth``.  At x_{j >= 2} a cache that trusts nothing (ct = inf)
+vertex index k < 64).  The traced ``pt.cache_depth`` = D (a ``VisCacheParams`` field, consumed with
+``pt.vis_secondary != off``) limits the cache to x_j, j <= D (0: every vertex): deeper queries trace, are no
+cache queries (vc_queries) and record nothing.  At x_{j >= 2} a cache that trusts nothing (ct = inf)
 gives pt's radiance to float rounding, not bit for bit (its extra consumers of the light sample change XLA's
 fusion of the loop body); at x_1 the vertex routine's barrier keeps the bits.
 """
@@ -378,11 +380,15 @@ def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
         j, L, beta, gj, cnt, pv, recs = c
         u_l = rng.uniform(rng.PT_NEE_SAMPLE, seed, frame, (n_px, 3), j, bound=bound) if st.di_secondary == "vanilla" else None
         u_b = rng.uniform(rng.PT_BSDF_SAMPLE, seed, frame, (n_px, 3), j, bound=bound)
+        qj = None
+        if qr_sec is not None:  # pt.cache_depth: the cache answers x_j for j <= depth (0: every vertex)
+            depth = qr_sec.p.cache_depth
+            qj = qr_sec.replace(active=(depth == 0) | (j <= depth))
         if st.di_secondary == "ris":
             t = ris_vertex(scene, accel, gj, sampler, st, p, seed, frame, j, u_b,
-                           gate_at(j, beta, collect=emitters and st.di_mis == "proxy"), qr_sec)
+                           gate_at(j, beta, collect=emitters and st.di_mis == "proxy"), qj)
         else:
-            t = shade_vertex(scene, accel, gj, sampler, u_l, u_b, qr_sec, j - 1, gate=gate_at(j, beta))
+            t = shade_vertex(scene, accel, gj, sampler, u_l, u_b, qj, j - 1, gate=gate_at(j, beta))
         L = L + jnp.where(keep(j), beta * (t.L_light + t.L_bsdf * t.gate[0][:, None]), zero3)
         g_n, beta_n = step(j, t.g, beta, t)
         pv = jax.lax.dynamic_update_slice(pv, _vertex_counts(t)[:, None], (0, j - 1))

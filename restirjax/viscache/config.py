@@ -58,6 +58,10 @@ def _band_wilson(vc) -> bool:
     return vc.mode != "off" and vc.wilson
 
 
+def _secondary(vc) -> bool:
+    return vc.mode != "off" and vc.vis_secondary != "off"
+
+
 def _gates(vc) -> bool:
     return vc.mode != "off" and vc.gate_stats
 
@@ -185,6 +189,10 @@ class VisCacheParams:
                               when_doc="viscache.mode=cv_rr", doc="cv_rr: q = clip(q_scale sqrt(mu(1-mu)), q_min, 1)")
     probe_rate: jax.Array = knob(0.0, "viscache.probe_rate", "float", 0.0, 1.0, used_by=HOSTS, when=_skip,
                                  when_doc="viscache.mode=skip", doc="skip: trace probability at trusted keys")
+    cache_depth: jax.Array = knob(0, "pt.cache_depth", "int", 0, MAX_VERTICES, used_by=("pt",), when=_secondary,
+                                  when_doc="pt.vis_secondary!=off",
+                                  doc="the cache answers pt's x_j only for j <= cache_depth (0: every vertex; 1: x_1 "
+                                      "only: the queries at x_{j >= 2} trace and record nothing)")
     n_evict: jax.Array = knob(0.125, "viscache.n_evict", "float", 0.0, 1.0, used_by=HOSTS, when=_on,
                               when_doc="viscache.mode!=off", doc="eviction threshold on N")
 

@@ -38,6 +38,7 @@ class Querier:
     vc: VisCacheStatic = static()
     width: int = static()
     bayer_n: int = static(4)
+    active: jax.Array | None = None  # () bool: the cache answers this batch (pt.cache_depth); None: always
 
 
 def make_querier(vc, params, table, cam, scene, screen, frame, seed, bayer_n: int = 4) -> Querier:
