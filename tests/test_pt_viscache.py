@@ -13,6 +13,7 @@ and, with ``pt.vis_secondary`` read / readwrite, at x_2 ... x_{b+1} (vertex j - 
    viscache.pt_level_offset moves the keys at x_{j >= 2} only.
 7. pt.cache_depth = 1 is vis_secondary = off (table, counters; radiance to rounding); at b = 1 depth 2 is
    depth 0 (every vertex), bit for bit.
+8. RIS vertices (pt.di_secondary = ris) ask the cache too; a run repeats bit for bit.
 
 Paired design (as test_viscache_render.py): the cache draws its trace decisions from its own RNG stage and
 changes neither the path nor its throughput, so with the same seed the paths of a cached and an uncached
@@ -221,3 +222,20 @@ def test_cache_depth():
         for k in d0[3][f]:
             assert bits_equal(d0[3][f][k], d2[3][f][k]), (f, k)
     assert sum(s["vc_queries"] for s in d0[2]) > sum(s["vc_queries"] for s in d1[2])
+
+
+def test_ris_vertices_and_determinism():
+    """cornell_3al 16², b = 1, pt.di_secondary = ris (K 2), cv_rr readwrite, 6 frames: the RIS winner's shadow
+    ray at x_2 is a cache query too (vc_queries above the vis_secondary = off run's), the radiance is finite,
+    and a second run is bit for bit the same (radiance, counters, table: nothing depends on lane order or on
+    a float scatter)."""
+    kn = {**PT, "pt.bounces": 1, "pt.di_secondary": "ris", "pt.n_local_secondary": 2, "viscache.mode": "cv_rr"}
+    a = run_pv(configure("pt", kn), "cornell_3al", 6)
+    b = run_pv(configure("pt", kn), "cornell_3al", 6)
+    off = run_pv(configure("pt", {**kn, "pt.vis_secondary": "off"}), "cornell_3al", 6)
+    for f in range(6):
+        assert np.all(np.isfinite(a[0][f]))
+        assert bits_equal(a[0][f], b[0][f]) and a[2][f] == b[2][f], f
+        for k in a[3][f]:
+            assert bits_equal(a[3][f][k], b[3][f][k]), (f, k)
+        assert a[2][f]["vc_queries"] > off[2][f]["vc_queries"], f
