@@ -91,10 +91,10 @@ def test_rerun_renders_nothing(e2e, jax_cache):
     assert (results / "step_00" / "second" / "images" / "cornell_1al__vanilla__x4.exr").exists()
 
 
-def test_step17_cannot_run_and_config_errors_exit_2(tmp_path, jax_cache):
-    p = ladder(tmp_path, jax_cache, "step=17", "scene=sponza", "variant=pt_cache_cv", check=False)
+def test_step_cannot_run_and_config_errors_exit_2(tmp_path, jax_cache):
+    p = ladder(tmp_path, jax_cache, "step=20", "scene=sponza", "variant=di_pool", check=False)
     assert p.returncode == 3, p.stderr
-    assert "step 17 (Multibounce taxonomy) cannot run: not implemented" in p.stderr and "Traceback" not in p.stderr
+    assert "step 20 (" in p.stderr and ") cannot run: not implemented" in p.stderr and "Traceback" not in p.stderr
     p = ladder(tmp_path, jax_cache, "viscache.vt=1.5", check=False)
     assert p.returncode == 2 and "viscache.vt=1.5 is not allowed: a number in [0, 1]" in p.stderr
     assert "Traceback" not in p.stderr
@@ -102,8 +102,9 @@ def test_step17_cannot_run_and_config_errors_exit_2(tmp_path, jax_cache):
     assert p.returncode == 2 and "seeds" in p.stderr and "Traceback" not in p.stderr
     p = subprocess.run([sys.executable, "-m", "ladder", "--list"], cwd=ROOT, env=_env(tmp_path),
                        capture_output=True, text=True, timeout=120)
-    assert p.returncode == 0 and "00    yes" in p.stdout and "17    yes" in p.stdout and "partial: skips pt_cache_cv" in p.stdout
-    assert not (tmp_path / "step_17").exists() or not list((tmp_path / "step_17").rglob("metrics.parquet"))
+    assert p.returncode == 0 and "00    yes" in p.stdout and "17    yes      Multibounce taxonomy — runnable" in p.stdout
+    assert "partial: skips di_pool" in p.stdout
+    assert not (tmp_path / "step_20").exists() or not list((tmp_path / "step_20").rglob("metrics.parquet"))
 
 
 @pytest.fixture(scope="module")

@@ -179,20 +179,17 @@ def test_partial_step_runs_subset_or_refuses(monkeypatch):
     assert "cannot run in full: not implemented" in q.refusal and "allow_partial=true" in q.refusal
 
 
-def test_step17_resolves_and_runs_partially(make_cfg):
-    """pt runs; its cache variants are skipped (the cache at path vertices is not there yet), listed with
-    the reason; asking for only those is a refusal."""
+def test_step17_resolves_and_runs_in_full(make_cfg):
+    """pt runs with and without the visibility cache (pt hosts it at every path vertex): nothing is skipped,
+    and the cache variants carry pt.vis_secondary=readwrite."""
     cfg = make_cfg("step=17", "scene=sponza")
     assert cfg.step.id == 17 and cfg.scene == "sponza"
     p = steps.plan_variants(cfg.step, list(cfg.step.variants), True)
-    assert p.refusal == "" and [v.label for v in p.run] == ["pt_vanilla", "pt_bvh"]
-    assert {lab for lab, _ in p.skipped} == {"pt_cache_cv", "pt_cache_skip"}
-    assert all("feature 'viscache' not implemented for integrator 'pt'" in why for _, why in p.skipped)
-    only = [v for v in cfg.step.variants if v.label == "pt_cache_cv"]
-    p = steps.plan_variants(cfg.step, only, True)
-    assert p.refusal.startswith("step 17 (Multibounce taxonomy) cannot run: not implemented")
+    assert p.refusal == "" and not p.skipped
+    assert [v.label for v in p.run] == ["pt_vanilla", "pt_bvh", "pt_cache_cv", "pt_cache_skip"]
+    assert all(v.params["pt.vis_secondary"] == "readwrite" for v in p.run if "viscache" in v.features)
     rows = {r["id"]: r for r in steps.list_steps()}
-    assert rows[0]["runnable"] and rows[17]["runnable"] and rows[17]["status"].startswith("partial: skips pt_cache_cv")
+    assert rows[0]["runnable"] and rows[17]["runnable"] and rows[17]["status"] == "runnable"
     # pt rows are scored against the pt reference of their own b
     runs = runner.plan_runs(cfg, [("sponza", "sponza", None, [])],
                             steps.plan_variants(cfg.step, list(cfg.step.variants), True).run, warn=False)
