@@ -11,6 +11,9 @@ found a leaf; a lane that reaches a leaf postpones it (``pend``) and, if it can,
 leaf loop then tests every lane's postponed leaf (all <= 4 triangles at once).  The traversal state
 (node, stack pointer, the top ``k_reg`` stack entries, best hit) lives in registers across the
 data-dependent ``lax.while_loop``s; deeper stack entries spill to a level-major global scratch buffer.
+With ``rays_per_lane = n >= 1`` (``_make_queue_kernel``) a program's lanes instead work through a
+lane-private queue of ``n`` rays each, a lane starting its next ray after the leaf phase in which it
+finished one, so a warp does not wait for its slowest ray (the ray state is then loop-carried).
 Box test and watertight triangle test are the JAX BVH's (``bvh._slab``, ``tri.intersect``), term for
 term, so results equal the other backends (t to float32 rounding of the divisions: Triton's fp32
 division is not correctly rounded).
@@ -197,6 +200,25 @@ class _Mem:
             self.plgpu.store(ref.at[idx], val, mask=mask)
 
 
+def _ray_setup(ox, oy, oz, dx, dy, dz, t_lo):
+    """tri.ray_space and the slab test's inverse direction for (B,) ray columns -> (ray tuple, valid)."""
+    i32 = jnp.int32
+    ax, ay, az = jnp.abs(dx), jnp.abs(dy), jnp.abs(dz)
+    kz = jnp.where((ax >= ay) & (ax >= az), 0, jnp.where(ay >= az, 1, 2)).astype(i32)
+    kx = jnp.where(kz == 2, 0, kz + 1).astype(i32)
+    ky = jnp.where(kx == 2, 0, kx + 1).astype(i32)
+    dkz = _sel(kz, dx, dy, dz)
+    swap = dkz < 0
+    kx, ky = jnp.where(swap, ky, kx), jnp.where(swap, kx, ky)
+    valid = (dkz != 0) & (jnp.abs(dkz) < jnp.inf)
+    sz = jnp.where(valid, 1.0 / jnp.where(valid, dkz, 1.0), 0.0)
+    sx = jnp.where(valid, _sel(kx, dx, dy, dz) * sz, 0.0)
+    sy = jnp.where(valid, _sel(ky, dx, dy, dz) * sz, 0.0)
+    okx, oky, okz = _sel(kx, ox, oy, oz), _sel(ky, ox, oy, oz), _sel(kz, ox, oy, oz)
+    ix, iy, iz = _safe_inv(dx), _safe_inv(dy), _safe_inv(dz)
+    return (ox, oy, oz, ix, iy, iz, t_lo, kx, ky, kz, sx, sy, sz, okx, oky, okz), valid
+
+
 def _make_kernel(cfg: PallasConfig, any_hit: bool, n_pad: int, g_levels: int, leaf_size: int,
                  interpret: bool):
     B, K = cfg.block, cfg.k_reg
@@ -215,20 +237,8 @@ def _make_kernel(cfg: PallasConfig, any_hit: bool, n_pad: int, g_levels: int, le
         dx, dy, dz = dx_r[...], dy_r[...], dz_r[...]
         t_lo, t_hi = t0_r[...], t1_r[...]
 
-        # ---- ray space (tri.ray_space)
-        ax, ay, az = jnp.abs(dx), jnp.abs(dy), jnp.abs(dz)
-        kz = jnp.where((ax >= ay) & (ax >= az), 0, jnp.where(ay >= az, 1, 2)).astype(i32)
-        kx = jnp.where(kz == 2, 0, kz + 1).astype(i32)
-        ky = jnp.where(kx == 2, 0, kx + 1).astype(i32)
-        dkz = _sel(kz, dx, dy, dz)
-        swap = dkz < 0
-        kx, ky = jnp.where(swap, ky, kx), jnp.where(swap, kx, ky)
-        valid = (dkz != 0) & (jnp.abs(dkz) < jnp.inf)
-        sz = jnp.where(valid, 1.0 / jnp.where(valid, dkz, 1.0), 0.0)
-        sx = jnp.where(valid, _sel(kx, dx, dy, dz) * sz, 0.0)
-        sy = jnp.where(valid, _sel(ky, dx, dy, dz) * sz, 0.0)
-        okx, oky, okz = _sel(kx, ox, oy, oz), _sel(ky, ox, oy, oz), _sel(kz, ox, oy, oz)
-        ix, iy, iz = _safe_inv(dx), _safe_inv(dy), _safe_inv(dz)
+        ray, valid = _ray_setup(ox, oy, oz, dx, dy, dz, t_lo)
+        ix, iy, iz, kx, ky, kz, sx, sy, sz, okx, oky, okz = ray[3:6] + ray[7:]
 
         def tri_test(ti, m, tmax):
             """tri.intersect for triangle ``ti`` of each lane; returns (hit, t, v, w, inv)."""
@@ -397,25 +407,6 @@ def _make_kernel(cfg: PallasConfig, any_hit: bool, n_pad: int, g_levels: int, le
         b2_r[...] = jnp.where(hitm, w * inv, 0.0)
 
     return kernel
-
-
-def _ray_setup(ox, oy, oz, dx, dy, dz, t_lo):
-    """tri.ray_space and the slab test's inverse direction for (B,) ray columns -> (ray tuple, valid)."""
-    i32 = jnp.int32
-    ax, ay, az = jnp.abs(dx), jnp.abs(dy), jnp.abs(dz)
-    kz = jnp.where((ax >= ay) & (ax >= az), 0, jnp.where(ay >= az, 1, 2)).astype(i32)
-    kx = jnp.where(kz == 2, 0, kz + 1).astype(i32)
-    ky = jnp.where(kx == 2, 0, kx + 1).astype(i32)
-    dkz = _sel(kz, dx, dy, dz)
-    swap = dkz < 0
-    kx, ky = jnp.where(swap, ky, kx), jnp.where(swap, kx, ky)
-    valid = (dkz != 0) & (jnp.abs(dkz) < jnp.inf)
-    sz = jnp.where(valid, 1.0 / jnp.where(valid, dkz, 1.0), 0.0)
-    sx = jnp.where(valid, _sel(kx, dx, dy, dz) * sz, 0.0)
-    sy = jnp.where(valid, _sel(ky, dx, dy, dz) * sz, 0.0)
-    okx, oky, okz = _sel(kx, ox, oy, oz), _sel(ky, ox, oy, oz), _sel(kz, ox, oy, oz)
-    ix, iy, iz = _safe_inv(dx), _safe_inv(dy), _safe_inv(dz)
-    return (ox, oy, oz, ix, iy, iz, t_lo, kx, ky, kz, sx, sy, sz, okx, oky, okz), valid
 
 
 def _make_queue_kernel(cfg: PallasConfig, any_hit: bool, n_lanes: int, g_levels: int, leaf_size: int,
