@@ -160,8 +160,9 @@ class VisCacheParams:
                                   when_doc="viscache.mode!=off", doc="light-bucket angular size (rad)")
     env_bins: jax.Array = knob(16, "viscache.env_bins", "int", 1, 1024, used_by=HOSTS, when=_on,
                                when_doc="viscache.mode!=off", doc="octahedral sky bins per side")
-    pt_level_offset: jax.Array = knob(0, "viscache.pt_level_offset", "int", 0, 8, used_by=HOSTS, when=_on,
-                                      when_doc="viscache.mode!=off", doc="extra receiver levels at vertices k >= 1")
+    pt_level_offset: jax.Array = knob(0, "viscache.pt_level_offset", "int", 0, 8, used_by=("pt",), when=_secondary,
+                                      when_doc="pt.vis_secondary!=off",
+                                      doc="extra receiver levels at pt's vertices k >= 1 (x_2 ...)")
     ct: jax.Array = knob(2.0, "viscache.ct", "float", 0.0, math.inf, inf_ok=True, used_by=HOSTS, when=_on,
                          when_doc="viscache.mode!=off", doc="boot threshold: a key may skip only when N >= ct (.inf: never)")
     vt: jax.Array = knob(0.1, "viscache.vt", "float", 0.0, 1.0, used_by=HOSTS, when=_band_vt,
