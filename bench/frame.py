@@ -1,10 +1,14 @@
-"""Frame-time benchmark of the vanilla integrator.
+"""Frame-time benchmark of one integrator (vanilla, an RTXDI preset, or the path tracer at several b).
 
     python -m bench.frame [--scenes cornell_1al,sponza] [--res 256x256] [--frames 16] [--warmup 4]
-                          [--sampler power] [--backend auto] [--out bench_frame.md]
+                          [--sampler power] [--variant vanilla | pt --bounces 1,4] [--backend auto]
+                          [--out bench_frame.md]
 
-Prints a Markdown table: scene, backend, resolution, compile s, median ms/frame (device-synchronised,
-after warm-up), Mrays/s (camera + shadow + BSDF rays per frame / frame time), rays/px, and the device.
+Prints a Markdown table: scene, variant, b (pt), backend, resolution, compile s, median ms/frame
+(device-synchronised, after warm-up), ms per bounce (pt: ms/frame / (b + 1), the vertices shaded),
+Mrays/s (camera + shadow + BSDF rays per frame / frame time), rays/px, shadow rays/px, rays/px at each
+vertex x_1 / x_2 / … (pt), peak device memory (where the backend reports it) and the device.  pt's b is
+traced: the first b of a scene compiles the frame, the others reuse it (their compile s is one frame).
 Defaults: 256x256 on the CPU, 1920x1080 on a GPU.
 """
 from __future__ import annotations
@@ -25,34 +29,51 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=16)
     ap.add_argument("--warmup", type=int, default=4)
     ap.add_argument("--sampler", default="power")
-    ap.add_argument("--variant", default="vanilla", help="vanilla, rtxdi_falcor, rtxdi_library")
+    ap.add_argument("--variant", default="vanilla", help="vanilla, rtxdi_falcor, rtxdi_library, pt")
+    ap.add_argument("--bounces", default="1,4", help="pt only: the b values (one compile: b is traced)")
     ap.add_argument("--backend", default="auto")
     ap.add_argument("--assets", default=None)
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
 
+    import jax
+
     from restirjax.accel import build_accel
+    from restirjax.knobs import configure
     from restirjax.render import RenderConfig, render
     from restirjax.scene import load_scene
 
     w, h = resolution(a.res)
-    lines = start_table([device_line(), ""], ["scene", "variant", "sampler", "backend", "res", "build s",
-                                              "compile s", "ms/frame", "Mrays/s", "rays/px", "shadow rays/px"])
+    pt = a.variant == "pt"
+    bounces = [int(b) for b in a.bounces.split(",")] if pt else [None]
+    lines = start_table([device_line(), ""], ["scene", "variant", "b", "sampler", "backend", "res", "build s",
+                                              "compile s", "ms/frame", "ms/bounce", "Mrays/s", "rays/px",
+                                              "shadow rays/px", "rays/px at x_1 / x_2 / …", "peak MiB"])
     for name in a.scenes.split(","):
         scene = load_scene(name, assets_dir=a.assets)
         t0 = time.perf_counter()
         accel = build_accel(scene, backend=a.backend)
         build_s = time.perf_counter() - t0
-        cfg = RenderConfig(variant=a.variant, sampler=a.sampler, width=w, height=h)
-        r = render(scene, cfg, a.frames, seed=0, warmup=a.warmup, accel=accel)
-        rays_per_frame = r.stats["rays"] / a.frames
-        mrays = rays_per_frame / (r.ms_per_frame * 1e-3) / 1e6
-        smp = a.sampler if a.variant == "vanilla" else cfg.samplers_needed[0]
-        row = (f"| {scene.label} | {a.variant} | {smp} | {accel.kind} | {w}x{h} | {build_s:.2f} | {r.compile_s:.2f} | "
-               f"{r.ms_per_frame:.2f} | {mrays:.2f} | {r.stats['rays_per_px']:.2f} | "
-               f"{r.stats['shadow_rays_per_px']:.2f} |")
-        add_row(lines, row)
-        assert np.isfinite(r.image).all()
+        for b in bounces:
+            if pt:
+                c = configure("pt", {"sampler": a.sampler, "pt.bounces": b, "pt.max_bounces": max(bounces)}, w, h, 0)
+                cfg, params = c.cfg, c.params
+            else:
+                cfg, params = RenderConfig(variant=a.variant, sampler=a.sampler, width=w, height=h), None
+            r = render(scene, cfg, a.frames, seed=0, warmup=a.warmup, accel=accel, params=params)
+            rays_per_frame = r.stats["rays"] / a.frames
+            mrays = rays_per_frame / (r.ms_per_frame * 1e-3) / 1e6
+            smp = a.sampler if a.variant in ("vanilla", "pt") else cfg.samplers_needed[0]
+            per = " / ".join(f"{r.stats[f'pt_rays_per_px_b{k}']:.3f}" for k in range(b + 1)) if pt else "—"
+            dev = jax.devices()[0]
+            mem = (dev.memory_stats() or {}).get("peak_bytes_in_use") if hasattr(dev, "memory_stats") else None
+            per_bounce = r.ms_per_frame / (b + 1) if pt else r.ms_per_frame
+            row = (f"| {scene.label} | {a.variant} | {b if pt else '—'} | {smp} | {accel.kind} | {w}x{h} | "
+                   f"{build_s:.2f} | {r.compile_s:.2f} | {r.ms_per_frame:.2f} | {per_bounce:.2f} | {mrays:.2f} | "
+                   f"{r.stats['rays_per_px']:.2f} | {r.stats['shadow_rays_per_px']:.2f} | {per} | "
+                   f"{f'{mem / 2**20:.0f}' if mem else '—'} |")
+            add_row(lines, row)
+            assert np.isfinite(r.image).all()
     write(lines, a.out)
     return 0
 
