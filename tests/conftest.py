@@ -10,11 +10,10 @@ A test marked ``@pytest.mark.stat(n)`` makes ``n`` such tests (each at ``ALPHA``
 at the end of a run adds them up over the tests that ran.  Seeds are fixed, so a run repeats the
 same outcome; the rate is that of a seed change or of a code change that reshuffles random streams.
 
-Suite-level false-alarm rate, union bound (number of statistical tests x ALPHA), at ALPHA = 0.01
-(counted from the ``stat`` marks; the run's summary line recounts what actually ran):
-
-    test_bsdf 2, test_envmap 3, test_vanilla 8, test_samplers 8, test_reference 1, test_restir 36
-    full suite:  58 tests x 0.01 <= 0.58;   quick lane (-m "not slow"):  18 x 0.01 <= 0.18.
+Suite-level false-alarm rate, union bound (number of statistical tests x ALPHA), at ALPHA = 0.01:
+the run's summary line counts the ``stat`` marks of the tests that ran (the full suite on 2026-12-15:
+78 tests x 0.01 <= 0.78; the estimator files test_bsdf, test_envmap, test_vanilla, test_samplers,
+test_reference, test_restir, test_viscache_render and the path tracer's test_pt* files carry them).
 
 0.01 is the rate the tests were written for; a smaller ALPHA would lower the suite-level rate but
 widen every acceptance band (less power to see a real bias) and make the power tests below harder
