@@ -31,8 +31,6 @@ import hashlib
 import json
 import logging
 import os
-import socket
-import tempfile
 import time
 from pathlib import Path
 from typing import Iterable
@@ -42,6 +40,7 @@ import numpy as np
 
 from .accel import build_accel
 from .io import move_aside, read_exr, write_exr
+from .io.exr import atomic_write
 from .lights.samplers import prepare_scene
 from .render import RenderConfig, accumulate, init_state, make_params
 
@@ -278,16 +277,5 @@ def ensure_reference(scene, width: int, height: int, *, spp: int = DEFAULT_SPP, 
 
 
 def _atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` under a temporary name unique to this host and process (``O_EXCL``), then rename it."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{socket.gethostname()}.{os.getpid()}.", suffix=".tmp",
-                               dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    """Write ``text`` under a temporary name unique to this host and process, then rename it."""
+    atomic_write(path, lambda tmp: Path(tmp).write_text(text))

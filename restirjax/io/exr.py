@@ -6,6 +6,7 @@ name, so a crash never leaves a half-written image under the final name.
 from __future__ import annotations
 
 import os
+import socket
 import tempfile
 from pathlib import Path
 
@@ -27,11 +28,14 @@ def _as_rgb_float32(img, path):
     return a
 
 
-def _atomic_write(path, writer, suffix):
-    """Call ``writer(tmp_path)`` then move tmp_path onto ``path``; the temp file is removed on error."""
+def atomic_write(path, writer, suffix: str = "") -> Path:
+    """Call ``writer(tmp_path)`` then move tmp_path onto ``path``; the temp file is removed on error.  The
+    temporary name is unique to this host and process (``O_EXCL``): writers on several hosts sharing a
+    results folder never collide."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".tmp{suffix}", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{socket.gethostname()}.{os.getpid()}.", suffix=f".tmp{suffix}",
+                               dir=path.parent)
     os.close(fd)
     try:
         writer(tmp)
@@ -59,7 +63,7 @@ def write_exr(path, img) -> Path:
     def writer(tmp):
         OpenEXR.File(header, channels).write(tmp)
 
-    return _atomic_write(path, writer, ".exr")
+    return atomic_write(path, writer, ".exr")
 
 
 def read_exr(path) -> np.ndarray:
@@ -112,4 +116,4 @@ def write_png(path, img, exposure=1.0) -> Path:
     def writer(tmp):
         Image.fromarray(u8).save(tmp, format="PNG")
 
-    return _atomic_write(path, writer, ".png")
+    return atomic_write(path, writer, ".png")
