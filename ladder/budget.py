@@ -46,6 +46,16 @@ def frames_for_budget(budget_ms: float, ms_per_frame: float) -> int:
     return max(1, int(math.floor(b / ms * (1.0 + 1e-9))))
 
 
+def frame_time_stats(frame_ms) -> dict:
+    """The measured frames' spread: quartiles, IQR and the total (what the image cost on the device)."""
+    t = np.asarray(frame_ms, float)
+    t = t[np.isfinite(t)]
+    if not len(t):
+        return {"ms_p25": float("nan"), "ms_p75": float("nan"), "ms_iqr": float("nan"), "total_ms": float("nan")}
+    p25, p75 = float(np.percentile(t, 25)), float(np.percentile(t, 75))
+    return {"ms_p25": p25, "ms_p75": p75, "ms_iqr": p75 - p25, "total_ms": float(t.sum())}
+
+
 def calibration_key(run, scene, device: str, code: str) -> str:
     """Identity of one cell's calibration: what changes a frame's time, the device and the code."""
     blob = {"v": CALIBRATION_VERSION, "scene": run.scene_used, "scene_hash": scene.content_hash,
@@ -104,12 +114,11 @@ def calibrate(run, scene, accel, *, results_dir: Path, device: str, device_kind:
             log.warning("%s: calibration record not reused (%s): measuring again", path, why)
     rc, params = to_runtime(run)
     res = render(scene, rc, int(frames), seed=run.seed, warmup=run.warmup, accel=accel, params=params)
-    t = np.asarray(res.frame_ms, float)
+    ft = frame_time_stats(res.frame_ms)
     rec = {"key": key, "device": device, "device_kind": device_kind, "code_version": code,
            "scene_used": run.scene_used, "variant": run.variant, "width": run.width, "height": run.height,
-           "warmup": run.warmup, "frames": int(frames), "ms_per_frame": float(np.median(t)),
-           "ms_p25": float(np.percentile(t, 25)), "ms_p75": float(np.percentile(t, 75)),
-           "compile_s": float(res.compile_s),
+           "warmup": run.warmup, "frames": int(frames), "ms_per_frame": float(np.median(res.frame_ms)),
+           "ms_p25": ft["ms_p25"], "ms_p75": ft["ms_p75"], "compile_s": float(res.compile_s),
            "timestamp": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
     write_text(path, json.dumps(rec, indent=1))
     log.info("calibrated %s %s: %.3f ms/frame (median of %d after %d warm-up; IQR %.3f–%.3f)", run.scene_used,

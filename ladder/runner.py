@@ -478,7 +478,7 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
             "reference_spp": int(cfg.reference.spp), "reference_sampler": cfg.reference.sampler,
             **run.knob_dict(), **m,
             "ms_per_frame": res.ms_per_frame, "ms_mean": float(np.mean(res.frame_ms)),
-            **frame_time_stats(res.frame_ms), "timing_mode": timing_mode(cfg),
+            **B.frame_time_stats(res.frame_ms), "timing_mode": timing_mode(cfg),
             **budget_row(run, cal),
             "mrays_per_s": rays_per_frame / res.ms_per_frame / 1e3 if res.ms_per_frame > 0 else float("nan"),
             "compile_s": res.compile_s,
@@ -586,16 +586,6 @@ def pt_bounce_row(stats: dict) -> dict:
     render's ``pt_*_b{k}`` stats; nothing for the other integrators."""
     return {k[3:]: float(v) for k, v in stats.items()
             if k.startswith("pt_") and k[3:].rsplit("_b", 1)[0] in PT_BOUNCE_RATES and k[3:].rsplit("_b", 1)[-1].isdigit()}
-
-
-def frame_time_stats(frame_ms) -> dict:
-    """The measured frames' spread: quartiles, IQR and the total (what the image cost on the device)."""
-    t = np.asarray(frame_ms, float)
-    t = t[np.isfinite(t)]
-    if not len(t):
-        return {"ms_p25": float("nan"), "ms_p75": float("nan"), "ms_iqr": float("nan"), "total_ms": float("nan")}
-    p25, p75 = float(np.percentile(t, 25)), float(np.percentile(t, 75))
-    return {"ms_p25": p25, "ms_p75": p75, "ms_iqr": p75 - p25, "total_ms": float(t.sum())}
 
 
 def budget_row(run: RunSpec, cal: dict | None) -> dict:

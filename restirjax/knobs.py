@@ -143,6 +143,17 @@ def preset(default: Any, **presets):
     return dataclasses.field(default=default, metadata={"presets": presets})
 
 
+def traced_fields(cls, values: dict, error, family: str) -> dict:
+    """The fields of the traced params class ``cls`` by name, after checking that every key of ``values``
+    is one of them (else ``error(family, sorted(unknown), allowed)``): the shared first step of the
+    families' ``make_params`` / ``check_params``."""
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = set(values) - set(fields)
+    if unknown:
+        raise error(family, sorted(unknown), f"known traced knobs: {sorted(fields)}")
+    return fields
+
+
 def preset_values(cls, integrator: str) -> dict[str, Any]:
     """Every field of ``cls`` at the preset ``integrator``'s value (the field default where it has none)."""
     out = {}
@@ -336,13 +347,12 @@ def effective_values(rc, params) -> dict[str, Any]:
     out = {}
     st = rc.restir
     vc = getattr(rc, "viscache", None)
+    traced = {"params": params.restir, "vc_params": params.viscache, "pt_params": params.pt}
     for k in registry().values():
         if k.owner == "pending" or not consumes(k, rc.variant, st, vc, getattr(rc, "pt", None)):
             continue
-        if k.when_params is not None:  # inert under the traced values it was given (e.g. rr_start at pt.rr off)
-            src = {"params": params.restir, "vc_params": params.viscache, "pt_params": params.pt}.get(k.owner)
-            if src is not None and not bool(k.when_params(src)):
-                continue
+        if k.when_params is not None and not bool(k.when_params(traced[k.owner])):
+            continue  # inert under the traced values it was given (e.g. rr_start at pt.rr off)
         if k.owner == "render":
             v = getattr(rc, k.field)
         elif k.owner == "static":
@@ -352,8 +362,7 @@ def effective_values(rc, params) -> dict[str, Any]:
         elif k.owner == "pt_static":
             v = getattr(rc.pt, k.field)
         else:
-            src = {"params": params.restir, "vc_params": params.viscache, "pt_params": params.pt}[k.owner]
-            a = np.asarray(getattr(src, k.field))
+            a = np.asarray(getattr(traced[k.owner], k.field))
             # float32 leaves read back as the shortest decimal that round-trips (0.2, not 0.2000000029)
             v = float(np.format_float_positional(np.float32(a), unique=True)) if a.dtype.kind == "f" else a.item()
         if k.kind == "subset":
@@ -369,5 +378,5 @@ def effective_values(rc, params) -> dict[str, Any]:
 
 
 __all__ = ["Knob", "KnobError", "Configured", "configure", "effective_values", "registry", "consumes",
-           "knob", "knobs", "preset", "preset_values", "PENDING", "PENDING_CHOICES", "RTXDI_PRESETS", "POOL_VARIANTS",
+           "knob", "knobs", "preset", "preset_values", "traced_fields", "PENDING", "PENDING_CHOICES", "RTXDI_PRESETS", "POOL_VARIANTS",
            "RESTIR_VARIANTS", "ALL_VARIANTS"]

@@ -244,7 +244,7 @@ def test_timing_table_has_median_iqr_and_compile_columns():
 
 
 def test_frame_time_stats():
-    s = runner.frame_time_stats([1.0, 2.0, 3.0, 4.0, float("nan")])
+    s = B.frame_time_stats([1.0, 2.0, 3.0, 4.0, float("nan")])
     assert s["total_ms"] == 10.0 and s["ms_p25"] == 1.75 and s["ms_p75"] == 3.25 and s["ms_iqr"] == 1.5
 
 

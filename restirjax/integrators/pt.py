@@ -69,7 +69,7 @@ import jax.numpy as jnp
 from .. import rayquery, rng
 from ..bsdf import bsdf_eval, bsdf_pdf, bsdf_sample
 from ..geometry import offset_origin
-from ..knobs import knob
+from ..knobs import knob, traced_fields
 from ..lights.lights import emitted, env_pdf, env_radiance, triangle_light_pdf
 from ..lights.samplers import light_pmf, sample_light
 from ..pipeline import Counters
@@ -174,10 +174,7 @@ def check_params(st: PTStatic, values: dict) -> dict:
     """The plain values of ``PTParams`` (declared defaults for fields not given; the default b is capped
     at ``st.max_bounces``), range-checked against their declarations and ``st`` (b <= pt.max_bounces);
     ``PTConfigError`` names the key."""
-    fields = {f.name: f for f in dataclasses.fields(PTParams)}
-    unknown = set(values) - set(fields)
-    if unknown:
-        raise PTConfigError("pt", sorted(unknown), f"known traced knobs: {sorted(fields)}")
+    fields = traced_fields(PTParams, values, PTConfigError, "pt")
     out = {}
     for name, f in fields.items():
         k = f.metadata["knobs"][0]

@@ -14,7 +14,7 @@ import math
 import jax
 import jax.numpy as jnp
 
-from ..knobs import knob
+from ..knobs import knob, traced_fields
 from ..types import pytree_dataclass
 
 MODES = ("off", "skip", "cv_rr")
@@ -203,10 +203,7 @@ INT_FIELDS = tuple(f.name for f in dataclasses.fields(VisCacheParams) if isinsta
 
 def make_params(**values) -> VisCacheParams:
     """Traced parameters from plain values (fields not given take their declared defaults)."""
-    fields = {f.name: f for f in dataclasses.fields(VisCacheParams)}
-    unknown = set(values) - set(fields)
-    if unknown:
-        raise VisCacheConfigError("viscache", sorted(unknown), f"known traced knobs: {sorted(fields)}")
+    fields = traced_fields(VisCacheParams, values, VisCacheConfigError, "viscache")
     out = {}
     for name, f in fields.items():
         v = values.get(name, f.default)
