@@ -31,3 +31,15 @@ def write(lines: list[str], out: str | None) -> None:
     if out:
         with open(out, "w") as f:
             f.write("\n".join(lines) + "\n")
+
+
+def pt_vertex_rays(stats: dict, b: int) -> str:
+    """pt's rays/px at x_1 / x_2 / … / x_{b+1} (shadow + BSDF rays of each vertex, ``render.pt_bounce_stats``)."""
+    return " / ".join(f"{stats[f'pt_rays_per_px_b{k}']:.3f}" for k in range(b + 1))
+
+
+def peak_mib() -> str:
+    """The device's peak memory in use so far in this process, MiB (``—`` where the backend reports none)."""
+    dev = jax.devices()[0]
+    mem = (dev.memory_stats() or {}).get("peak_bytes_in_use") if hasattr(dev, "memory_stats") else None
+    return f"{mem / 2**20:.0f}" if mem else "—"

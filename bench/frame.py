@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from .common import add_row, device_line, resolution, start_table, write
+from .common import add_row, device_line, peak_mib, pt_vertex_rays, resolution, start_table, write
 
 
 def main(argv=None) -> int:
@@ -35,8 +35,6 @@ def main(argv=None) -> int:
     ap.add_argument("--assets", default=None)
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
-
-    import jax
 
     from restirjax.accel import build_accel
     from restirjax.knobs import configure
@@ -64,14 +62,12 @@ def main(argv=None) -> int:
             rays_per_frame = r.stats["rays"] / a.frames
             mrays = rays_per_frame / (r.ms_per_frame * 1e-3) / 1e6
             smp = a.sampler if a.variant in ("vanilla", "pt") else cfg.samplers_needed[0]
-            per = " / ".join(f"{r.stats[f'pt_rays_per_px_b{k}']:.3f}" for k in range(b + 1)) if pt else "—"
-            dev = jax.devices()[0]
-            mem = (dev.memory_stats() or {}).get("peak_bytes_in_use") if hasattr(dev, "memory_stats") else None
+            per = pt_vertex_rays(r.stats, b) if pt else "—"
             per_bounce = r.ms_per_frame / (b + 1) if pt else r.ms_per_frame
             row = (f"| {scene.label} | {a.variant} | {b if pt else '—'} | {smp} | {accel.kind} | {w}x{h} | "
                    f"{build_s:.2f} | {r.compile_s:.2f} | {r.ms_per_frame:.2f} | {per_bounce:.2f} | {mrays:.2f} | "
                    f"{r.stats['rays_per_px']:.2f} | {r.stats['shadow_rays_per_px']:.2f} | {per} | "
-                   f"{f'{mem / 2**20:.0f}' if mem else '—'} |")
+                   f"{peak_mib()} |")
             add_row(lines, row)
             assert np.isfinite(r.image).all()
     write(lines, a.out)
