@@ -157,6 +157,7 @@ def pt_rows(lines, a, w, h, variants, after_table: bool) -> None:
                 for i in range(a.warmup):
                     state, _, _ = frame(cfg, scene, accel, state, params, jnp.uint32(i))
                 st = stage_times(scene, accel, cfg, state, params, a.warmup, a.repeats)
+                assert set(st) <= {"gbuffer", "pt", "viscache"}, f"pt stages {sorted(st)}: the table needs columns"
                 cell = lambda k: f"{st[k]:.2f}" if k in st else "—"  # noqa: E731
                 row = (f"| {scene.label} | {v} | {b} | {r.ms_per_frame:.2f} | {r.ms_per_frame / (b + 1):.2f} | "
                        f"{cell('gbuffer')} | {cell('pt')} | {cell('viscache')} | {r.compile_s:.2f} | "
