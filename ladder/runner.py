@@ -577,11 +577,12 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
     return summary
 
 
-PT_BOUNCE_RATES = ("rays_per_px", "shadow_rays_per_px", "alive_pct")  # per vertex x_{k+1}: pathtracing.md §1.6
+PT_BOUNCE_RATES = ("rays_per_px", "shadow_rays_per_px", "alive_pct", "pool_hit_pct")  # per vertex x_{k+1}: §1.6
 
 
 def pt_bounce_row(stats: dict) -> dict:
-    """pt's per-bounce columns ``rays_per_px_b{k}``, ``shadow_rays_per_px_b{k}``, ``alive_pct_b{k}`` (vertex
+    """pt's per-bounce columns ``rays_per_px_b{k}``, ``shadow_rays_per_px_b{k}``, ``alive_pct_b{k}``,
+    ``pool_hit_pct_b{k}`` (vertex
     x_{k+1}, k = 0 … pt.max_bounces: the same columns over a bounce sweep; 0 beyond the run's b) from the
     render's ``pt_*_b{k}`` stats; nothing for the other integrators."""
     return {k[3:]: float(v) for k, v in stats.items()

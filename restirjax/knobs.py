@@ -166,14 +166,17 @@ def preset_values(cls, integrator: str) -> dict[str, Any]:
 # steps can list themselves as unavailable.  (``pt.bounces`` lives on ``PTParams`` since the path tracer.)
 # Declared choices of a knob whose implementation is not there yet: a step variant that names one lists
 # itself as unavailable (``ladder.steps``); anywhere else the value is refused with the allowed choices.
-PENDING_CHOICES: dict[str, dict[str, str]] = {
-    "pt.di_secondary": {"pool": "the cell pool at secondary vertices (pathtracing.md §3.1) is not implemented yet"},
-}
+PENDING_CHOICES: dict[str, dict[str, str]] = {}
 
-PENDING: tuple[Knob, ...] = (
-    Knob("pt.di_primary", "choice", choices=("vanilla", "restir_3d", "rtxdi_falcor"), used_by=("pt",),
-         doc="the DI variant at x_1 inside a path (pathtracing.md §1.2; not implemented: step 19's last row)"),
-)
+PENDING: tuple[Knob, ...] = ()
+
+# ``pt`` with the pool at secondary vertices but vanilla DI at x_1 runs only restir_3d's pool fill
+# (``rtxdi.pool_fill``): of restir_3d's knobs it consumes these (the fresh K-RIS of the writers, the pool's
+# structure and the secondary reads' convention); with ``pt.di_primary`` a ReSTIR variant it consumes all of
+# that variant's.
+PT_POOL_FILL_KNOBS = ("main.sampler", "restir.presampled_tiles", "restir.candidates.local", "restir.candidates.infinite",
+                      "restir.candidates.env", "restir.candidates.brdf", "pool.slots_per_cell", "pool.bayer_n",
+                      "pool.read_convention", "pool.footprint_px")
 
 
 def _collect() -> dict[str, Knob]:
@@ -216,6 +219,11 @@ TRACED_OWNERS = ("params", "vc_params", "pt_params")
 def consumes(k: Knob, integrator: str, st=None, vc=None, pt=None) -> bool:
     """Whether ``integrator`` (with resolved static config ``st``; ``vc``: its ``VisCacheStatic``, None
     without the ``viscache`` feature; ``pt``: its ``PTStatic``) consumes knob ``k``."""
+    if integrator == "pt" and k.owner in ("static", "params"):  # pt's ReSTIR part (PTStatic.restir_variant)
+        rv = pt.restir_variant if pt is not None else None
+        if rv is None or (pt.pool_fill and k.key not in PT_POOL_FILL_KNOBS):
+            return False
+        return consumes(k, rv, st)
     if integrator not in k.used_by:
         return False
     if k.owner in VC_OWNERS:
@@ -280,22 +288,29 @@ def configure(integrator: str, knob_values: dict[str, Any], width: int, height: 
     has_vc = "viscache" in tuple(features or ())
     if has_vc and integrator not in vcc.HOSTS:
         raise KnobError(where + "features", list(features), f"the viscache feature with one of {list(vcc.HOSTS)}")
-    if integrator in PRESETS:
-        st0, p0 = PRESETS[integrator]
+    rv = integrator if integrator in PRESETS else None  # the ReSTIR preset whose structure this run uses
+    if integrator == "pt":  # pt's ReSTIR part follows its static choices (PTStatic.restir_variant)
+        try:
+            rv = ptm.PTStatic(**{reg[key].field: v for key, v in vals.items() if reg[key].owner == "pt_static"}).restir_variant
+        except ptm.PTConfigError as e:
+            raise KnobError(where + e.key, knob_values.get(e.key, e.value), e.allowed) from None
+    if rv is not None:
+        st0, p0 = PRESETS[rv]
         static_kw, param_kw = dataclasses.asdict(st0), dict(p0)
     for key, v in vals.items():
         k = reg[key]
-        if integrator not in k.used_by or (k.owner in VC_OWNERS and not has_vc):
+        user = rv if integrator == "pt" and k.owner in ("static", "params") else integrator
+        if user is None or user not in k.used_by or (k.owner in VC_OWNERS and not has_vc):
             continue
         {"render": render_kw, "static": static_kw, "params": param_kw, "vc_static": vc_static_kw,
          "vc_params": vc_param_kw, "pt_static": pt_static_kw, "pt_params": pt_param_kw}[k.owner][k.field] = v
     # capacities follow the traced counts (a count above the preset's capacity raises it)
-    if integrator in PRESETS:
+    if rv is not None:
         for k in reg.values():
-            if k.owner == "params" and k.capacity and integrator in k.used_by and k.field in param_kw:
+            if k.owner == "params" and k.capacity and rv in k.used_by and k.field in param_kw:
                 static_kw[k.capacity] = max(int(static_kw[k.capacity]), int(param_kw[k.field]))
     try:
-        st = type(PRESETS[integrator][0])(**static_kw) if integrator in PRESETS else None
+        st = type(PRESETS[rv][0])(**static_kw) if rv is not None else None
         vc = vcc.VisCacheStatic(**vc_static_kw) if has_vc else None
         pts = ptm.PTStatic(**pt_static_kw) if integrator == "pt" else None
         rc = RenderConfig(restir=st, viscache=vc, pt=pts, **render_kw)
@@ -311,6 +326,10 @@ def configure(integrator: str, knob_values: dict[str, Any], width: int, height: 
             if strict:
                 if k.owner in VC_OWNERS and integrator in k.used_by and vc is None:
                     why = f"{integrator} consumes it only with features: [viscache]"
+                elif integrator == "pt" and k.owner in ("static", "params") and set(k.used_by) & set(RESTIR_VARIANTS):
+                    why = ("pt consumes the ReSTIR knobs only with pt.di_primary = restir_3d | rtxdi_falcor (that "
+                           "variant's knobs) or pt.di_secondary = pool (restir_3d's pool-fill knobs: "
+                           f"{', '.join(PT_POOL_FILL_KNOBS)})")
                 elif integrator in k.used_by:
                     why = f"{integrator} consumes it only with {k.when_doc}"
                 else:

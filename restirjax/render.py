@@ -68,6 +68,16 @@ class RenderConfig:
             object.__setattr__(self, "pt", PTStatic())
         if self.pt is not None and (self.variant != "pt" or not isinstance(self.pt, PTStatic)):
             raise ConfigError(f"pt={self.pt!r} must be a PTStatic, and only for variant 'pt'")
+        if self.pt is not None:  # pt's ReSTIR structure: its primary DI variant's, or restir_3d's pool
+            rv = self.pt.restir_variant
+            if rv is None and self.restir is not None:
+                raise ConfigError("restir= is given for pt without a ReSTIR part (pt.di_primary=vanilla, "
+                                  "pt.di_secondary != pool)")
+            if rv is not None and self.restir is None:
+                object.__setattr__(self, "restir", PRESETS[rv][0])
+            if rv is not None and self.pt.di_secondary == "pool" and not (self.restir.pool and
+                                                                         self.restir.cell_space == "world"):
+                raise ConfigError("pt.di_secondary=pool reads a world-space cell pool: restir must be restir_3d's")
         if self.sampler not in SAMPLERS:
             raise ConfigError(f"sampler={self.sampler!r} is not one of {SAMPLERS}")
         for k in ("width", "height"):
@@ -100,6 +110,8 @@ class RenderConfig:
         need = ("pdf_mipmap",) if r.presampled_tiles else (r.local_sampler,)
         if r.pool and r.prepass and r.prepass_sampler not in need:
             need = need + (r.prepass_sampler,)
+        if self.pt is not None and self.sampler not in need:  # pt's NEE / RIS at the other vertices
+            need = need + (self.sampler,)
         return need
 
 
@@ -123,7 +135,8 @@ def make_params(seed: int = 0, cfg: RenderConfig | None = None, camera_orbit: fl
         raise ConfigError(f"seed={seed} must be in [0, 2**32)")
     rp = None
     if cfg is not None and cfg.restir is not None:
-        knobs = dict(PRESETS[cfg.variant][1]) if cfg.variant in PRESETS else {}
+        rv = cfg.pt.restir_variant if cfg.pt is not None else cfg.variant
+        knobs = dict(PRESETS[rv][1]) if rv in PRESETS else {}
         unknown = set(restir) - set(RestirParams.__dataclass_fields__)
         if unknown:
             raise ConfigError(f"unknown restir knob(s) {sorted(unknown)}; known: {sorted(RestirParams.__dataclass_fields__)}")
@@ -206,7 +219,12 @@ def passes(cfg: RenderConfig) -> tuple:
     """The frame's stages in order, ``((name, stage), ...)``: the one place each integrator's pass order
     is written (``frame`` runs it; ``bench.restir`` times it stage by stage)."""
     if cfg.variant == "pt":
-        out = (("gbuffer", gbuffer_pass), ("pt", pt_pass))
+        if cfg.pt.di_primary != "vanilla":  # x_1's DI: the ReSTIR variant's passes, then the path from x_1
+            out = (("gbuffer", gbuffer_pass),) + rtxdi.passes(cfg.restir) + (("pt", pt_pass),)
+        elif cfg.pt.pool_fill:  # x_1's writers fill the pool the secondary vertices of later frames read
+            out = (("gbuffer", gbuffer_pass), ("pool_fill", rtxdi.pool_fill_pass), ("pt", pt_pass))
+        else:
+            out = (("gbuffer", gbuffer_pass), ("pt", pt_pass))
     elif cfg.restir is None:
         out = (("gbuffer", gbuffer_pass), ("nee", nee_pass))
     else:
@@ -328,7 +346,8 @@ def pt_bounce_stats(total: FrameStats, cfg: RenderConfig, n_frames: int) -> dict
     pt.bounces keeps the same keys): the totals ``pt_{alive,shadow_rays,bsdf_rays,rr_kills}_b{k}`` and
     ``pt_rays_b{k}`` (shadow + BSDF rays at x_{k+1}: rays = camera rays + sum_k pt_rays_b{k}), and the rates
     ``pt_rays_per_px_b{k}``, ``pt_shadow_rays_per_px_b{k}``, ``pt_alive_pct_b{k}`` (lanes alive at x_{k+1},
-    % of pixels).  Empty for the other integrators."""
+    % of pixels) and ``pt_pool_hit_pct_b{k}`` (pt.di_secondary = pool: % of the live lanes at x_{k+1} whose cell
+    the pool holds).  Empty for the other integrators."""
     if total.pt_vertex is None:
         return {}
     from .integrators.pt import VERTEX_FIELDS
@@ -344,6 +363,7 @@ def pt_bounce_stats(total: FrameStats, cfg: RenderConfig, n_frames: int) -> dict
         out[f"pt_rays_per_px_b{k}"] = rays / n
         out[f"pt_shadow_rays_per_px_b{k}"] = col["shadow_rays"] / n
         out[f"pt_alive_pct_b{k}"] = 100.0 * col["alive"] / n
+        out[f"pt_pool_hit_pct_b{k}"] = 100.0 * col["pool_hits"] / col["alive"] if col["alive"] else 0.0
     return out
 
 

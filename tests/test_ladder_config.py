@@ -322,7 +322,7 @@ def test_nonfinite_metric_fails_the_run(make_cfg, monkeypatch, tmp_path):
     assert runner.run_step(cfg, tmp_path / "n" / "out")["failed"] == 1
 
 
-@pytest.mark.parametrize("override,key", [("+pt.level_rule=cone", "pt.level_rule"), ("+foo=1", "foo"),
+@pytest.mark.parametrize("override,key", [("+pt.level_rulez=cone", "pt.level_rulez"), ("+foo=1", "foo"),
                                           ("+step.variants.0.foo=1", "step.variants[0].foo"),
                                           ("+reference.seed=3", "reference.seed")])
 def test_a_key_nothing_reads_is_refused_not_ignored(make_cfg, override, key):

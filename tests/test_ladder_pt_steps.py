@@ -14,25 +14,32 @@ def _plan(cfg):
     return plan, runner.plan_runs(cfg, scenes, plan.run, warn=False)
 
 
-def test_step20_skips_the_pending_pool_row_and_plans_inert_knobs_once(make_cfg, tmp_path):
+def test_step20_plans_the_pool_row_and_inert_knobs_once(make_cfg, tmp_path):
     plan, runs = _plan(make_cfg("step=20", "scene=cornell_1al", "seeds=1", "spp=[4]", f"results_dir={tmp_path}"))
-    assert [lab for lab, _ in plan.skipped] == ["di_pool"]
-    assert "pt.di_secondary=pool" in plan.skipped[0][1] and "not implemented" in plan.skipped[0][1]
+    assert plan.skipped == []
     by = {}
     for r in runs:
         by.setdefault(r.variant, []).append(r)
     # pt.n_local_secondary 1/4/8 x pt.bounces 1/4: the vanilla-DI row does not consume K, so it renders once per b
-    assert len(by["di_vanilla"]) == 2 and len(by["di_ris"]) == len(by["di_ris_proxy"]) == 6
+    assert len(by["di_vanilla"]) == 2 and len(by["di_ris"]) == len(by["di_ris_proxy"]) == len(by["di_pool"]) == 6
     assert all("pt.n_local_secondary" not in r.knob_dict() for r in by["di_vanilla"])
     assert sorted({r.knob_dict()["pt.n_local_secondary"] for r in by["di_ris"]}) == [1, 4, 8]
 
 
-def test_a_pending_choice_set_directly_is_a_config_error(make_cfg, tmp_path):
-    cfg = make_cfg("step=17", "scene=cornell_1al", "pt.di_secondary=pool", f"results_dir={tmp_path}")
+def test_a_pending_choice_set_directly_is_a_config_error(make_cfg, tmp_path, monkeypatch):
+    """The pending-choice mechanism (a declared choice whose implementation is not there yet), on a fake entry:
+    a step variant naming it lists itself as skipped; set directly, it is refused at planning time."""
+    import restirjax.knobs as K
+
+    monkeypatch.setitem(K.PENDING_CHOICES, "pt.di_secondary", {"pool": "fake: pretend the pool is not there",
+                                                                 "bogus": "fake: a choice with no consumer"})
+    plan, _runs = _plan(make_cfg("step=20", "scene=cornell_1al", "seeds=1", "spp=[4]", f"results_dir={tmp_path}"))
+    assert [lab for lab, _ in plan.skipped] == ["di_pool"] and "fake" in plan.skipped[0][1]
+    cfg = make_cfg("step=17", "scene=cornell_1al", "pt.di_secondary=bogus", f"results_dir={tmp_path}")
     lc.validate(cfg)  # declared, so the config itself is well formed ...
     with pytest.raises(lc.LadderConfigError) as e:  # ... but nothing can render it
         _plan(cfg)
-    assert e.value.key == "pt.di_secondary" and "['vanilla', 'ris']" in str(e.value)
+    assert e.value.key == "pt.di_secondary" and "['vanilla', 'ris', 'pool']" in str(e.value)
 
 
 def test_rr_knobs_at_rr_off_are_inert_in_a_sweep(make_cfg, tmp_path):
@@ -43,10 +50,12 @@ def test_rr_knobs_at_rr_off_are_inert_in_a_sweep(make_cfg, tmp_path):
     assert all("pt.rr_start" not in r.knob_dict() for r in runs)
 
 
-def test_step19_lists_the_primary_di_row_as_pending(make_cfg, tmp_path):
+def test_step19_plans_the_primary_di_row(make_cfg, tmp_path):
     plan, runs = _plan(make_cfg("step=19", "scene=cornell_1al", "seeds=1", "spp=[4]", f"results_dir={tmp_path}"))
-    assert dict(plan.skipped) == {"pt_bvh_restir3d": "knob 'pt.di_primary' is not implemented yet"}
-    assert {r.sampler for r in runs} == {"power", "light_bvh", "pdf_mipmap"} and len(runs) == 6
+    assert plan.skipped == []
+    assert {r.sampler for r in runs} == {"power", "light_bvh", "pdf_mipmap"} and len(runs) == 8
+    r3 = [r for r in runs if r.variant == "pt_bvh_restir3d"]
+    assert len(r3) == 2 and all(r.knob_dict()["pt.di_primary"] == "restir_3d" for r in r3)
 
 
 def test_an_int_carry_stays_an_int_when_its_column_has_nan_rows(make_cfg):

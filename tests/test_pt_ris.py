@@ -118,8 +118,8 @@ def test_ris_knobs():
         ("ris", "proxy", 3, 8)
     with pytest.raises(K.KnobError, match=r"^pt.n_local_secondary=9 is not allowed: .*pt.max_local_secondary=8"):
         K.configure("pt", {"pt.di_secondary": "ris", "pt.n_local_secondary": 9}, 8, 8)
-    with pytest.raises(K.KnobError, match=r"^pt.di_secondary='pool' is not allowed"):
-        K.configure("pt", {"pt.di_secondary": "pool"}, 8, 8)
+    with pytest.raises(K.KnobError, match=r"^pt.di_secondary='bogus' is not allowed"):
+        K.configure("pt", {"pt.di_secondary": "bogus"}, 8, 8)
     assert K.configure("pt", {"pt.di_secondary": "ris", "pt.max_local_secondary": 2}, 8,
                        8).effective["pt.n_local_secondary"] == 2
     with pytest.raises(K.KnobError, match=r"^pt.n_local_secondary=3 is not allowed: pt consumes it only with "

@@ -160,6 +160,9 @@ def _max_configs():
 
     out.append(("pt+ris", render.RenderConfig(variant="pt", width=RES, height=RES,
                                               pt=PTStatic(di_secondary="ris", max_local_secondary=rng.PT_DI_CANDIDATES))))
+    # and the cell pool at secondary vertices (its cell dither / jitter draws and slot reads)
+    out.append(("pt+pool", render.RenderConfig(variant="pt", width=RES, height=RES,
+                                               pt=PTStatic(di_secondary="pool", level_dither=True))))
     return out
 
 
@@ -213,7 +216,7 @@ def test_every_variant_draws_only_declared_distinct_keys(monkeypatch):
         used |= log.streams()
         union |= draws
         # the maximum capacities were actually traced
-        if cfg.restir is not None:
+        if cfg.restir is not None and cfg.variant != "pt":  # pt+pool: restir_3d's preset capacities
             assert ("restir.initial.local", rng.RESTIR_LOCAL.capacity - 1) in draws
             if cfg.restir.pool:
                 assert ("restir.prepass.local", rng.PREPASS_LOCAL.capacity - 1) in draws

@@ -39,7 +39,20 @@ DI at secondary vertices (§1.2, static ``pt.di_secondary``): ``vanilla`` (the v
 vertex) or ``ris`` (``ris_vertex``: fresh RIS over ``pt.n_local_secondary`` candidates from the light sampler,
 stream ``rng.PT_DI_SAMPLE`` at index j * 32 + i, one shadow ray; ``pt.di_mis`` none: no MIS with the BSDF ray,
 which then adds no emission and is not traced at x_{b+1}; proxy: power heuristic with the sampler's density
-pmf pdf_omega on both sides).  ``pool`` (§3.1) is not implemented.
+pmf pdf_omega on both sides).  ``pool`` (§3.1, ``pool_vertex``): the fresh RIS (M = 1) merged with
+``pt.k_pool_secondary`` slots of x_j's cell of the previous frames' restir_3d pool (reader-evaluated targets, Basic
+MIS against the writers), one shadow ray, no MIS with the BSDF ray.  x_j's cell comes from the lane's footprint
+(``restir/levels.py``, §2: ``pt.level_rule`` camera / primary / cone / pdf / fixed, ``pt.level_bias`` at j >= 2,
+``pt.level_dither``, ``pt.jitter``, ``pt.read_fallback``; stream ``rng.PT_CELL_DRAW``), slots from
+``rng.PT_POOL_READ``.  Only x_1 writes (pool_write_depth 1): with ``pt.di_primary = restir_3d`` its own pool pass,
+else ``rtxdi.pool_fill`` at the Bayer phase's writers.  Reads see the previous frame's pool (the frame's inserts
+land in the next state), so nothing depends on lane order.  Not yet: writes at x_{j >= 2}, pyramid writes,
+normal-keyed cells, slot ageing (pathtracing.md §3.1 items 3, 6, §2's write_levels / key_normal).
+
+ReSTIR DI at x_1 (static ``pt.di_primary`` = restir_3d | rtxdi_falcor): that variant's passes (``render.passes``)
+run after the G-buffer with all its knobs; their radiance is L_e + D_1 and the path continues from x_1 with
+vanilla's BSDF sample (its emission is not collected: the ReSTIR estimate has BRDF candidates of its own).  b = 0
+is that variant's image.
 
 Visibility cache (pathtracing.md §3.2, viscache.md §3.4): ``pt`` is a cache host (``viscache.config.HOSTS``,
 ladder ``features: [viscache]``).  x_1's NEE shadow ray asks the cache as vanilla does (stage ``nee``, vertex
@@ -62,6 +75,7 @@ fusion of the loop body); at x_1 the vertex routine's barrier keeps the bits.
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -74,6 +88,8 @@ from ..lights.lights import emitted, env_pdf, env_radiance, triangle_light_pdf
 from ..lights.samplers import light_pmf, sample_light
 from ..pipeline import Counters
 from ..restir import reservoir as rs
+from ..restir import hashgrid, levels
+from ..restir import pool as pool_mod
 from ..restir.bridge import evaluate, surface_of
 from ..sampling import dot, power_heuristic, safe_div
 from ..types import pytree_dataclass
@@ -84,9 +100,19 @@ from .gbuffer import GBuffer
 from .vanilla import VertexTerms, shade_vertex, vanilla_uniforms
 
 MAX_BOUNCES = rng.PT_MAX_VERTICES - 2  # 64: NEE at j <= 65 stays inside the streams' capacity
-DI_SECONDARY = ("vanilla", "ris")  # pathtracing.md §1.2 (pool: §3.1, not implemented)
+DI_SECONDARY = ("vanilla", "ris", "pool")  # pathtracing.md §1.2, §3.1
+DI_PRIMARY = ("vanilla", "restir_3d", "rtxdi_falcor")  # the DI variant at x_1 (§1.2)
 DI_MIS = ("none", "proxy")
 PT = ("pt",)
+MAX_READ_FALLBACK = 3  # pt.read_fallback's bound (one hash lookup per coarser level tried)
+
+
+def _pool(st) -> bool:
+    return st.di_secondary == "pool"
+
+
+def _rule(*rules):
+    return lambda st: st.di_secondary == "pool" and st.level_rule in rules
 
 
 class PTConfigError(ValueError):
@@ -106,9 +132,27 @@ class PTStatic:
     di_secondary: str = knob("vanilla", "pt.di_secondary", "choice", choices=DI_SECONDARY, used_by=PT,
                              doc="DI estimator at x_j, j >= 2: vanilla (NEE + MIS with the BSDF ray, as x_1) | ris "
                                  "(fresh K-candidate RIS from the light sampler, one shadow ray, no MIS: the BSDF ray "
-                                 "leaving x_j adds no emission and is traced only to continue); pool: not yet")
+                                 "leaving x_j adds no emission and is traced only to continue) | pool (the fresh RIS "
+                                 "merged with pt.k_pool_secondary slots of x_j's cell of the primary-written "
+                                 "restir_3d pool, Basic MIS against the writers; no MIS with the BSDF ray)")
+    di_primary: str = knob("vanilla", "pt.di_primary", "choice", choices=DI_PRIMARY, used_by=PT,
+                           doc="the DI estimator at x_1: vanilla (NEE + MIS, the vertex routine) | restir_3d | "
+                               "rtxdi_falcor (that ReSTIR variant's passes, with its knobs, shade x_1; the BSDF ray "
+                               "from x_1 then only continues the path: its emission is the ReSTIR estimate's)")
+    level_rule: str = knob("camera", "pt.level_rule", "choice", choices=levels.LEVEL_RULES, used_by=PT,
+                           when=_pool, when_doc="pt.di_secondary=pool",
+                           doc="the grid level of x_j, j >= 2 (pathtracing.md §2): camera (the pixel footprint at "
+                               "|x_j - eye|) | primary (s_1) | cone (ray cone + BSDF-lobe spread) | pdf (path "
+                               "spread from the BSDF pdfs) | fixed (pt.level_fixed); at x_1 all are restir_3d's")
+    level_dither: bool = knob(False, "pt.level_dither", "bool", used_by=PT, when=_pool,
+                              when_doc="pt.di_secondary=pool",
+                              doc="stochastic level choice floor(l) + [u < frac(l)] instead of round(l) (x_j, j >= 2)")
+    max_k_pool_secondary: int = knob(16, "pt.max_k_pool_secondary", "int", 1, 4096, used_by=PT, when=_pool,
+                                     when_doc="pt.di_secondary=pool",
+                                     doc="static capacity of pt.k_pool_secondary (the slot loop's bound)")
     max_local_secondary: int = knob(8, "pt.max_local_secondary", "int", 1, rng.PT_DI_CANDIDATES, used_by=PT,
-                                    when=lambda st: st.di_secondary == "ris", when_doc="pt.di_secondary=ris",
+                                                    when=lambda st: st.di_secondary in ("ris", "pool"),
+                                    when_doc="pt.di_secondary=ris|pool",
                                     doc="static capacity of pt.n_local_secondary (the RIS candidate loop's bound)")
     di_mis: str = knob("none", "pt.di_mis", "choice", choices=DI_MIS, used_by=PT,
                        when=lambda st: st.di_secondary == "ris", when_doc="pt.di_secondary=ris",
@@ -123,11 +167,34 @@ class PTStatic:
             raise PTConfigError("pt.max_bounces", m, f"an integer in [0, {MAX_BOUNCES}]")
         if self.di_secondary not in DI_SECONDARY:
             raise PTConfigError("pt.di_secondary", self.di_secondary, f"one of {list(DI_SECONDARY)}")
+        if self.di_primary not in DI_PRIMARY:
+            raise PTConfigError("pt.di_primary", self.di_primary, f"one of {list(DI_PRIMARY)}")
+        if self.di_secondary == "pool" and self.di_primary not in ("vanilla", "restir_3d"):
+            raise PTConfigError("pt.di_primary", self.di_primary, "vanilla or restir_3d with pt.di_secondary=pool "
+                                "(the secondary vertices read the restir_3d cell pool, which x_1 writes)")
+        if self.level_rule not in levels.LEVEL_RULES:
+            raise PTConfigError("pt.level_rule", self.level_rule, f"one of {list(levels.LEVEL_RULES)}")
+        c = self.max_k_pool_secondary
+        if isinstance(c, bool) or not isinstance(c, int) or not 1 <= c <= 4096:
+            raise PTConfigError("pt.max_k_pool_secondary", c, "an integer in [1, 4096]")
         if self.di_mis not in DI_MIS:
             raise PTConfigError("pt.di_mis", self.di_mis, f"one of {list(DI_MIS)}")
         c = self.max_local_secondary
         if isinstance(c, bool) or not isinstance(c, int) or not 1 <= c <= rng.PT_DI_CANDIDATES:
             raise PTConfigError("pt.max_local_secondary", c, f"an integer in [1, {rng.PT_DI_CANDIDATES}]")
+
+    @property
+    def restir_variant(self) -> str | None:
+        """The ReSTIR preset whose static structure and knobs this path tracer uses (None: none): its primary DI
+        variant, or restir_3d for the cell pool that ``pt.di_secondary = pool`` reads."""
+        if self.di_primary != "vanilla":
+            return self.di_primary
+        return "restir_3d" if self.di_secondary == "pool" else None
+
+    @property
+    def pool_fill(self) -> bool:
+        """x_1 runs no ReSTIR but its Bayer-phase writers fill the restir_3d pool (vanilla DI at x_1, pool at x_j)."""
+        return self.di_primary == "vanilla" and self.di_secondary == "pool"
 
 
 @pytree_dataclass
@@ -151,13 +218,39 @@ class PTParams:
                                       "and counters do not change, so the images of k = 0 ... b plus L_e sum to "
                                       "the full image")
     n_local_secondary: jax.Array = knob(4, "pt.n_local_secondary", "int", 1, rng.PT_DI_CANDIDATES, used_by=PT,
-                                        when=lambda st: st.di_secondary == "ris", when_doc="pt.di_secondary=ris",
-                                        doc="RIS candidates per secondary vertex (pt.di_secondary = ris; inert with "
-                                            "vanilla); at most pt.max_local_secondary")
+                                        when=lambda st: st.di_secondary in ("ris", "pool"),
+                                        when_doc="pt.di_secondary=ris|pool",
+                                        doc="RIS candidates per secondary vertex (pt.di_secondary = ris or pool; inert "
+                                            "with vanilla); at most pt.max_local_secondary")
+    k_pool_secondary: jax.Array = knob(8, "pt.k_pool_secondary", "int", 0, 4096, used_by=PT, when=_pool,
+                                       when_doc="pt.di_secondary=pool",
+                                       doc="pool slots resampled at a secondary vertex (at most pool.slots_per_cell "
+                                           "and pt.max_k_pool_secondary; 0: the fresh RIS alone)")
+    level_bias: jax.Array = knob(0.0, "pt.level_bias", "float", -23.0, 23.0, used_by=PT, when=_pool,
+                                 when_doc="pt.di_secondary=pool",
+                                 doc="levels added at x_j, j >= 2 (coarser cells for > 0; x_1 keeps restir_3d's)")
+    c_cone: jax.Array = knob(0.25, "pt.c_cone", "float", 1e-6, 1e6, used_by=PT, when=_rule("cone"),
+                             when_doc="pt.level_rule=cone", doc="cell size per unit cone width (rule cone)")
+    cone_lambert: jax.Array = knob(1.0, "pt.cone_lambert", "float", 0.0, 10.0, used_by=PT, when=_rule("cone"),
+                                   when_doc="pt.level_rule=cone",
+                                   doc="cone spread (rad) added by a Lambert-lobe bounce (rule cone)")
+    c_pdf: jax.Array = knob(0.1, "pt.c_pdf", "float", 1e-6, 1e6, used_by=PT, when=_rule("pdf"),
+                            when_doc="pt.level_rule=pdf",
+                            doc="cell size per unit path spread (rule pdf; sqrt of NRC's 0.01, recalled)")
+    level_fixed: jax.Array = knob(12, "pt.level_fixed", "int", 0, 23, used_by=PT, when=_rule("fixed"),
+                                  when_doc="pt.level_rule=fixed", doc="the one grid level of rule fixed (cell base 2^L)")
+    jitter: jax.Array = knob(0.0, "pt.jitter", "float", 0.0, 4.0, used_by=PT, when=_pool,
+                             when_doc="pt.di_secondary=pool",
+                             doc="tangent-plane lookup jitter at x_j, j >= 2, in units of the footprint s_j")
+    read_fallback: jax.Array = knob(0, "pt.read_fallback", "int", 0, MAX_READ_FALLBACK, used_by=PT, when=_pool,
+                                    when_doc="pt.di_secondary=pool",
+                                    doc="a reader whose cell at L is empty retries L+1 ... L+read_fallback")
 
 
 PARAM_DTYPES = {"bounces": jnp.int32, "rr": jnp.bool_, "rr_start": jnp.int32, "rr_pmax": jnp.float32,
-                "only_bounce": jnp.int32, "n_local_secondary": jnp.int32}
+                "only_bounce": jnp.int32, "n_local_secondary": jnp.int32, "k_pool_secondary": jnp.int32,
+                "level_bias": jnp.float32, "c_cone": jnp.float32, "cone_lambert": jnp.float32, "c_pdf": jnp.float32,
+                "level_fixed": jnp.int32, "jitter": jnp.float32, "read_fallback": jnp.int32}
 
 # Per-bounce counters (pathtracing.md §1.6): rows of ``trace_paths``' (len(VERTEX_FIELDS), max_bounces + 1)
 # int32 table; column k is vertex x_{k+1} (bounce k; column 0 is the primary hit x_1, camera rays are not
@@ -167,6 +260,7 @@ VERTEX_FIELDS = (
     "shadow_rays",  # shadow rays traced at x_{k+1} (sum over k = FrameStats.shadow_rays)
     "bsdf_rays",  # BSDF rays traced from x_{k+1} (continuation or emission; sum + camera + shadow = rays)
     "rr_kills",  # lanes whose BSDF ray from x_{k+1} the roulette refused (a valid sample that was needed)
+    "pool_hits",  # pt.di_secondary = pool: live lanes at x_{k+1}, k >= 1, whose cell the pool holds (reads ran)
 )
 
 
@@ -194,6 +288,12 @@ def check_params(st: PTStatic, values: dict) -> dict:
         raise PTConfigError("pt.n_local_secondary", out["n_local_secondary"],
                             f"an integer in [1, pt.max_local_secondary={st.max_local_secondary}] (raise "
                             f"pt.max_local_secondary, a static knob)")
+    if "k_pool_secondary" not in values:
+        out["k_pool_secondary"] = min(out["k_pool_secondary"], st.max_k_pool_secondary)
+    if out["k_pool_secondary"] > st.max_k_pool_secondary:
+        raise PTConfigError("pt.k_pool_secondary", out["k_pool_secondary"],
+                            f"an integer in [0, pt.max_k_pool_secondary={st.max_k_pool_secondary}] (raise "
+                            f"pt.max_k_pool_secondary, a static knob)")
     return out
 
 
@@ -220,18 +320,52 @@ def vertex_zeros(st: PTStatic) -> jax.Array:
     return jnp.zeros((len(VERTEX_FIELDS), st.max_bounces + 1), jnp.int32)
 
 
-def _vertex_counts(t) -> jax.Array:
+def _vertex_counts(t, pool_hits=None, shadow_rays=None) -> jax.Array:
     """One vertex's column of the per-bounce table, from its ``VertexTerms`` (gate extra: (1/P, kills))."""
     c = t.counters
-    return jnp.stack([c.vis_queries, c.shadow_rays, c.bsdf_rays, jnp.sum(t.gate[1]).astype(jnp.int32)])
+    hits = jnp.int32(0) if pool_hits is None else jnp.sum(pool_hits).astype(jnp.int32)
+    sh = c.shadow_rays if shadow_rays is None else shadow_rays
+    return jnp.stack([c.vis_queries, sh, c.bsdf_rays, jnp.sum(t.gate[1]).astype(jnp.int32), hits])
+
+
+def fresh_ris(scene, g: GBuffer, sampler: str, st: PTStatic, p: PTParams, seed, frame, j) -> rs.Reservoir:
+    """x_j's fresh RIS reservoir: K = ``pt.n_local_secondary`` candidates (light from ``sampler`` conditioned on
+    (x_j, n_j), a uniform uv on it; source density pmf in the (light, uv) measure, target p_hat = lum(F), F = L f
+    cos / pdf_omega as ``restir.bridge.evaluate``), stream ``rng.PT_DI_SAMPLE`` at index j * 32 + i; W = sum w /
+    (K p_hat(y)), M = 1 on live lanes (one domain, as a restir_3d pool slot)."""
+    n_px = g.hit.shape[0]
+    s = surface_of(g)
+    K = jnp.clip(jnp.asarray(p.n_local_secondary, jnp.int32), 1, st.max_local_secondary)
+    C = rng.PT_DI_CANDIDATES
+
+    def cand(i, r):
+        u = rng.uniform(rng.PT_DI_SAMPLE, seed, frame, (n_px, 4), j * C + i, bound=rng.PT_MAX_VERTICES * C)
+        light, pmf = sample_light(sampler, scene, g.x, g.n, u[:, 0])
+        _F, ph, _ls, live = evaluate(scene, s, light, u[:, 1:3])
+        live = live & (pmf > 0)
+        return rs.stream(r, jnp.where(live, light, -1), u[:, 1:3], ph, safe_div(1.0, pmf), u[:, 3], 0.0)
+
+    r = rs.finalize(jax.lax.fori_loop(0, K, cand, rs.empty(n_px)), 1.0, K.astype(jnp.float32))
+    return r.replace(M=jnp.where(g.hit, 1.0, 0.0))
+
+
+def bsdf_continuation(scene, accel, g: GBuffer, u_b, gate):
+    """The BSDF sample at ``g`` (``vanilla.shade_vertex``'s: the same sample, weight and gate) and its ray, traced
+    where ``gate`` lets it.  Returns (wi, p_b, f cos / p_b, traced, hit, rays, what the gate returned)."""
+    wi, p_b = bsdf_sample(scene, g.mat, g.n, g.wo, u_b)
+    cos_b = dot(g.n, wi)
+    ok = g.hit & (p_b > 0) & (cos_b > 0)
+    weight = bsdf_eval(scene, g.mat, g.n, g.wo, wi) * safe_div(cos_b, p_b)[:, None]
+    mask, extra = gate(weight, ok)
+    traced = ok & mask
+    h, n_bsdf = rayquery.closest(accel, scene, g.x, g.n, wi, traced)
+    return wi, p_b, weight, traced, h, n_bsdf, extra
 
 
 def ris_vertex(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParams, seed, frame, j, u_b, gate, qr=None):
-    """x_j's terms with ``pt.di_secondary = ris`` (§1.2): K = ``pt.n_local_secondary`` candidates (light from
-    ``sampler`` conditioned on (x_j, n_j), a uniform uv on it; source density pmf in the (light, uv) measure,
-    target p_hat = lum(F), F = L f cos / pdf_omega as ``restir.bridge.evaluate``), streamed into one reservoir,
-    W = sum w / (K p_hat(y)), one shadow ray to the winner: D_j = F(y) V(y) W w_l(y), unbiased over every
-    light (p_hat > 0 wherever F > 0; E[g(Y) W] = integral of g).
+    """x_j's terms with ``pt.di_secondary = ris`` (§1.2): the ``fresh_ris`` reservoir, one shadow ray to the
+    winner: D_j = F(y) V(y) W w_l(y), unbiased over every light (p_hat > 0 wherever F > 0; E[g(Y) W] = integral
+    of g).
 
     ``pt.di_mis = none``: w_l = 1 and the emission the BSDF ray from x_j finds has weight 0, so ``L_bsdf`` is
     0 and the ray is traced only where the path continues.  ``proxy``: w_l = h_2(q_l, p_b) at the winner and
@@ -242,18 +376,8 @@ def ris_vertex(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParams
     f = scene.features
     n_px = g.hit.shape[0]
     s = surface_of(g)
-    K = jnp.clip(jnp.asarray(p.n_local_secondary, jnp.int32), 1, st.max_local_secondary)
-    C = rng.PT_DI_CANDIDATES
     proxy = st.di_mis == "proxy"
-
-    def cand(i, r):
-        u = rng.uniform(rng.PT_DI_SAMPLE, seed, frame, (n_px, 4), j * C + i, bound=rng.PT_MAX_VERTICES * C)
-        light, pmf = sample_light(sampler, scene, g.x, g.n, u[:, 0])
-        _F, ph, _ls, live = evaluate(scene, s, light, u[:, 1:3])
-        live = live & (pmf > 0)
-        return rs.stream(r, jnp.where(live, light, -1), u[:, 1:3], ph, safe_div(1.0, pmf), u[:, 3], 0.0)
-
-    r = rs.finalize(jax.lax.fori_loop(0, K, cand, rs.empty(n_px)), 1.0, K.astype(jnp.float32))
+    r = fresh_ris(scene, g, sampler, st, p, seed, frame, j)
     F, _ph, ls, live = evaluate(scene, s, r.light, r.uv)
     live = live & (r.W > 0)
     ans = rayquery.shadow_cached(qr, "nee", j - 1, accel, scene, g.x, g.n, r.light, ls.wi, ls.dist, live)
@@ -266,13 +390,7 @@ def ris_vertex(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParams
         w_l = jnp.where(mis_able, power_heuristic(q_l, bsdf_pdf(scene, g.mat, g.n, g.wo, ls.wi)), 1.0)
     L_light = rayquery.shadowed(ans, F * (r.W * w_l)[:, None], live)  # no cache: where(live & V, F W w_l, 0)
 
-    wi, p_b = bsdf_sample(scene, g.mat, g.n, g.wo, u_b)
-    cos_b = dot(g.n, wi)
-    ok = g.hit & (p_b > 0) & (cos_b > 0)
-    weight = bsdf_eval(scene, g.mat, g.n, g.wo, wi) * safe_div(cos_b, p_b)[:, None]
-    mask, extra = gate(weight, ok)
-    traced = ok & mask
-    h, n_bsdf = rayquery.closest(accel, scene, g.x, g.n, wi, traced)
+    wi, p_b, weight, traced, h, n_bsdf, extra = bsdf_continuation(scene, accel, g, u_b, gate)
     L_bsdf = jnp.zeros_like(L_light)
     if proxy and emitters:  # the emission the BSDF ray finds, weighted against the proxy density (as vanilla)
         contrib = jnp.zeros_like(L_light)
@@ -294,7 +412,79 @@ def ris_vertex(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParams
     return VertexTerms(L_light, L_bsdf, counters, ans, wi, weight, traced, h, extra, g)
 
 
-def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParams, seed, frame, qr=None):
+@dataclasses.dataclass(frozen=True)
+class PoolView:
+    """What a secondary vertex reads of the restir_3d cell pool (pathtracing.md §3.1): the previous frames'
+    pool and hash keys (this frame's inserts are applied after the frame, so reads never see them), the
+    pool's static slot count and read convention, and the footprint inputs of §2."""
+
+    pool: Any  # restir.pool.Pool of the previous frame
+    keys: Any  # (capacity,) uint32 hash keys of the previous frame
+    slots: int  # pool.slots_per_cell (static)
+    convention: str  # pool.read_convention (static)
+    footprint_px: Any  # () pool.footprint_px (0: the pool is off)
+    cam: Any  # this frame's camera
+    height: int  # the image height (static)
+
+
+def cell_lookup(scene, pv: PoolView, st: PTStatic, p: PTParams, g: GBuffer, fp, seed, frame, j):
+    """x_j's cell of the pool (§2): its level from the footprint ``fp.s`` (+ pt.level_bias; dithered with
+    pt.level_dither), the point jittered by pt.jitter s_j in the tangent plane, and up to pt.read_fallback coarser
+    levels tried where the cell is empty.  Draws ``rng.PT_CELL_DRAW`` at index j: (dither, jitter u, jitter v).
+    Returns (bucket (N,), found (N,) bool)."""
+    n_px = g.hit.shape[0]
+    base = levels.base_size(scene)
+    u = rng.uniform(rng.PT_CELL_DRAW, seed, frame, (n_px, 3), j, bound=rng.PT_MAX_VERTICES)
+    L0 = levels.level(fp.s, base, jnp.asarray(p.level_bias, jnp.float32), st.level_dither, u[:, 0])
+    x = levels.jittered(g.x, g.n, fp.s, jnp.asarray(p.jitter, jnp.float32), u[:, 1:3])
+    cell, _check, found = hashgrid.lookup(pv.keys, x, L0, base)
+    for i in range(1, MAX_READ_FALLBACK + 1):  # static bound; pt.read_fallback (traced) says how many apply
+        Li = jnp.minimum(L0 + i, hashgrid.N_LEVELS - 1)
+        ci, _ck, fi = hashgrid.lookup(pv.keys, x, Li, base)
+        retry = ~found & fi & (i <= p.read_fallback)
+        cell, found = jnp.where(retry, ci, cell), found | retry
+    return cell, found
+
+
+def pool_vertex(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParams, seed, frame, j, u_b, gate, qr,
+                pv: PoolView, fp):
+    """x_j's terms with ``pt.di_secondary = pool`` (§3.1): the ``fresh_ris`` reservoir (M = 1) merged with
+    k = min(pt.k_pool_secondary, slots) uniformly drawn slots of x_j's cell (``cell_lookup``) of the previous
+    frames' pool, each slot's target and solid-angle pdf evaluated at x_j (reader_eval), Basic MIS against the
+    writers' surfaces (restir_3d's ``pool_pass`` normalisation), then one shadow ray: D_j = F V W.  No temporal
+    history, no writes (pt.pool_write_depth = 1: only x_1's writers fill the pool), no MIS with the BSDF ray
+    (its emission is not collected, as ``ris`` with di_mis none).  Unbiased under the primary pool's conditions
+    (slots value-independent, reader-evaluated targets, MIS summing to one; §3.3).  Returns (VertexTerms, the
+    lanes whose cell was found)."""
+    n_px = g.hit.shape[0]
+    s = surface_of(g)
+    fresh = fresh_ris(scene, g, sampler, st, p, seed, frame, j)
+    cell, found = cell_lookup(scene, pv, st, p, g, fp, seed, frame, j)
+    on = pv.footprint_px > 0
+    can_read = found & on & g.hit
+    S = pv.slots
+    k = jnp.where(on, jnp.minimum(jnp.asarray(p.k_pool_secondary, jnp.int32), S), 0)
+    key = rng.key(rng.PT_POOL_READ, seed, frame, j, bound=rng.PT_MAX_VERTICES)
+    state0 = rs.combine(rs.empty(n_px), fresh, fresh.p_hat, jnp.full((n_px,), 0.5))
+    merged, q, ok, src = pool_mod.read(scene, pv.pool, S, cell, st.max_k_pool_secondary, k, state0, s, key,
+                                       can_read, pv.convention)
+    if pv.convention == "conv_a":
+        r = rs.finalize(merged, 1.0, merged.M)
+    else:
+        pi_w, pi_sum_w = pool_mod.mis_terms(scene, pv.pool, q, ok, src, merged, k)
+        pi = jnp.where(src >= 0, pi_w, merged.p_hat)
+        r = rs.finalize(merged, pi, merged.p_hat * fresh.M + pi_sum_w)
+    F, _ph, ls, live = evaluate(scene, s, r.light, r.uv)
+    live = live & (r.W > 0)
+    ans = rayquery.shadow_cached(qr, "nee", j - 1, accel, scene, g.x, g.n, r.light, ls.wi, ls.dist, live)
+    L_light = rayquery.shadowed(ans, F * r.W[:, None], live)
+    wi, _p_b, weight, traced, h, n_bsdf, extra = bsdf_continuation(scene, accel, g, u_b, gate)
+    counters = Counters.zeros().set(vis_queries=jnp.sum(g.hit), bsdf_rays=n_bsdf) + ans.counters
+    return VertexTerms(L_light, jnp.zeros_like(L_light), counters, ans, wi, weight, traced, h, extra, g), can_read
+
+
+def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParams, seed, frame, qr=None, pv=None,
+                primary=None):
     """Radiance (N, 3) of b-bounce paths from the G-buffer ``g``, the frame's ``Counters`` (vis_queries,
     shadow_rays, bsdf_rays and the cache's vc_* query counters summed over the vertices), x_1's shadow
     ``VisAnswer`` (its lane records and diagnostics), the per-bounce counter table (``VERTEX_FIELDS`` x
@@ -306,7 +496,12 @@ def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
     0, as vanilla) and, unless ``pt.vis_secondary = off``, x_j's (vertex j - 1, a traced index).
 
     ``p.only_bounce`` = k >= 0 keeps only the terms beta_{k+1} (D_{k+1} + E_{k+2}) (a select: the paths, their
-    random numbers and the counters are those of the full image)."""
+    random numbers and the counters are those of the full image).
+
+    ``pv``: the ``PoolView`` that ``pt.di_secondary = pool`` reads (None otherwise); the lanes carry their
+    §2 footprint from x_1 on.  ``primary``: (radiance L_e + D_1, shadow rays) of the ReSTIR DI variant that
+    shaded x_1 (``pt.di_primary != vanilla``): x_1 then only samples the BSDF ray that continues the path (vanilla's
+    BSDF stream; its emission is not collected, the ReSTIR estimate covers it)."""
     f = scene.features
     n_px = g.hit.shape[0]
     zero3 = jnp.zeros((n_px, 3), jnp.float32)
@@ -337,6 +532,15 @@ def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
             return survive & need, (inv_p, ok & need & ~survive)
         return gate
 
+    def footprint_step(fp, g, terms, g_n, u_b):
+        """The footprint at x_{j+1} (§2) from x_j's and the BSDF ray that reached it."""
+        rule = st.level_rule
+        pdf_b = bsdf_pdf(scene, g.mat, g.n, g.wo, terms.wi) if rule == "pdf" else None
+        spread = levels.lobe_spread(scene, g.mat, u_b[:, 2], p.cone_lambert) if rule == "cone" else None
+        return levels.advance(rule, fp, p, t=jnp.where(g_n.hit, terms.hit.t, 0.0), x_next=g_n.x, n_next=g_n.n,
+                              wi=terms.wi, pdf_b=pdf_b, spread=spread, eye=pv.cam.origin, cam=pv.cam,
+                              height=pv.height, footprint_px=pv.footprint_px, base=levels.base_size(scene))
+
     def step(j, g, beta, terms):
         """beta_{j+1} and x_{j+1} (alive lanes) after the BSDF ray of x_j."""
         alive = terms.traced & (terms.hit.tri >= 0) & (j <= b)
@@ -344,19 +548,30 @@ def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
         alive = alive & jnp.any(beta_n > 0, axis=-1)
         return _next_vertex(scene, g, terms.wi, terms.hit, alive), jnp.where(alive[:, None], beta_n, 0.0)
 
-    # ---- x_1: vanilla's vertex (its streams, its order of summation) ----
-    u_l, u_b = vanilla_uniforms(scene, seed, frame, n_px, need_bsdf=True)
     one = jnp.ones((n_px, 3), jnp.float32)
-    t1 = shade_vertex(scene, accel, g, sampler, u_l, u_b, qr, 0, gate=gate_at(1, one))
-    g = t1.g  # through the routine's fusion barrier, as vanilla reads it
-    # only_bounce: selects (exact), so at -1 the sums are vanilla's, bit for bit
-    L = jnp.where(only < 0, g.Le, zero3) + jnp.where(g.hit[:, None] & keep(1), t1.L_light + t1.L_bsdf * t1.gate[0][:, None],
-                                                      zero3)
-    counters = t1.counters
-    per_vertex = vertex_zeros(st).at[:, 0].set(_vertex_counts(t1))
+    _u_l, u_b1 = vanilla_uniforms(scene, seed, frame, n_px, need_bsdf=True)
+    if primary is None:  # ---- x_1: vanilla's vertex (its streams, its order of summation) ----
+        t1 = shade_vertex(scene, accel, g, sampler, _u_l, u_b1, qr, 0, gate=gate_at(1, one))
+        g = t1.g  # through the routine's fusion barrier, as vanilla reads it
+        # only_bounce: selects (exact), so at -1 the sums are vanilla's, bit for bit
+        L = jnp.where(only < 0, g.Le, zero3) + jnp.where(g.hit[:, None] & keep(1),
+                                                          t1.L_light + t1.L_bsdf * t1.gate[0][:, None], zero3)
+        counters = t1.counters
+        per_vertex = vertex_zeros(st).at[:, 0].set(_vertex_counts(t1))
+    else:  # ---- x_1 shaded by the ReSTIR DI passes: only its continuation here ----
+        L1, sh1 = primary
+        wi, _p_b, weight, traced, h, n_bsdf, extra = bsdf_continuation(scene, accel, g, u_b1,
+                                                                       gate_at(1, one, collect=False))
+        counters = Counters.zeros().set(vis_queries=jnp.sum(g.hit), bsdf_rays=n_bsdf)
+        t1 = VertexTerms(zero3, zero3, counters, None, wi, weight, traced, h, extra, g)
+        L = jnp.where(only < 0, L1, jnp.where(keep(1) & g.hit[:, None], L1 - g.Le, zero3))
+        per_vertex = vertex_zeros(st).at[:, 0].set(_vertex_counts(t1, shadow_rays=sh1))
     if st.max_bounces == 0:
         return L, counters, t1.ans, per_vertex, None
     g2, beta2 = step(1, g, one, t1)
+    fp2 = None
+    if pv is not None:  # the footprint at x_1 (restir_3d's) and at x_2
+        fp2 = footprint_step(levels.start(pv.cam, g.depth, pv.height, pv.footprint_px), g, t1, g2, u_b1)
 
     # the cache at x_{j >= 2} (pathtracing.md §3.2): off -> no querier; read -> answered, records dropped;
     # readwrite -> every vertex's records, one buffer row per vertex, into the frame's one update
@@ -370,45 +585,66 @@ def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
 
     # ---- x_2 ... x_{b+1}: one traced body ----
     def cond(c):
-        j, _L, _beta, gj, _cnt, _pv, _recs = c
+        j, _L, _beta, gj, _cnt, _pvt, _recs, _fp = c
         return (j <= b + 1) & jnp.any(gj.hit)
 
     def body(c):
-        j, L, beta, gj, cnt, pv, recs = c
+        j, L, beta, gj, cnt, pvt, recs, fp = c
         u_l = rng.uniform(rng.PT_NEE_SAMPLE, seed, frame, (n_px, 3), j, bound=bound) if st.di_secondary == "vanilla" else None
         u_b = rng.uniform(rng.PT_BSDF_SAMPLE, seed, frame, (n_px, 3), j, bound=bound)
         qj = None
         if qr_sec is not None:  # pt.cache_depth: the cache answers x_j for j <= depth (0: every vertex)
             depth = qr_sec.p.cache_depth
             qj = qr_sec.replace(active=(depth == 0) | (j <= depth))
+        hits = None
         if st.di_secondary == "ris":
             t = ris_vertex(scene, accel, gj, sampler, st, p, seed, frame, j, u_b,
                            gate_at(j, beta, collect=emitters and st.di_mis == "proxy"), qj)
+        elif st.di_secondary == "pool":
+            t, hits = pool_vertex(scene, accel, gj, sampler, st, p, seed, frame, j, u_b, gate_at(j, beta, collect=False),
+                                  qj, pv, fp)
         else:
             t = shade_vertex(scene, accel, gj, sampler, u_l, u_b, qj, j - 1, gate=gate_at(j, beta))
         L = L + jnp.where(keep(j), beta * (t.L_light + t.L_bsdf * t.gate[0][:, None]), zero3)
         g_n, beta_n = step(j, t.g, beta, t)
-        pv = jax.lax.dynamic_update_slice(pv, _vertex_counts(t)[:, None], (0, j - 1))
+        if fp is not None:
+            fp = footprint_step(fp, t.g, t, g_n, u_b)
+        pvt = jax.lax.dynamic_update_slice(pvt, _vertex_counts(t, hits)[:, None], (0, j - 1))
         if write:  # row j - 2 holds x_j's records (the loop visits each j once)
             recs = jax.tree.map(lambda buf, r: buf.at[j - 2].set(r), recs, t.ans.rec)
-        return j + 1, L, beta_n, g_n, cnt + t.counters, pv, recs
+        return j + 1, L, beta_n, g_n, cnt + t.counters, pvt, recs, fp
 
-    _, L, _, _, counters, per_vertex, recs = jax.lax.while_loop(
-        cond, body, (jnp.int32(2), L, beta2, g2, counters, per_vertex, recs))
+    _, L, _, _, counters, per_vertex, recs, _ = jax.lax.while_loop(
+        cond, body, (jnp.int32(2), L, beta2, g2, counters, per_vertex, recs, fp2))
     if recs is not None:
         recs = jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:]), recs)
     return L, counters, t1.ans, per_vertex, recs
 
 
+def pool_view(cfg, fin, v) -> PoolView | None:
+    """The previous frames' restir_3d pool as ``pt.di_secondary = pool`` reads it (None for the other estimators)."""
+    if cfg.pt.di_secondary != "pool":
+        return None
+    st = cfg.restir
+    return PoolView(pool=fin.state.pool, keys=fin.state.keys, slots=st.slots_per_cell, convention=st.read_convention,
+                    footprint_px=fin.params.restir.footprint_px, cam=v.cam, height=cfg.height)
+
+
 def pt_pass(cfg, fin, v):
-    """Stage: the path tracer from the G-buffer (the radiance and its ray counts)."""
+    """Stage: the path tracer from the G-buffer (the radiance and its ray counts).  With ``pt.di_primary`` a
+    ReSTIR variant, its passes ran before this one: their radiance ``v.L`` is x_1's L_e + D_1 and their counters
+    are in ``v.counters`` (the per-bounce table's x_1 column counts their shadow rays)."""
+    primary = None if cfg.pt.di_primary == "vanilla" else (v.L, v.counters.shadow_rays)
     L, c, ans, per_vertex, recs = trace_paths(fin.scene, fin.accel, v.g, cfg.sampler, cfg.pt, fin.params.pt,
-                                              fin.params.seed, fin.frame, vc_stage.querier(cfg, fin, v))
-    v = vc_stage.take(cfg, v, ans, aov=True)  # x_1's records and the diagnostics AOVs
+                                              fin.params.seed, fin.frame, vc_stage.querier(cfg, fin, v),
+                                              pool_view(cfg, fin, v), primary)
+    if ans is not None:
+        v = vc_stage.take(cfg, v, ans, aov=True)  # x_1's records and the diagnostics AOVs
     if recs is not None:  # x_2 ... x_{max_bounces+1}: into the same update (one scatter with x_1's)
         v = v.replace(vc=v.vc + (recs,))
     return v.replace(L=L, counters=v.counters + c, pt_vertex=per_vertex)
 
 
-__all__ = ["DI_MIS", "DI_SECONDARY", "MAX_BOUNCES", "PTConfigError", "PTParams", "PTStatic", "VERTEX_FIELDS", "check_params", "make_params",
+__all__ = ["DI_MIS", "DI_PRIMARY", "DI_SECONDARY", "PoolView", "bsdf_continuation", "cell_lookup", "fresh_ris",
+           "pool_vertex", "pool_view", "MAX_BOUNCES", "PTConfigError", "PTParams", "PTStatic", "VERTEX_FIELDS", "check_params", "make_params",
            "pt_pass", "ris_vertex", "trace_paths", "vertex_zeros"]

@@ -132,6 +132,43 @@ def pool_pass(st, scene, accel, state: FrameState, rp, fresh: rs.Reservoir, s: S
     return r, P, keys, counters
 
 
+def pool_fill(st, scene, accel, state: FrameState, rp, s: Surface, frame, screen, seed, cam):
+    """The restir_3d pool's fill without its read (``pt`` with vanilla DI at x_1 and the pool at x_j): this
+    Bayer phase's writers (gathered, 1/bayer_n^2 of the pixels) draw restir_3d's fresh K-RIS (no visibility)
+    and insert it into a slot of their cell, exactly as ``pool_pass`` does (the footprint level, the bucket
+    claim, one hashed slot per writer).  Returns (the next frame's pool and keys, counters: collisions)."""
+    width, height = screen.width, screen.height
+    S = st.slots_per_cell
+    sub = (frame % (st.bayer_n * st.bayer_n)).astype(jnp.int32)
+    lane, valid = pool.writer_lanes(width, height, st.bayer_n, sub)
+    sw = jax.tree.map(lambda a: a[lane], s)
+    sw = sw.replace(hit=sw.hit & valid)
+    fresh, _c, _ = initial_sampling(scene, accel, dataclasses.replace(st, candidate_visibility=False), rp, sw,
+                                    screen, seed, frame)
+    on = rp.footprint_px > 0
+    base = scene.scale * 2.0**-18
+    level = hashgrid.level_of(rp.footprint_px * hashgrid.pixel_size(cam, sw.depth, height), base)
+    cell, check, _ = hashgrid.lookup(state.keys, sw.x, level, base)
+    want = sw.hit & on
+    keys = hashgrid.claim(state.keys, cell, check, want)
+    owned = keys[cell] == check
+    n_slots = state.pool.res.light.shape[0]
+    h = hashgrid._mix(lane.astype(jnp.uint32) * jnp.uint32(2654435761) ^ jnp.asarray(frame, jnp.uint32))
+    slot = (h % jnp.uint32(S)).astype(jnp.int32)
+    dst = pool.unique_slots(n_slots, cell * S + slot, want & owned)
+    pdf_w = evaluate(scene, sw, fresh.light, fresh.uv)[2].pdf if st.read_convention == "conv_b_writer_pdf" else None
+    P = pool.insert_at(state.pool, dst, fresh, sw, pdf_w)
+    return P, keys, Counters.zeros().set(pool_collisions=jnp.sum(want & ~owned))
+
+
+def pool_fill_pass(cfg, fin: FrameIn, v: FrameVars) -> FrameVars:
+    """Stage: the restir_3d pool's fill at this Bayer phase's writers (``pool_fill``), for ``pt``'s secondary
+    vertices of later frames."""
+    P, keys, c = pool_fill(cfg.restir, fin.scene, fin.accel, fin.state, fin.params.restir, surface_of(v.g), fin.frame,
+                           cfg.screen, fin.params.seed, v.cam)
+    return v.replace(next=v.next.replace(pool=P, keys=keys), counters=v.counters + c)
+
+
 def initial_stage(st, scene, accel, state: FrameState, rp, s: Surface, frame, screen, seed, cam, qr=None):
     """Initial RIS (+ the pool merge and insert for the cell-pool variants, + candidate visibility).
 
