@@ -103,6 +103,35 @@ def test_matches_brute(results, rays, backend):
     assert np.array_equal(ob, hb.tri >= 0)
 
 
+@pytest.mark.parametrize("n_tris", [3, 4, 37])
+def test_brute_lowerings_agree(mesh, rays, results, monkeypatch, n_tris):
+    """brute's two lowerings (``fused``: the CPU's; ``chunked``: the GPU's) give the same closest triangle
+    (lowest id on equal t), t to float32 rounding, the same barycentrics and the same occlusion: one
+    block (3, 4 triangles), several blocks with NaN padding (37), and on the full mesh the same triangles
+    and occlusion as the fixture's (the default lowering's).  Called eagerly: ``_IMPL`` is read when traced."""
+    from restirjax.accel import brute
+
+    acc = build_accel_from_tris(mesh[:n_tris], backend="brute", use_cache=False)
+    out = {}
+    for impl in ("chunked", "fused"):
+        monkeypatch.setattr(brute, "_IMPL", impl)
+        h = jax.tree.map(np.asarray, brute.closest_hit(acc, *map(jnp.asarray, rays)))
+        out[impl] = (h, np.asarray(brute.occluded(acc, *map(jnp.asarray, rays))))
+    (hc, oc), (hf, of) = out["chunked"], out["fused"]
+    assert np.array_equal(hc.tri, hf.tri) and np.array_equal(oc, of)
+    hit = hc.tri >= 0
+    assert np.all(np.abs(hf.t[hit] - hc.t[hit]) <= 1e-5 * np.maximum(hc.t[hit], 1e-3))
+    assert np.all(np.isinf(hf.t[~hit])) and np.all(hf.b1[~hit] == 0) and np.all(hf.b2[~hit] == 0)
+    assert np.allclose(hf.b1, hc.b1, atol=1e-5) and np.allclose(hf.b2, hc.b2, atol=1e-5)
+    if n_tris == 37:  # the fixture's results come from this device's default lowering, on all 3280 triangles
+        monkeypatch.setattr(brute, "_IMPL", "auto")
+        monkeypatch.setattr(brute, "_IMPL", "chunked" if brute._fused_enabled() else "fused")  # the other one
+        full = build_accel_from_tris(mesh, backend="brute", use_cache=False)
+        h = brute.closest_hit(full, *rays)  # not through _ch: its jit cache holds the default lowering
+        assert np.array_equal(np.asarray(h.tri), results["brute"][0].tri)
+        assert np.array_equal(np.asarray(brute.occluded(full, *rays)), results["brute"][1])
+
+
 @pytest.mark.parametrize("backend", AVAILABLE)
 def test_hit_point_and_bounds(results, rays, mesh, backend):
     o, d, t_min, t_max = rays

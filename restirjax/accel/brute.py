@@ -1,4 +1,24 @@
-"""Brute-force ray queries: every ray against every triangle, chunked over rays (tiny scenes)."""
+"""Brute-force ray queries: every ray against every triangle (tiny scenes).
+
+Two lowerings of the same tests (``tri.intersect``) and the same answers (closest hit: the smallest t,
+the lowest triangle id among equal t; occluded: any hit):
+
+- ``chunked`` (GPUs; the one of the GPU timings in ``bench/RESULTS.md``): ``lax.map`` over chunks of
+  rays, each chunk an (rays, triangles) array, ``argmin`` and ``take_along_axis``.
+- ``fused`` (CPUs, issue 13): no (rays, triangles) array and no loop over rays (up to ``_RAYS_MAX``).
+  Triangles go in blocks of ``_BLOCK`` (a ``fori_loop`` over blocks; small blocks compile fast and ran
+  as fast as 32 unrolled triangles); within a block the triangles are unrolled, each one's t (inf where missed)
+  is one (rays,) array, and the block's minimum t and then its lowest triangle id with that t are two
+  element-wise chains (``minimum`` over the block's arrays).  Each t is materialised once
+  (``optimization_barrier``), so the id pass compares the very bits the minimum was taken over (XLA
+  contracts a*b + c into FMAs per fusion: recomputing t in another fusion could change its last bits).
+  Blocks are merged in order with a strict ``<``, so ties keep the lowest id.  Occluded is one
+  element-wise OR chain per block.  The barycentrics are recomputed for the winning triangle only.
+  On the 2-core CPU box, 65,536 rays x 32 triangles: closest ~6x, occluded ~2.4x faster than ``chunked``
+  (XLA:CPU's ``argmin`` / ``take_along_axis`` over (rays, 32) arrays were most of the vanilla Cornell frame).
+
+``_IMPL`` picks one: ``"auto"`` (fused on the CPU, chunked elsewhere), ``"fused"`` or ``"chunked"``.
+"""
 from __future__ import annotations
 
 import jax
@@ -6,9 +26,12 @@ import jax.numpy as jnp
 from jax import lax
 
 from .base import Accel, AccelBackend, AccelOptions, Hit, register_backend
-from .tri import intersect, ray_space
+from .tri import _edge, _transform, intersect, ray_space
 
-_ELEMS_PER_CHUNK = 1 << 18  # rays x triangles per chunk
+_ELEMS_PER_CHUNK = 1 << 18  # rays x triangles per chunk (chunked)
+_BLOCK = 4  # fused: triangles per unrolled block (a fori_loop over blocks; 4 measured best, see RESULTS)
+_RAYS_MAX = 1 << 18  # fused: larger batches are split into chunks of this many rays (lax.map)
+_IMPL = "auto"
 
 
 def build(tri_verts, options: AccelOptions | None = None) -> Accel:
@@ -41,7 +64,119 @@ def _all_hits(accel, o, d, t_min, t_max):
     return intersect(rs, *v, t_min[:, None], t_max[:, None])
 
 
+def _fused_enabled() -> bool:
+    if _IMPL not in ("auto", "fused", "chunked"):
+        raise ValueError(f"brute._IMPL={_IMPL!r}: expected 'auto', 'fused' or 'chunked'")
+    return _IMPL == "fused" or (_IMPL == "auto" and jax.default_backend() == "cpu")
+
+
+def _blocks(tv):
+    """``(n_blocks, block, tris (n_blocks, block, 9))``: one block of all triangles when there are at most
+    ``_BLOCK``, else blocks of ``_BLOCK``, the last padded with NaN triangles (t is NaN: never a hit,
+    whatever FMA contraction does to a degenerate triangle's edge functions)."""
+    n = tv.shape[0]
+    if n <= _BLOCK:
+        return 1, n, tv[None]
+    nb = -(-n // _BLOCK)
+    tv = jnp.concatenate([tv, jnp.full((nb * _BLOCK - n, 9), jnp.nan, tv.dtype)])
+    return nb, _BLOCK, tv.reshape(nb, _BLOCK, 9)
+
+
+def _tri_t(rs, row, t0, t1):
+    """t of one triangle (9 scalars) for every ray, inf where it is missed."""
+    hit, t, _, _ = intersect(rs, *[tuple(row[3 * k + j] for j in range(3)) for k in range(3)], t0, t1)
+    return jnp.where(hit, t, jnp.inf)
+
+
+def _ray_space(o, d, t0, t1):
+    """The rays, materialised once (the barrier keeps XLA from fusing the caller's producers of o and d,
+    e.g. the whole BSDF sampling, into each of the ray-space fields: ten copies of that work)."""
+    o, d, t0, t1 = lax.optimization_barrier((o, d, t0, t1))
+    return lax.optimization_barrier(ray_space(o, d)), o, d, t0, t1
+
+
+def _barycentrics(rs, row):
+    """``tri.intersect``'s (b1, b2) of one triangle per ray (``row`` (N, 9)), without its hit test: the
+    triangle is already known to be hit, and a recomputed edge function that rounded differently at an
+    edge must not turn the weights into unnormalised ones."""
+    ax, ay, _ = _transform(rs, *(row[:, j] for j in range(3)))
+    bx, by, _ = _transform(rs, *(row[:, 3 + j] for j in range(3)))
+    cx, cy, _ = _transform(rs, *(row[:, 6 + j] for j in range(3)))
+    u, v, w = _edge(cx, cy, bx, by), _edge(ax, ay, cx, cy), _edge(bx, by, ax, ay)
+    det = u + v + w
+    inv = 1.0 / jnp.where(det != 0, det, 1.0)
+    return v * inv, w * inv
+
+
+def _fused_closest(tv, o, d, t0, t1) -> Hit:
+    n = o.shape[0]
+    nb, blk, tb = _blocks(tv)
+    rs, o, d, t0, t1 = _ray_space(o, d, t0, t1)
+
+    def block(b, blk_tris):
+        tts = lax.optimization_barrier([_tri_t(rs, blk_tris[j], t0, t1) for j in range(blk)])
+        bt = tts[0]
+        for x in tts[1:]:
+            bt = jnp.minimum(bt, x)
+        bt = lax.optimization_barrier(bt)
+        bi = jnp.full((n,), blk, jnp.int32)
+        for j in range(blk):
+            bi = jnp.minimum(bi, jnp.where(tts[j] == bt, j, blk))
+        return bt, jnp.where(bt < jnp.inf, b * blk + bi, -1)
+
+    if nb == 1:
+        bt, bi = block(0, tb[0])
+    else:
+        def body(b, carry):
+            t_best, i_best = carry
+            bt, bi = block(b, lax.dynamic_index_in_dim(tb, b, keepdims=False))
+            better = bt < t_best  # strict: an earlier block keeps a tie
+            return jnp.where(better, bt, t_best), jnp.where(better, bi, i_best)
+
+        bt, bi = lax.fori_loop(0, nb, body, (jnp.full((n,), jnp.inf), jnp.full((n,), -1, jnp.int32)))
+    # The barycentrics of the winner, recomputed in their own fusion (t stays the one minimised over).
+    bt, bi, o, d = lax.optimization_barrier((bt, bi, o, d))
+    hit = bi >= 0
+    b1, b2 = _barycentrics(ray_space(o, d), tv[jnp.where(hit, bi, 0)])
+    return Hit(t=jnp.where(hit, bt, jnp.inf), tri=bi, b1=jnp.where(hit, b1, 0.0), b2=jnp.where(hit, b2, 0.0))
+
+
+def _fused_occluded(tv, o, d, t0, t1):
+    n = o.shape[0]
+    nb, blk, tb = _blocks(tv)
+    rs, o, d, t0, t1 = _ray_space(o, d, t0, t1)
+
+    def block(blk_tris):
+        acc = jnp.zeros((n,), bool)
+        for j in range(blk):
+            row = blk_tris[j]
+            acc = acc | intersect(rs, *[tuple(row[3 * k + i] for i in range(3)) for k in range(3)], t0, t1)[0]
+        return acc
+
+    if nb == 1:
+        return block(tb[0])
+    return lax.fori_loop(0, nb, lambda b, acc: acc | block(lax.dynamic_index_in_dim(tb, b, keepdims=False)),
+                         jnp.zeros((n,), bool))
+
+
+def _ray_chunks(fn, o, d, t_min, t_max):
+    """``fn`` on batches of at most ``_RAYS_MAX`` rays (one call when the batch is that small)."""
+    n = o.shape[0]
+    if n <= _RAYS_MAX:
+        return fn(o, d, t_min, t_max)
+    c = _RAYS_MAX
+    n_pad = -(-n // c) * c
+    pad = n_pad - n
+    p = lambda a: jnp.concatenate([a, jnp.zeros((pad,) + a.shape[1:], a.dtype)]) if pad else a  # noqa: E731
+    xs = (p(o).reshape(-1, c, 3), p(d).reshape(-1, c, 3), p(t_min).reshape(-1, c), p(t_max).reshape(-1, c))
+    out = lax.map(lambda x: fn(*x), xs)
+    return jax.tree.map(lambda a: a.reshape((n_pad,) + a.shape[2:])[:n], out)
+
+
 def closest_hit(accel: Accel, o, d, t_min, t_max) -> Hit:
+    if _fused_enabled():
+        return _ray_chunks(lambda *x: _fused_closest(accel.tris, *x), o, d, t_min, t_max)
+
     def fn(o, d, t0, t1):
         hit, t, b1, b2 = _all_hits(accel, o, d, t0, t1)
         tt = jnp.where(hit, t, jnp.inf)
@@ -55,6 +190,9 @@ def closest_hit(accel: Accel, o, d, t_min, t_max) -> Hit:
 
 
 def occluded(accel: Accel, o, d, t_min, t_max):
+    if _fused_enabled():
+        return _ray_chunks(lambda *x: _fused_occluded(accel.tris, *x), o, d, t_min, t_max)
+
     def fn(o, d, t0, t1):
         return jnp.any(_all_hits(accel, o, d, t0, t1)[0], axis=1)
 
