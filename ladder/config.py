@@ -196,7 +196,13 @@ TABLE_KINDS = ("metrics", "delta", "ratio", "timing", "equal_time", "pareto", "p
                "optimum", "per_bounce")
 TABLE_METRICS = ("err_pct", "art5", "rmse", "relmse", "psnr", "flip", "bias_pct", "ms_per_frame", "rays_traced_pct",
                  "shadow_rays_per_px", "rays_per_px", "mrays_per_s", "vc_traced_pct", "vc_collision_pct",
-                 "vc_live_keys_mean", "vc_obs_per_key", "vc_halvings", "vc_flips")
+                 "vc_live_keys_mean", "vc_obs_per_key", "vc_halvings", "vc_flips", "pool_collisions")
+# pt's per-vertex columns are metrics too: ``<rate>_b<k>`` (runner.PT_BOUNCE_RATES, vertex x_{k+1})
+PT_VERTEX_METRIC = re.compile(r"^(rays_per_px|shadow_rays_per_px|alive_pct|pool_hit_pct)_b(\d|[1-5]\d|6[0-4])$")
+
+
+def is_table_metric(m) -> bool:
+    return m in TABLE_METRICS or (isinstance(m, str) and PT_VERTEX_METRIC.match(m) is not None)
 
 
 def knob_registry():
@@ -420,8 +426,10 @@ def validate(cfg: DictConfig) -> None:
             raise LadderConfigError("step.tables.kinds", k, f"a list of {list(TABLE_KINDS)}")
     for grp in ("delta_metrics", "ratio_metrics"):
         for m in st.tables[grp]:
-            if m not in TABLE_METRICS:
-                raise LadderConfigError(f"step.tables.{grp}", m, f"a list of {list(TABLE_METRICS)}")
+            if not is_table_metric(m):
+                raise LadderConfigError(f"step.tables.{grp}", m, f"a list of {list(TABLE_METRICS)} or pt's per-vertex "
+                                        f"<rate>_b<k> (rate rays_per_px | shadow_rays_per_px | alive_pct | "
+                                        f"pool_hit_pct, k in [0, 64])")
     if st.tables.equal_time_metric not in TABLE_METRICS:
         raise LadderConfigError("step.tables.equal_time_metric", st.tables.equal_time_metric,
                                 f"one of {list(TABLE_METRICS)}")

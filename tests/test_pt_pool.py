@@ -99,12 +99,14 @@ WARMUP = 8
 def _run_means(kind: str, b: int):
     """Per-pixel means of RUNS independent runs (seed r: own pool, WARMUP frames, then FRAMES frames)."""
     kv = {"pt.bounces": b, "pt.rr_start": 2}
-    if kind == "pool":
+    if kind.startswith("pool"):
         kv.update({"pt.di_secondary": "pool", "pt.n_local_secondary": 2, "pt.k_pool_secondary": 8})
+    if kind == "pool_all":  # secondary writers at every vertex, jittered dithered lookups with fallback reads
+        kv.update({"pt.pool_write_depth": 0, "pt.jitter": 1.0, "pt.level_dither": True, "pt.read_fallback": 2})
     c, sc, accel = _setup(kv, RES)
     out, tot = [], None
     for r in range(RUNS):
-        p = render.make_params(500 + 97 * r + (kind == "pool"), c.cfg, pt=c.params.pt)
+        p = render.make_params(500 + 97 * r + {"vanilla": 0, "pool": 1, "pool_all": 2}[kind], c.cfg, pt=c.params.pt)
         st0 = render.init_state(c.cfg, sc)
         st1, _, _, _ = render.accumulate(c.cfg, sc, accel, st0, p, jnp.uint32(0), WARMUP)
         _, s1, _, t = render.accumulate(c.cfg, sc, accel, st1, p, jnp.uint32(WARMUP), FRAMES)
@@ -114,13 +116,16 @@ def _run_means(kind: str, b: int):
     return np.stack(out), tot
 
 
-@pytest.mark.slow  # ~1 min CPU: two compiles, 2 x 6 x 56 frames at 8 x 8
-@pytest.mark.stat(1)
-def test_T9_pool_at_secondary_vertices_matches_vanilla_di():
-    """cornell_3al, 8 x 8, b = 2: per pixel and channel Welch t of the run means, |t| below the Sidak bound of the
-    192 comparisons at ALPHA (t distribution with Welch-Satterthwaite dof).  The pool is read: the secondary
-    vertices find their cells (pool_hit_pct > 0) and merge pool slots."""
-    mp, tp_ = _run_means("pool", 2)
+@pytest.mark.slow  # ~1 min CPU: three compiles, 3 x 6 x 56 frames at 8 x 8
+@pytest.mark.stat(2)
+@pytest.mark.parametrize("kind", ["pool", "pool_all"])
+def test_T9_pool_at_secondary_vertices_matches_vanilla_di(kind):
+    """cornell_3al, 8 x 8, b = 2: per pixel and channel Welch t of the run means, p above the Sidak bound of the
+    192 comparisons at ALPHA (t distribution, Welch-Satterthwaite dof).  ``pool``: x_1 writes, x_2 and x_3 read.
+    ``pool_all``: every vertex writes (pt.pool_write_depth 0) and reads with jitter, dither and fallback (T8's
+    "leave the mean image unchanged", here against the independent vanilla estimate).  The pool is read: the
+    secondary vertices find their cells (pool_hit_pct > 0)."""
+    mp, tp_ = _run_means(kind, 2)
     mv, tv = _run_means("vanilla", 2)
     vp, vv = mp.var(0, ddof=1) / RUNS, mv.var(0, ddof=1) / RUNS
     t = (mp.mean(0) - mv.mean(0)) / np.sqrt(vp + vv + 1e-30)
@@ -133,6 +138,23 @@ def test_T9_pool_at_secondary_vertices_matches_vanilla_di():
     hits, alive = pv[VERTEX_FIELDS.index("pool_hits")], pv[VERTEX_FIELDS.index("alive")]
     assert hits[0] == 0 and hits[1] > 0.5 * alive[1], (hits, alive)
     assert np.asarray(tv.pt_vertex)[VERTEX_FIELDS.index("pool_hits")].sum() == 0
+
+
+def test_secondary_writers_fill_cells_x1_does_not():
+    """pt.pool_write_depth 0 (every vertex) writes into cells that x_1's writers alone never claim (a traced knob:
+    no recompile), and the inserts go to the next frame's pool only."""
+    c, sc, accel = _setup({"pt.di_secondary": "pool", "pt.bounces": 3, "pt.level_bias": 2.0}, 12)
+    out = {}
+    n0 = None
+    for depth in (1, 0):
+        p = render.make_params(3, c.cfg, pt={"bounces": 3, "level_bias": 2.0, "pool_write_depth": depth})
+        st = render.init_state(c.cfg, sc)
+        for i in range(16):
+            st, _, _ = render.frame(c.cfg, sc, accel, st, p, jnp.uint32(i))
+        n0 = n0 or render.frame._cache_size()
+        out[depth] = (int(np.sum(np.asarray(st.keys) != 0)), int(np.sum(np.asarray(st.pool.res.light) >= 0)))
+    assert render.frame._cache_size() == n0
+    assert out[0][0] > out[1][0] and out[0][1] > out[1][1], out
 
 
 def test_pool_knobs_are_traced_and_the_pool_fills():

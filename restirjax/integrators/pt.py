@@ -242,6 +242,11 @@ class PTParams:
     jitter: jax.Array = knob(0.0, "pt.jitter", "float", 0.0, 4.0, used_by=PT, when=_pool,
                              when_doc="pt.di_secondary=pool",
                              doc="tangent-plane lookup jitter at x_j, j >= 2, in units of the footprint s_j")
+    pool_write_depth: jax.Array = knob(1, "pt.pool_write_depth", "int", 0, MAX_BOUNCES + 1, used_by=PT, when=_pool,
+                                       when_doc="pt.di_secondary=pool",
+                                       doc="vertices x_j, j <= depth, of Bayer-phase pixels write their fresh RIS "
+                                           "winner into the pool (1: x_1 only; 0: every vertex); writes land in the "
+                                           "next frame's pool")
     read_fallback: jax.Array = knob(0, "pt.read_fallback", "int", 0, MAX_READ_FALLBACK, used_by=PT, when=_pool,
                                     when_doc="pt.di_secondary=pool",
                                     doc="a reader whose cell at L is empty retries L+1 ... L+read_fallback")
@@ -250,7 +255,8 @@ class PTParams:
 PARAM_DTYPES = {"bounces": jnp.int32, "rr": jnp.bool_, "rr_start": jnp.int32, "rr_pmax": jnp.float32,
                 "only_bounce": jnp.int32, "n_local_secondary": jnp.int32, "k_pool_secondary": jnp.int32,
                 "level_bias": jnp.float32, "c_cone": jnp.float32, "cone_lambert": jnp.float32, "c_pdf": jnp.float32,
-                "level_fixed": jnp.int32, "jitter": jnp.float32, "read_fallback": jnp.int32}
+                "level_fixed": jnp.int32, "jitter": jnp.float32, "read_fallback": jnp.int32,
+                "pool_write_depth": jnp.int32}
 
 # Per-bounce counters (pathtracing.md §1.6): rows of ``trace_paths``' (len(VERTEX_FIELDS), max_bounces + 1)
 # int32 table; column k is vertex x_{k+1} (bounce k; column 0 is the primary hit x_1, camera rays are not
@@ -425,18 +431,55 @@ class PoolView:
     footprint_px: Any  # () pool.footprint_px (0: the pool is off)
     cam: Any  # this frame's camera
     height: int  # the image height (static)
+    writers: Any = None  # (N,) bool: the pixels of this frame's Bayer phase (secondary writers)
+    next_pool: Any = None  # the pool after x_1's inserts: secondary writers insert into it (the next frame's)
+    next_keys: Any = None
+
+
+def _cell_point(g: GBuffer, fp, p: PTParams, st: PTStatic, base, u):
+    """x_j's §2 level (dither u[:, 0]) and its jittered lookup point (u[:, 1:3])."""
+    L0 = levels.level(fp.s, base, jnp.asarray(p.level_bias, jnp.float32), st.level_dither, u[:, 0])
+    return L0, levels.jittered(g.x, g.n, fp.s, jnp.asarray(p.jitter, jnp.float32), u[:, 1:3])
+
+
+def pool_write(scene, pv: PoolView, st: PTStatic, p: PTParams, g: GBuffer, fp, fresh: rs.Reservoir, seed, frame, j):
+    """Secondary writers (§3.1 item 3): lanes at x_j with j <= pt.pool_write_depth (0: every vertex) whose pixel is
+    in this frame's Bayer phase insert their fresh winner into slot hash(pixel, frame, j) mod S of x_j's cell (its
+    level as the reads', with independent dither / jitter draws: ``rng.PT_CELL_DRAW`` columns 3-5), claiming
+    empty buckets as restir_3d's writers do; ``unique_slots`` keeps one writer per slot (the largest pixel
+    index).  Only fresh winners are written (no M feedback).  Returns (pool, keys, collisions)."""
+    n_px = g.hit.shape[0]
+    base = levels.base_size(scene)
+    depth = jnp.asarray(p.pool_write_depth, jnp.int32)
+    want = pv.writers & g.hit & ((depth == 0) | (j <= depth)) & (pv.footprint_px > 0)
+    u = rng.uniform(rng.PT_CELL_DRAW, seed, frame, (n_px, 6), j, bound=rng.PT_MAX_VERTICES)
+    lv, x = _cell_point(g, fp, p, st, base, u[:, 3:])
+    cell, check, _ = hashgrid.lookup(pv.next_keys, x, lv, base)
+    keys = hashgrid.claim(pv.next_keys, cell, check, want)
+    owned = keys[cell] == check
+    S = pv.slots
+    n_slots = pv.next_pool.res.light.shape[0]
+    pix = jnp.arange(n_px, dtype=jnp.uint32)
+    h = hashgrid._mix(pix * jnp.uint32(2654435761) ^ jnp.asarray(frame, jnp.uint32) ^
+                      (jnp.asarray(j, jnp.uint32) * jnp.uint32(0x9E3779B9)))
+    dst = pool_mod.unique_slots(n_slots, cell * S + (h % jnp.uint32(S)).astype(jnp.int32), want & owned)
+    pdf_w = None
+    if pv.convention == "conv_b_writer_pdf":
+        pdf_w = evaluate(scene, surface_of(g), fresh.light, fresh.uv)[2].pdf
+    P = pool_mod.insert_at(pv.next_pool, dst, fresh, surface_of(g), pdf_w)
+    return P, keys, jnp.sum(want & ~owned).astype(jnp.int32)
 
 
 def cell_lookup(scene, pv: PoolView, st: PTStatic, p: PTParams, g: GBuffer, fp, seed, frame, j):
     """x_j's cell of the pool (§2): its level from the footprint ``fp.s`` (+ pt.level_bias; dithered with
     pt.level_dither), the point jittered by pt.jitter s_j in the tangent plane, and up to pt.read_fallback coarser
-    levels tried where the cell is empty.  Draws ``rng.PT_CELL_DRAW`` at index j: (dither, jitter u, jitter v).
+    levels tried where the cell is empty.  Draws ``rng.PT_CELL_DRAW`` at index j: columns 0-2 (dither, jitter u,
+    jitter v; columns 3-5 are the writes').
     Returns (bucket (N,), found (N,) bool)."""
     n_px = g.hit.shape[0]
     base = levels.base_size(scene)
-    u = rng.uniform(rng.PT_CELL_DRAW, seed, frame, (n_px, 3), j, bound=rng.PT_MAX_VERTICES)
-    L0 = levels.level(fp.s, base, jnp.asarray(p.level_bias, jnp.float32), st.level_dither, u[:, 0])
-    x = levels.jittered(g.x, g.n, fp.s, jnp.asarray(p.jitter, jnp.float32), u[:, 1:3])
+    u = rng.uniform(rng.PT_CELL_DRAW, seed, frame, (n_px, 6), j, bound=rng.PT_MAX_VERTICES)
+    L0, x = _cell_point(g, fp, p, st, base, u[:, :3])
     cell, _check, found = hashgrid.lookup(pv.keys, x, L0, base)
     for i in range(1, MAX_READ_FALLBACK + 1):  # static bound; pt.read_fallback (traced) says how many apply
         Li = jnp.minimum(L0 + i, hashgrid.N_LEVELS - 1)
@@ -455,7 +498,7 @@ def pool_vertex(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
     history, no writes (pt.pool_write_depth = 1: only x_1's writers fill the pool), no MIS with the BSDF ray
     (its emission is not collected, as ``ris`` with di_mis none).  Unbiased under the primary pool's conditions
     (slots value-independent, reader-evaluated targets, MIS summing to one; §3.3).  Returns (VertexTerms, the
-    lanes whose cell was found)."""
+    lanes whose cell was found, the fresh reservoir)."""
     n_px = g.hit.shape[0]
     s = surface_of(g)
     fresh = fresh_ris(scene, g, sampler, st, p, seed, frame, j)
@@ -480,7 +523,7 @@ def pool_vertex(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
     L_light = rayquery.shadowed(ans, F * r.W[:, None], live)
     wi, _p_b, weight, traced, h, n_bsdf, extra = bsdf_continuation(scene, accel, g, u_b, gate)
     counters = Counters.zeros().set(vis_queries=jnp.sum(g.hit), bsdf_rays=n_bsdf) + ans.counters
-    return VertexTerms(L_light, jnp.zeros_like(L_light), counters, ans, wi, weight, traced, h, extra, g), can_read
+    return VertexTerms(L_light, jnp.zeros_like(L_light), counters, ans, wi, weight, traced, h, extra, g), can_read, fresh
 
 
 def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParams, seed, frame, qr=None, pv=None,
@@ -490,7 +533,8 @@ def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
     ``VisAnswer`` (its lane records and diagnostics), the per-bounce counter table (``VERTEX_FIELDS`` x
     (max_bounces + 1), column k = vertex x_{k+1}) and the lane records of x_2 ... x_{max_bounces+1}
     (``viscache.table.Records`` of max_bounces x N lanes, flattened; None unless ``qr`` is set with
-    ``pt.vis_secondary = readwrite``; rows of vertices the loop did not reach carry no observation).
+    ``pt.vis_secondary = readwrite``; rows of vertices the loop did not reach carry no observation) and, with the
+    pool at x_j, (pool, keys) after the secondary writers' inserts (``pool_write``; None otherwise).
 
     ``qr``: the frame's visibility cache (None: none).  It answers x_1's NEE shadow ray (stage ``nee``, vertex
     0, as vanilla) and, unless ``pt.vis_secondary = off``, x_j's (vertex j - 1, a traced index).
@@ -509,7 +553,7 @@ def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
     if f.n_lights == 0:  # nothing emits: vanilla's answer (black without visible emission)
         n_hit = jnp.sum(g.hit).astype(jnp.int32)
         return (jnp.where(only < 0, g.Le, zero3), Counters.zeros().set(vis_queries=n_hit), None,
-                vertex_zeros(st).at[0, 0].set(n_hit), None)
+                vertex_zeros(st).at[0, 0].set(n_hit), None, None)
     emitters = f.n_emissive > 0 or f.has_env  # what a BSDF ray can hit
     b = jnp.clip(jnp.asarray(p.bounces, jnp.int32), 0, st.max_bounces)
     bound = st.max_bounces + 2  # vertex indices j in [1, max_bounces + 1]
@@ -567,7 +611,7 @@ def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
         L = jnp.where(only < 0, L1, jnp.where(keep(1) & g.hit[:, None], L1 - g.Le, zero3))
         per_vertex = vertex_zeros(st).at[:, 0].set(_vertex_counts(t1, shadow_rays=sh1))
     if st.max_bounces == 0:
-        return L, counters, t1.ans, per_vertex, None
+        return L, counters, t1.ans, per_vertex, None, None
     g2, beta2 = step(1, g, one, t1)
     fp2 = None
     if pv is not None:  # the footprint at x_1 (restir_3d's) and at x_2
@@ -585,11 +629,11 @@ def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
 
     # ---- x_2 ... x_{b+1}: one traced body ----
     def cond(c):
-        j, _L, _beta, gj, _cnt, _pvt, _recs, _fp = c
+        j, _L, _beta, gj, _cnt, _pvt, _recs, _fp, _wr = c
         return (j <= b + 1) & jnp.any(gj.hit)
 
     def body(c):
-        j, L, beta, gj, cnt, pvt, recs, fp = c
+        j, L, beta, gj, cnt, pvt, recs, fp, wr = c
         u_l = rng.uniform(rng.PT_NEE_SAMPLE, seed, frame, (n_px, 3), j, bound=bound) if st.di_secondary == "vanilla" else None
         u_b = rng.uniform(rng.PT_BSDF_SAMPLE, seed, frame, (n_px, 3), j, bound=bound)
         qj = None
@@ -601,8 +645,13 @@ def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
             t = ris_vertex(scene, accel, gj, sampler, st, p, seed, frame, j, u_b,
                            gate_at(j, beta, collect=emitters and st.di_mis == "proxy"), qj)
         elif st.di_secondary == "pool":
-            t, hits = pool_vertex(scene, accel, gj, sampler, st, p, seed, frame, j, u_b, gate_at(j, beta, collect=False),
-                                  qj, pv, fp)
+            t, hits, fresh = pool_vertex(scene, accel, gj, sampler, st, p, seed, frame, j, u_b,
+                                         gate_at(j, beta, collect=False), qj, pv, fp)
+            if wr is not None:  # secondary writers into the next frame's pool (pt.pool_write_depth)
+                P_w, K_w, coll = pool_write(scene, dataclasses.replace(pv, next_pool=wr[0], next_keys=wr[1]), st, p,
+                                            t.g, fp, fresh, seed, frame, j)
+                wr = (P_w, K_w)
+                t = t._replace(counters=t.counters.add(pool_collisions=coll))
         else:
             t = shade_vertex(scene, accel, gj, sampler, u_l, u_b, qj, j - 1, gate=gate_at(j, beta))
         L = L + jnp.where(keep(j), beta * (t.L_light + t.L_bsdf * t.gate[0][:, None]), zero3)
@@ -612,13 +661,14 @@ def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
         pvt = jax.lax.dynamic_update_slice(pvt, _vertex_counts(t, hits)[:, None], (0, j - 1))
         if write:  # row j - 2 holds x_j's records (the loop visits each j once)
             recs = jax.tree.map(lambda buf, r: buf.at[j - 2].set(r), recs, t.ans.rec)
-        return j + 1, L, beta_n, g_n, cnt + t.counters, pvt, recs, fp
+        return j + 1, L, beta_n, g_n, cnt + t.counters, pvt, recs, fp, wr
 
-    _, L, _, _, counters, per_vertex, recs, _ = jax.lax.while_loop(
-        cond, body, (jnp.int32(2), L, beta2, g2, counters, per_vertex, recs, fp2))
+    wr0 = (pv.next_pool, pv.next_keys) if pv is not None and pv.next_pool is not None else None
+    _, L, _, _, counters, per_vertex, recs, _, wr = jax.lax.while_loop(
+        cond, body, (jnp.int32(2), L, beta2, g2, counters, per_vertex, recs, fp2, wr0))
     if recs is not None:
         recs = jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:]), recs)
-    return L, counters, t1.ans, per_vertex, recs
+    return L, counters, t1.ans, per_vertex, recs, wr
 
 
 def pool_view(cfg, fin, v) -> PoolView | None:
@@ -626,8 +676,13 @@ def pool_view(cfg, fin, v) -> PoolView | None:
     if cfg.pt.di_secondary != "pool":
         return None
     st = cfg.restir
+    w, h = cfg.width, cfg.height
+    idx = jnp.arange(w * h, dtype=jnp.int32)
+    sub = (fin.frame % (st.bayer_n * st.bayer_n)).astype(jnp.int32)
+    writers = pool_mod.bayer_matrix(st.bayer_n)[(idx // w) % st.bayer_n, (idx % w) % st.bayer_n] == sub
     return PoolView(pool=fin.state.pool, keys=fin.state.keys, slots=st.slots_per_cell, convention=st.read_convention,
-                    footprint_px=fin.params.restir.footprint_px, cam=v.cam, height=cfg.height)
+                    footprint_px=fin.params.restir.footprint_px, cam=v.cam, height=h, writers=writers,
+                    next_pool=v.next.pool, next_keys=v.next.keys)
 
 
 def pt_pass(cfg, fin, v):
@@ -635,13 +690,15 @@ def pt_pass(cfg, fin, v):
     ReSTIR variant, its passes ran before this one: their radiance ``v.L`` is x_1's L_e + D_1 and their counters
     are in ``v.counters`` (the per-bounce table's x_1 column counts their shadow rays)."""
     primary = None if cfg.pt.di_primary == "vanilla" else (v.L, v.counters.shadow_rays)
-    L, c, ans, per_vertex, recs = trace_paths(fin.scene, fin.accel, v.g, cfg.sampler, cfg.pt, fin.params.pt,
+    L, c, ans, per_vertex, recs, written = trace_paths(fin.scene, fin.accel, v.g, cfg.sampler, cfg.pt, fin.params.pt,
                                               fin.params.seed, fin.frame, vc_stage.querier(cfg, fin, v),
                                               pool_view(cfg, fin, v), primary)
     if ans is not None:
         v = vc_stage.take(cfg, v, ans, aov=True)  # x_1's records and the diagnostics AOVs
     if recs is not None:  # x_2 ... x_{max_bounces+1}: into the same update (one scatter with x_1's)
         v = v.replace(vc=v.vc + (recs,))
+    if written is not None:  # the secondary writers' inserts: the next frame's pool
+        v = v.replace(next=v.next.replace(pool=written[0], keys=written[1]))
     return v.replace(L=L, counters=v.counters + c, pt_vertex=per_vertex)
 
 
