@@ -93,3 +93,37 @@ def test_multilevel_steps_plan_their_rows(make_cfg, tmp_path, step, n_runs, labe
         can = [r.knob_dict() for r in runs if r.variant == "canonical"]
         assert {(k["pt.jitter"], k["pt.level_dither"], k["pt.bounces"]) for k in can} == \
             {(j, d, b) for j in (0.0, 0.5, 1.0) for d in (False, True) for b in (1, 2, 4)}
+
+
+@pytest.mark.parametrize("step,counts", [
+    (26, {"di_vanilla": 2, "pool_budget": 18}),
+    (27, {"reader_eval": 2, "conv_a": 2, "conv_b_writer_pdf": 2}),
+    (29, {"vis_off": 2, "vis_read": 2, "vis_readwrite": 2}),
+    (30, {"offset_0": 2, "offset_1": 2, "offset_2": 2, "offset_3": 2}),
+    (31, {"depth_all": 2, "depth_1": 2, "depth_2": 2, "depth_4": 2}),
+    (34, {"rr_off": 1, "rr_on": 12}),
+])
+def test_ws_di_and_multibounce_steps_plan(make_cfg, tmp_path, step, counts):
+    """Steps 26–31, 34 plan without skipped rows; knobs inert in a row (the budget at vanilla DI, the roulette's at
+    pt.rr false) do not multiply it."""
+    plan, runs = _plan(make_cfg(f"step={step}", "scene=cornell_1al", "seeds=1", "spp=[4]", f"results_dir={tmp_path}"))
+    assert plan.skipped == []
+    got = {}
+    for r in runs:
+        got[r.variant] = got.get(r.variant, 0) + 1
+    assert got == counts
+    if step == 27:
+        assert {r.knob_dict()["pool.read_convention"] for r in runs} == {"reader_eval", "conv_a", "conv_b_writer_pdf"}
+    if step == 34:
+        assert all(r.knob_dict()["pt.bounces"] == 8 for r in runs)
+
+
+def test_step35_plans_cache_modes(make_cfg, tmp_path):
+    plan, runs = _plan(make_cfg("step=35", "scene=cornell_3al", "seeds=1", "spp=[4]", f"results_dir={tmp_path}"))
+    assert plan.skipped == []
+    by = {}
+    for r in runs:
+        by.setdefault(r.variant, []).append(r.knob_dict())
+    assert len(by["cache_off"]) == 2 and all("viscache.q_min" not in k for k in by["cache_off"])
+    assert {k["viscache.mode"] for k in by["cv_rr"]} == {"cv_rr"}
+    assert sorted({k["viscache.q_min"] for k in by["cv_rr"]}) == [0.02, 0.0625, 0.25]
