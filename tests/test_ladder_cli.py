@@ -92,9 +92,8 @@ def test_rerun_renders_nothing(e2e, jax_cache):
 
 
 def test_step_cannot_run_and_config_errors_exit_2(tmp_path, jax_cache):
-    p = ladder(tmp_path, jax_cache, "step=20", "scene=sponza", "variant=di_pool", check=False)
-    assert p.returncode == 3, p.stderr
-    assert "step 20 (" in p.stderr and ") cannot run: not implemented" in p.stderr and "Traceback" not in p.stderr
+    # (every configured step can run today; the "cannot run" exit 3 is tested in-process with a fake pending row:
+    # tests/test_ladder_pt_steps.py::test_a_step_whose_rows_are_all_pending_cannot_run)
     p = ladder(tmp_path, jax_cache, "viscache.vt=1.5", check=False)
     assert p.returncode == 2 and "viscache.vt=1.5 is not allowed: a number in [0, 1]" in p.stderr
     assert "Traceback" not in p.stderr
@@ -103,8 +102,7 @@ def test_step_cannot_run_and_config_errors_exit_2(tmp_path, jax_cache):
     p = subprocess.run([sys.executable, "-m", "ladder", "--list"], cwd=ROOT, env=_env(tmp_path),
                        capture_output=True, text=True, timeout=120)
     assert p.returncode == 0 and "00    yes" in p.stdout and "17    yes      Multibounce taxonomy — runnable" in p.stdout
-    assert "partial: skips di_pool" in p.stdout
-    assert not (tmp_path / "step_20").exists() or not list((tmp_path / "step_20").rglob("metrics.parquet"))
+    assert "20    yes      PT DI: resampling at secondary vertices — runnable" in p.stdout
 
 
 @pytest.fixture(scope="module")

@@ -127,3 +127,16 @@ def test_step35_plans_cache_modes(make_cfg, tmp_path):
     assert len(by["cache_off"]) == 2 and all("viscache.q_min" not in k for k in by["cache_off"])
     assert {k["viscache.mode"] for k in by["cv_rr"]} == {"cv_rr"}
     assert sorted({k["viscache.q_min"] for k in by["cv_rr"]}) == [0.02, 0.0625, 0.25]
+
+
+def test_a_step_whose_rows_are_all_pending_cannot_run(make_cfg, tmp_path, monkeypatch):
+    """A step whose selected rows all need a pending choice raises StepUnavailable (the CLI's exit 3) before
+    rendering, naming the step and why; the app maps it to EXIT_UNAVAILABLE."""
+    import restirjax.knobs as K
+    from ladder import app
+
+    monkeypatch.setitem(K.PENDING_CHOICES, "pt.di_secondary", {"pool": "fake: pretend the pool is not there"})
+    cfg = make_cfg("step=20", "scene=cornell_1al", "variant=di_pool", "seeds=1", "spp=[4]", f"results_dir={tmp_path}")
+    with pytest.raises(lc.StepUnavailable, match=r"step 20 \(.*\) cannot run: not implemented: di_pool: pt.di_secondary=pool: fake"):
+        runner.run_step(cfg, tmp_path / "out")
+    assert not list(tmp_path.rglob("metrics.parquet")) and app.EXIT_UNAVAILABLE == 3
