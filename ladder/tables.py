@@ -40,7 +40,15 @@ PERCENT_METRICS = ("err_pct", "art5", "rays_traced_pct", "vc_traced_pct")  # Δ 
 CACHE_TABLE_COLUMNS = ("vc_traced_pct", "rays_traced_pct", "vc_collision_pct", "vc_live_keys_mean", "vc_obs_per_key",
                        "vc_halvings", "vc_flips")
 OPTIMUM_METRICS = ("err_pct", "art5", "rmse", "relmse", "psnr", "flip")
-HIGHER_IS_BETTER = ("psnr", "mrays_per_s")
+class _Metrics(tuple):
+    """A tuple of metric names that also holds pt's per-vertex ``<name>_b<k>`` columns of its names."""
+
+    def __contains__(self, m) -> bool:
+        return tuple.__contains__(self, m) or (isinstance(m, str) and "_b" in m
+                                               and tuple.__contains__(self, m.rsplit("_b", 1)[0]))
+
+
+HIGHER_IS_BETTER = _Metrics(("psnr", "mrays_per_s", "pool_hit_pct"))  # pool_hit_pct_b{k}: cells found
 METRICS_TABLE_COLUMNS = ("err_pct", "art5", "rmse", "relmse", "psnr", "flip", "ms_per_frame",
                          "rays_traced_pct", "rays_per_px")
 NON_KNOB_DOTTED = ()  # every dotted column is a knob (``viscache.vt``, ``pool.k_pool``, ...)
