@@ -5,17 +5,21 @@ the lowest triangle id among equal t; occluded: any hit):
 
 - ``chunked`` (GPUs; the one of the GPU timings in ``bench/RESULTS.md``): ``lax.map`` over chunks of
   rays, each chunk an (rays, triangles) array, ``argmin`` and ``take_along_axis``.
-- ``fused`` (CPUs, issue 13): no (rays, triangles) array and no loop over rays (up to ``_RAYS_MAX``).
-  Triangles go in blocks of ``_BLOCK`` (a ``fori_loop`` over blocks; small blocks compile fast and ran
-  as fast as 32 unrolled triangles); within a block the triangles are unrolled, each one's t (inf where missed)
-  is one (rays,) array, and the block's minimum t and then its lowest triangle id with that t are two
-  element-wise chains (``minimum`` over the block's arrays).  Each t is materialised once
-  (``optimization_barrier``), so the id pass compares the very bits the minimum was taken over (XLA
-  contracts a*b + c into FMAs per fusion: recomputing t in another fusion could change its last bits).
-  Blocks are merged in order with a strict ``<``, so ties keep the lowest id.  Occluded is one
-  element-wise OR chain per block.  The barycentrics are recomputed for the winning triangle only.
-  On the 2-core CPU box, 65,536 rays x 32 triangles: closest ~6x, occluded ~2.4x faster than ``chunked``
-  (XLA:CPU's ``argmin`` / ``take_along_axis`` over (rays, 32) arrays were most of the vanilla Cornell frame).
+- ``fused`` (CPUs, issue 13): no (rays, triangles) array.  Triangles go in blocks of ``_BLOCK`` (a
+  ``fori_loop`` over blocks; small blocks compiled faster and ran as fast as 32 unrolled triangles); within
+  a block the triangles are unrolled, each one's t (inf where missed) is one (rays,) array, and the block's
+  minimum t and then its lowest triangle id with that t are two element-wise chains (``minimum`` over the
+  block's arrays).  Each t is materialised once (``optimization_barrier``), so the id pass compares the
+  very bits the minimum was taken over (XLA contracts a*b + c into FMAs per fusion: recomputing t in
+  another fusion could change its last bits).  Blocks are merged in order with a strict ``<``, so ties
+  keep the lowest id.  Occluded is one element-wise OR chain per block.  The barycentrics are recomputed
+  for the winning triangle only.  The ray-space fields are materialised once (a barrier).  Rays go
+  through ``lax.map`` in steps of ``_RAYS_MAX``: a real loop's inputs are materialised, which keeps XLA
+  from fusing the caller's producers of o and d (the light / BSDF sampling) into each ray-space field
+  (ten copies of that work).  A barrier on the raw inputs was faster still (vanilla Cornell 256²: ~35 vs
+  ~53 ms) but it, like a barrier on the answers, changed how XLA fuses the *caller's* code: pt at b = 0
+  then no longer equalled vanilla bit for bit (tests/test_pt_viscache.py).
+  Measured on the 2-core CPU box: ``bench/RESULTS.md`` ("CPU: restirjax vs Mitsuba 3").
 
 ``_IMPL`` picks one: ``"auto"`` (fused on the CPU, chunked elsewhere), ``"fused"`` or ``"chunked"``.
 """
@@ -30,7 +34,7 @@ from .tri import _edge, _transform, intersect, ray_space
 
 _ELEMS_PER_CHUNK = 1 << 18  # rays x triangles per chunk (chunked)
 _BLOCK = 4  # fused: triangles per unrolled block (a fori_loop over blocks; 4 measured best, see RESULTS)
-_RAYS_MAX = 1 << 18  # fused: larger batches are split into chunks of this many rays (lax.map)
+_RAYS_MAX = 1 << 15  # fused: rays per lax.map step (2**13: 66 ms, 2**15: 53 ms, one step: 112 ms a frame)
 _IMPL = "auto"
 
 
@@ -88,13 +92,6 @@ def _tri_t(rs, row, t0, t1):
     return jnp.where(hit, t, jnp.inf)
 
 
-def _ray_space(o, d, t0, t1):
-    """The rays, materialised once (the barrier keeps XLA from fusing the caller's producers of o and d,
-    e.g. the whole BSDF sampling, into each of the ray-space fields: ten copies of that work)."""
-    o, d, t0, t1 = lax.optimization_barrier((o, d, t0, t1))
-    return lax.optimization_barrier(ray_space(o, d)), o, d, t0, t1
-
-
 def _barycentrics(rs, row):
     """``tri.intersect``'s (b1, b2) of one triangle per ray (``row`` (N, 9)), without its hit test: the
     triangle is already known to be hit, and a recomputed edge function that rounded differently at an
@@ -111,7 +108,7 @@ def _barycentrics(rs, row):
 def _fused_closest(tv, o, d, t0, t1) -> Hit:
     n = o.shape[0]
     nb, blk, tb = _blocks(tv)
-    rs, o, d, t0, t1 = _ray_space(o, d, t0, t1)
+    rs = lax.optimization_barrier(ray_space(o, d))
 
     def block(b, blk_tris):
         tts = lax.optimization_barrier([_tri_t(rs, blk_tris[j], t0, t1) for j in range(blk)])
@@ -135,16 +132,16 @@ def _fused_closest(tv, o, d, t0, t1) -> Hit:
 
         bt, bi = lax.fori_loop(0, nb, body, (jnp.full((n,), jnp.inf), jnp.full((n,), -1, jnp.int32)))
     # The barycentrics of the winner, recomputed in their own fusion (t stays the one minimised over).
-    bt, bi, o, d = lax.optimization_barrier((bt, bi, o, d))
+    bt, bi, rs = lax.optimization_barrier((bt, bi, rs))
     hit = bi >= 0
-    b1, b2 = _barycentrics(ray_space(o, d), tv[jnp.where(hit, bi, 0)])
+    b1, b2 = _barycentrics(rs, tv[jnp.where(hit, bi, 0)])
     return Hit(t=jnp.where(hit, bt, jnp.inf), tri=bi, b1=jnp.where(hit, b1, 0.0), b2=jnp.where(hit, b2, 0.0))
 
 
 def _fused_occluded(tv, o, d, t0, t1):
     n = o.shape[0]
     nb, blk, tb = _blocks(tv)
-    rs, o, d, t0, t1 = _ray_space(o, d, t0, t1)
+    rs = lax.optimization_barrier(ray_space(o, d))
 
     def block(blk_tris):
         acc = jnp.zeros((n,), bool)
@@ -160,11 +157,9 @@ def _fused_occluded(tv, o, d, t0, t1):
 
 
 def _ray_chunks(fn, o, d, t_min, t_max):
-    """``fn`` on batches of at most ``_RAYS_MAX`` rays (one call when the batch is that small)."""
+    """``fn`` on steps of ``_RAYS_MAX`` rays (``lax.map``; one step, which XLA inlines, for small batches)."""
     n = o.shape[0]
-    if n <= _RAYS_MAX:
-        return fn(o, d, t_min, t_max)
-    c = _RAYS_MAX
+    c = min(n, _RAYS_MAX)
     n_pad = -(-n // c) * c
     pad = n_pad - n
     p = lambda a: jnp.concatenate([a, jnp.zeros((pad,) + a.shape[1:], a.dtype)]) if pad else a  # noqa: E731
