@@ -288,18 +288,13 @@ def check_params(st: PTStatic, values: dict) -> dict:
     if out["bounces"] > st.max_bounces:
         raise PTConfigError("pt.bounces", out["bounces"],
                             f"an integer in [0, pt.max_bounces={st.max_bounces}] (raise pt.max_bounces, a static knob)")
-    if "n_local_secondary" not in values:
-        out["n_local_secondary"] = min(out["n_local_secondary"], st.max_local_secondary)
-    if out["n_local_secondary"] > st.max_local_secondary:
-        raise PTConfigError("pt.n_local_secondary", out["n_local_secondary"],
-                            f"an integer in [1, pt.max_local_secondary={st.max_local_secondary}] (raise "
-                            f"pt.max_local_secondary, a static knob)")
-    if "k_pool_secondary" not in values:
-        out["k_pool_secondary"] = min(out["k_pool_secondary"], st.max_k_pool_secondary)
-    if out["k_pool_secondary"] > st.max_k_pool_secondary:
-        raise PTConfigError("pt.k_pool_secondary", out["k_pool_secondary"],
-                            f"an integer in [0, pt.max_k_pool_secondary={st.max_k_pool_secondary}] (raise "
-                            f"pt.max_k_pool_secondary, a static knob)")
+    for name, cap, lo in (("n_local_secondary", "max_local_secondary", 1), ("k_pool_secondary", "max_k_pool_secondary", 0)):
+        bound = getattr(st, cap)  # a traced count within its static capacity (unset: the default, capped)
+        if name not in values:
+            out[name] = min(out[name], bound)
+        if out[name] > bound:
+            raise PTConfigError(f"pt.{name}", out[name], f"an integer in [{lo}, pt.{cap}={bound}] (raise pt.{cap}, "
+                                                         f"a static knob)")
     return out
 
 
