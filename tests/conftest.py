@@ -12,7 +12,7 @@ same outcome; the rate is that of a seed change or of a code change that reshuff
 
 Suite-level false-alarm rate, union bound (number of statistical tests x ALPHA), at ALPHA = 0.01:
 the run's summary line counts the ``stat`` marks of the tests that ran (the full suite on 2026-12-15:
-84 tests x 0.01 <= 0.84; the estimator files test_bsdf, test_envmap, test_vanilla, test_samplers,
+82 tests x 0.01 <= 0.82; the estimator files test_bsdf, test_envmap, test_vanilla, test_samplers,
 test_reference, test_restir, test_viscache_render and the path tracer's test_pt* files carry them).
 
 0.01 is the rate the tests were written for; a smaller ALPHA would lower the suite-level rate but

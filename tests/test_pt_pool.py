@@ -117,7 +117,7 @@ def _run_means(kind: str, b: int):
 
 
 @pytest.mark.slow  # ~1 min CPU: three compiles, 3 x 6 x 56 frames at 8 x 8
-@pytest.mark.stat(2)
+@pytest.mark.stat(1)  # per case: one Sidak-corrected family
 @pytest.mark.parametrize("kind", ["pool", "pool_all"])
 def test_T9_pool_at_secondary_vertices_matches_vanilla_di(kind):
     """cornell_3al, 8 x 8, b = 2: per pixel and channel Welch t of the run means, p above the Sidak bound of the
