@@ -20,11 +20,13 @@ shading.  Separate stage calls lose cross-stage fusion, so their sum can exceed 
 fused frame; the split says where the time goes.
 
 The path tracer: variants ``pt``, ``pt+cache`` and ``pt+cache_cv`` (the visibility cache as above, with
-``pt.vis_secondary=readwrite``: answered and recorded at every path vertex), power sampler, one row per b of
+``pt.vis_secondary=readwrite``: answered and recorded at every path vertex), ``+pool`` (the restir_3d cell pool at
+secondary vertices) and ``+r3d`` (restir_3d's DI at x_1), combinable, power sampler, one row per b of
 ``--bounces``.  b (``pt.bounces``) is traced and ``pt.max_bounces`` is the largest b, so the first b of a
 (scene, variant) compiles the frame and the others reuse it (their compile s is one frame), as in
 ``bench.frame``.  pt rows go to a second table (the ReSTIR table above keeps its columns): b, frame ms,
-ms/bounce (frame ms / (b + 1), the vertices shaded), the stages gbuffer, pt (every vertex's NEE, BSDF
+ms/bounce (frame ms / (b + 1), the vertices shaded), the stages gbuffer, x_1 DI (every other stage of the
+frame, summed: the pool fill of ``+pool``, the ReSTIR passes of ``+r3d``), pt (every vertex's NEE, BSDF
 sampling and the bounce loop) and viscache (the cache's update, cache variants only), compile s, rays/px,
 rays/px at each vertex x_1 / x_2 / … (shadow + BSDF rays; the camera ray is the rest of rays/px), rays%,
 vc traced%, vc MB and peak MiB (the device's peak memory in use so far in this process, so it never falls
@@ -76,6 +78,8 @@ def stage_times(scene, accel, cfg, state, params, frame_idx, repeats):
 
 
 CACHE_SWITCHES = {"cache": "skip", "cache_cv": "cv_rr"}
+PT_DI_SWITCHES = {"pool": {"pt.di_secondary": "pool"}, "r3d": {"pt.di_primary": "restir_3d"}}
+PT_STAGE_COLUMNS = ("gbuffer", "pt", "viscache")  # any other stage of a pt frame is x_1's DI (pool fill, ReSTIR)
 
 
 def is_pt(spec: str) -> bool:
@@ -83,18 +87,24 @@ def is_pt(spec: str) -> bool:
 
 
 def pt_config(spec: str, w: int, h: int, b: int, max_bounces: int):
-    """``(RenderConfig, Params)`` of ``pt[+cache | +cache_cv]`` at b bounces, ``pt.max_bounces = max_bounces``
-    (the same static config for every b of a sweep: one compile)."""
+    """``(RenderConfig, Params)`` of ``pt[+pool][+r3d][+cache | +cache_cv]`` at b bounces, ``pt.max_bounces =
+    max_bounces`` (the same static config for every b of a sweep: one compile).  ``+pool``: the restir_3d cell
+    pool at secondary vertices (pt.di_secondary = pool); ``+r3d``: restir_3d's DI at x_1 (pt.di_primary)."""
     from restirjax.knobs import configure
 
     flags = spec.split("+")[1:]
-    if len(flags) > 1 or any(f not in CACHE_SWITCHES for f in flags):
-        raise SystemExit(f"bench.restir: pt takes at most one of {sorted(CACHE_SWITCHES)}, not {flags}")
+    cache = [f for f in flags if f in CACHE_SWITCHES]
+    if len(cache) > 1 or any(f not in CACHE_SWITCHES and f not in PT_DI_SWITCHES for f in flags) \
+            or len(set(flags)) < len(flags):
+        raise SystemExit(f"bench.restir: pt takes {sorted(PT_DI_SWITCHES)} and at most one of "
+                         f"{sorted(CACHE_SWITCHES)}, each once, not {flags}")
     knobs = {"sampler": "power", "pt.bounces": b, "pt.max_bounces": max_bounces}
-    if flags:
-        knobs.update({"viscache.mode": CACHE_SWITCHES[flags[0]], "viscache.diagnostics": False,
+    for f in flags:
+        knobs.update(PT_DI_SWITCHES.get(f, {}))
+    if cache:
+        knobs.update({"viscache.mode": CACHE_SWITCHES[cache[0]], "viscache.diagnostics": False,
                       "pt.vis_secondary": "readwrite"})
-    c = configure("pt", knobs, w, h, 0, features=("viscache",) if flags else ())
+    c = configure("pt", knobs, w, h, 0, features=("viscache",) if cache else ())
     return c.cfg, c.params
 
 
@@ -141,7 +151,8 @@ def pt_rows(lines, a, w, h, variants, after_table: bool) -> None:
     from restirjax.scene import load_scene
 
     bounces = [int(b) for b in a.bounces.split(",")]
-    header = ["scene", "variant", "b", "frame ms", "ms/bounce", "gbuffer", "pt", "viscache", "compile s", "rays/px",
+    header = ["scene", "variant", "b", "frame ms", "ms/bounce", "gbuffer", "x_1 DI", "pt", "viscache", "compile s",
+              "rays/px",
               "rays/px at x_1 / x_2 / …", "rays%", "vc traced%", "vc MB", "peak MiB"]
     lines += start_table([""] if after_table else [], header)
     for name in a.scenes.split(","):
@@ -157,10 +168,12 @@ def pt_rows(lines, a, w, h, variants, after_table: bool) -> None:
                 for i in range(a.warmup):
                     state, _, _ = frame(cfg, scene, accel, state, params, jnp.uint32(i))
                 st = stage_times(scene, accel, cfg, state, params, a.warmup, a.repeats)
-                assert set(st) <= {"gbuffer", "pt", "viscache"}, f"pt stages {sorted(st)}: the table needs columns"
+                di = [k for k in st if k not in PT_STAGE_COLUMNS]  # x_1's DI stages: every other stage, summed
+                if di:
+                    st["x_1 DI"] = sum(st[k] for k in di)
                 cell = lambda k: f"{st[k]:.2f}" if k in st else "—"  # noqa: E731
                 row = (f"| {scene.label} | {v} | {b} | {r.ms_per_frame:.2f} | {r.ms_per_frame / (b + 1):.2f} | "
-                       f"{cell('gbuffer')} | {cell('pt')} | {cell('viscache')} | {r.compile_s:.2f} | "
+                       f"{cell('gbuffer')} | {cell('x_1 DI')} | {cell('pt')} | {cell('viscache')} | {r.compile_s:.2f} | "
                        f"{r.stats['rays_per_px']:.2f} | {pt_vertex_rays(r.stats, b)} | "
                        f"{r.stats['rays_traced_pct']:.1f} | {r.stats['vc_traced_pct']:.1f} | {vc_mb(state):.0f} | "
                        f"{peak_mib()} |")
