@@ -437,44 +437,36 @@ def _cell_point(g: GBuffer, fp, p: PTParams, st: PTStatic, base, u):
     return L0, levels.jittered(g.x, g.n, fp.s, jnp.asarray(p.jitter, jnp.float32), u[:, 1:3])
 
 
-def pool_write(scene, pv: PoolView, st: PTStatic, p: PTParams, g: GBuffer, fp, fresh: rs.Reservoir, seed, frame, j):
+def pool_write(scene, pv: PoolView, st: PTStatic, p: PTParams, g: GBuffer, fp, fresh: rs.Reservoir, u_w, frame, j):
     """Secondary writers (§3.1 item 3): lanes at x_j with j <= pt.pool_write_depth (0: every vertex) whose pixel is
     in this frame's Bayer phase insert their fresh winner into slot hash(pixel, frame, j) mod S of x_j's cell (its
-    level as the reads', with independent dither / jitter draws: ``rng.PT_CELL_DRAW`` columns 3-5), claiming
-    empty buckets as restir_3d's writers do; ``unique_slots`` keeps one writer per slot (the largest pixel
-    index).  Only fresh winners are written (no M feedback).  Returns (pool, keys, collisions)."""
+    level as the reads', with independent dither / jitter draws ``u_w``: ``rng.PT_CELL_DRAW`` columns 3-5), claiming
+    empty buckets as restir_3d's writers do (``pool.claim_slots``: one writer per slot, the largest pixel index).
+    Only fresh winners are written (no M feedback).  A vertex with no writer (the default depth 1 at every x_j)
+    skips the table scatters.  Returns (pool, keys, collisions)."""
     n_px = g.hit.shape[0]
-    base = levels.base_size(scene)
     depth = jnp.asarray(p.pool_write_depth, jnp.int32)
     want = pv.writers & g.hit & ((depth == 0) | (j <= depth)) & (pv.footprint_px > 0)
-    u = rng.uniform(rng.PT_CELL_DRAW, seed, frame, (n_px, 6), j, bound=rng.PT_MAX_VERTICES)
-    lv, x = _cell_point(g, fp, p, st, base, u[:, 3:])
-    cell, check, _ = hashgrid.lookup(pv.next_keys, x, lv, base)
-    keys = hashgrid.claim(pv.next_keys, cell, check, want)
-    owned = keys[cell] == check
-    S = pv.slots
-    n_slots = pv.next_pool.res.light.shape[0]
-    pix = jnp.arange(n_px, dtype=jnp.uint32)
-    h = hashgrid._mix(pix * jnp.uint32(2654435761) ^ jnp.asarray(frame, jnp.uint32) ^
-                      (jnp.asarray(j, jnp.uint32) * jnp.uint32(0x9E3779B9)))
-    dst = pool_mod.unique_slots(n_slots, cell * S + (h % jnp.uint32(S)).astype(jnp.int32), want & owned)
-    pdf_w = None
-    if pv.convention == "conv_b_writer_pdf":
-        pdf_w = evaluate(scene, surface_of(g), fresh.light, fresh.uv)[2].pdf
-    P = pool_mod.insert_at(pv.next_pool, dst, fresh, surface_of(g), pdf_w)
-    return P, keys, jnp.sum(want & ~owned).astype(jnp.int32)
+
+    def write(P, keys):
+        base = levels.base_size(scene)
+        lv, x = _cell_point(g, fp, p, st, base, u_w)
+        cell, check, _ = hashgrid.lookup(keys, x, lv, base)
+        keys, dst, coll = pool_mod.claim_slots(keys, cell, check, want, jnp.arange(n_px, dtype=jnp.int32), frame,
+                                               pv.slots, P.res.light.shape[0], j)
+        s = surface_of(g)
+        return pool_mod.insert_at(P, dst, fresh, s, pool_mod.writer_pdf(scene, s, fresh, pv.convention)), keys, coll
+
+    return jax.lax.cond(jnp.any(want), write, lambda P, keys: (P, keys, jnp.int32(0)), pv.next_pool, pv.next_keys)
 
 
-def cell_lookup(scene, pv: PoolView, st: PTStatic, p: PTParams, g: GBuffer, fp, seed, frame, j):
+def cell_lookup(scene, pv: PoolView, st: PTStatic, p: PTParams, g: GBuffer, fp, u):
     """x_j's cell of the pool (§2): its level from the footprint ``fp.s`` (+ pt.level_bias; dithered with
     pt.level_dither), the point jittered by pt.jitter s_j in the tangent plane, and up to pt.read_fallback coarser
-    levels tried where the cell is empty.  Draws ``rng.PT_CELL_DRAW`` at index j: columns 0-2 (dither, jitter u,
-    jitter v; columns 3-5 are the writes').
-    Returns (bucket (N,), found (N,) bool)."""
-    n_px = g.hit.shape[0]
+    levels tried where the cell is empty.  ``u``: (N, 3) dither, jitter u, jitter v (``rng.PT_CELL_DRAW`` columns
+    0-2 at index j).  Returns (bucket (N,), found (N,) bool)."""
     base = levels.base_size(scene)
-    u = rng.uniform(rng.PT_CELL_DRAW, seed, frame, (n_px, 6), j, bound=rng.PT_MAX_VERTICES)
-    L0, x = _cell_point(g, fp, p, st, base, u[:, :3])
+    L0, x = _cell_point(g, fp, p, st, base, u)
     cell, _check, found = hashgrid.lookup(pv.keys, x, L0, base)
     for i in range(1, MAX_READ_FALLBACK + 1):  # static bound; pt.read_fallback (traced) says how many apply
         Li = jnp.minimum(L0 + i, hashgrid.N_LEVELS - 1)
@@ -490,14 +482,15 @@ def pool_vertex(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
     k = min(pt.k_pool_secondary, slots) uniformly drawn slots of x_j's cell (``cell_lookup``) of the previous
     frames' pool, each slot's target and solid-angle pdf evaluated at x_j (reader_eval), Basic MIS against the
     writers' surfaces (restir_3d's ``pool_pass`` normalisation), then one shadow ray: D_j = F V W.  No temporal
-    history, no writes (pt.pool_write_depth = 1: only x_1's writers fill the pool), no MIS with the BSDF ray
-    (its emission is not collected, as ``ris`` with di_mis none).  Unbiased under the primary pool's conditions
-    (slots value-independent, reader-evaluated targets, MIS summing to one; §3.3).  Returns (VertexTerms, the
-    lanes whose cell was found, the fresh reservoir)."""
+    history, no MIS with the BSDF ray (its emission is not collected, as ``ris`` with di_mis none).  Unbiased
+    under the primary pool's conditions (slots value-independent, reader-evaluated targets, MIS summing to one;
+    §3.3).  Draws ``rng.PT_CELL_DRAW`` (N, 6) at index j: the read's cell draws, then the write's.  Returns
+    (VertexTerms, the lanes whose cell was found, the fresh reservoir, the write's cell draws for ``pool_write``)."""
     n_px = g.hit.shape[0]
     s = surface_of(g)
     fresh = fresh_ris(scene, g, sampler, st, p, seed, frame, j)
-    cell, found = cell_lookup(scene, pv, st, p, g, fp, seed, frame, j)
+    u = rng.uniform(rng.PT_CELL_DRAW, seed, frame, (n_px, 6), j, bound=rng.PT_MAX_VERTICES)
+    cell, found = cell_lookup(scene, pv, st, p, g, fp, u[:, :3])
     on = pv.footprint_px > 0
     can_read = found & on & g.hit
     S = pv.slots
@@ -506,19 +499,15 @@ def pool_vertex(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
     state0 = rs.combine(rs.empty(n_px), fresh, fresh.p_hat, jnp.full((n_px,), 0.5))
     merged, q, ok, src = pool_mod.read(scene, pv.pool, S, cell, st.max_k_pool_secondary, k, state0, s, key,
                                        can_read, pv.convention)
-    if pv.convention == "conv_a":
-        r = rs.finalize(merged, 1.0, merged.M)
-    else:
-        pi_w, pi_sum_w = pool_mod.mis_terms(scene, pv.pool, q, ok, src, merged, k)
-        pi = jnp.where(src >= 0, pi_w, merged.p_hat)
-        r = rs.finalize(merged, pi, merged.p_hat * fresh.M + pi_sum_w)
+    r = pool_mod.finalize_read(scene, pv.pool, merged, q, ok, src, k, merged.p_hat * fresh.M, pv.convention)
     F, _ph, ls, live = evaluate(scene, s, r.light, r.uv)
     live = live & (r.W > 0)
     ans = rayquery.shadow_cached(qr, "nee", j - 1, accel, scene, g.x, g.n, r.light, ls.wi, ls.dist, live)
     L_light = rayquery.shadowed(ans, F * r.W[:, None], live)
     wi, _p_b, weight, traced, h, n_bsdf, extra = bsdf_continuation(scene, accel, g, u_b, gate)
     counters = Counters.zeros().set(vis_queries=jnp.sum(g.hit), bsdf_rays=n_bsdf) + ans.counters
-    return VertexTerms(L_light, jnp.zeros_like(L_light), counters, ans, wi, weight, traced, h, extra, g), can_read, fresh
+    return (VertexTerms(L_light, jnp.zeros_like(L_light), counters, ans, wi, weight, traced, h, extra, g), can_read,
+            fresh, u[:, 3:])
 
 
 def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParams, seed, frame, qr=None, pv=None,
@@ -640,11 +629,11 @@ def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
             t = ris_vertex(scene, accel, gj, sampler, st, p, seed, frame, j, u_b,
                            gate_at(j, beta, collect=emitters and st.di_mis == "proxy"), qj)
         elif st.di_secondary == "pool":
-            t, hits, fresh = pool_vertex(scene, accel, gj, sampler, st, p, seed, frame, j, u_b,
+            t, hits, fresh, u_w = pool_vertex(scene, accel, gj, sampler, st, p, seed, frame, j, u_b,
                                          gate_at(j, beta, collect=False), qj, pv, fp)
             if wr is not None:  # secondary writers into the next frame's pool (pt.pool_write_depth)
                 P_w, K_w, coll = pool_write(scene, dataclasses.replace(pv, next_pool=wr[0], next_keys=wr[1]), st, p,
-                                            t.g, fp, fresh, seed, frame, j)
+                                            t.g, fp, fresh, u_w, frame, j)
                 wr = (P_w, K_w)
                 t = t._replace(counters=t.counters.add(pool_collisions=coll))
         else:
@@ -671,12 +660,9 @@ def pool_view(cfg, fin, v) -> PoolView | None:
     if cfg.pt.di_secondary != "pool":
         return None
     st = cfg.restir
-    w, h = cfg.width, cfg.height
-    idx = jnp.arange(w * h, dtype=jnp.int32)
-    sub = (fin.frame % (st.bayer_n * st.bayer_n)).astype(jnp.int32)
-    writers = pool_mod.bayer_matrix(st.bayer_n)[(idx // w) % st.bayer_n, (idx % w) % st.bayer_n] == sub
     return PoolView(pool=fin.state.pool, keys=fin.state.keys, slots=st.slots_per_cell, convention=st.read_convention,
-                    footprint_px=fin.params.restir.footprint_px, cam=v.cam, height=h, writers=writers,
+                    footprint_px=fin.params.restir.footprint_px, cam=v.cam, height=cfg.height,
+                    writers=pool_mod.bayer_writers(cfg.width, cfg.height, st.bayer_n, fin.frame),
                     next_pool=v.next.pool, next_keys=v.next.keys)
 
 

@@ -59,10 +59,8 @@ def pool_pass(st, scene, accel, state: FrameState, rp, fresh: rs.Reservoir, s: S
     n = s.hit.shape[0]
     S = st.slots_per_cell
     idx = jnp.arange(n, dtype=jnp.int32)
-    px, py = idx % width, idx // width
-    b = pool.bayer_matrix(st.bayer_n)
     sub = (frame % (st.bayer_n * st.bayer_n)).astype(jnp.int32)
-    write = (b[py % st.bayer_n, px % st.bayer_n] == sub) & s.hit
+    write = pool.bayer_writers(width, height, st.bayer_n, frame) & s.hit
     P = state.pool
     n_slots = P.res.light.shape[0]
     collisions = jnp.int32(0)
@@ -79,7 +77,7 @@ def pool_pass(st, scene, accel, state: FrameState, rp, fresh: rs.Reservoir, s: S
         keys = None
     else:
         on = rp.footprint_px > 0
-        base = scene.scale * 2.0**-18
+        base = hashgrid.base_size(scene)
         level = hashgrid.level_of(rp.footprint_px * hashgrid.pixel_size(cam, s.depth, height), base)
         cell, check, can_read = hashgrid.lookup(state.keys, s.x, level, base)
         can_read = can_read & on
@@ -89,9 +87,7 @@ def pool_pass(st, scene, accel, state: FrameState, rp, fresh: rs.Reservoir, s: S
         collisions = jnp.sum(write & on & ~owned)
 
         def dest(lane, want, offset):
-            h = hashgrid._mix(lane.astype(jnp.uint32) * jnp.uint32(2654435761) ^ jnp.asarray(frame, jnp.uint32)
-                              ^ jnp.uint32(offset * 0x9E3779B9 & 0xFFFFFFFF))
-            slot = (h % jnp.uint32(S)).astype(jnp.int32)
+            slot = pool.hashed_slot(lane, frame, S, offset)
             return pool.unique_slots(n_slots, cell[lane] * S + slot, want & on & owned[lane])
     n_pre = jnp.int32(0)
     if st.prepass:
@@ -103,8 +99,8 @@ def pool_pass(st, scene, accel, state: FrameState, rp, fresh: rs.Reservoir, s: S
                                      presampled_tiles=False, candidate_visibility=False)
         pre, cpre, _ = initial_sampling(scene, accel, st_pre, rp.replace(n_local=rp.k_pre), sw, screen, seed,
                                         frame, stage=rng.RESTIR_PREPASS)
-        pdf_pre = evaluate(scene, sw, pre.light, pre.uv)[2].pdf if st.read_convention == "conv_b_writer_pdf" else None
-        P = pool.insert_at(P, dest(lane, sw.hit, S // 2 if st.cell_space == "screen" else 1), pre, sw, pdf_pre)
+        P = pool.insert_at(P, dest(lane, sw.hit, S // 2 if st.cell_space == "screen" else 1), pre, sw,
+                           pool.writer_pdf(scene, sw, pre, st.read_convention))
         n_pre = cpre.vis_queries
     if st.fresh:
         state0 = rs.combine(rs.empty(n), fresh, fresh.p_hat, jnp.full((n,), 0.5))
@@ -112,22 +108,14 @@ def pool_pass(st, scene, accel, state: FrameState, rp, fresh: rs.Reservoir, s: S
         state0 = rs.empty(n)  # pool-only
     merged, q, ok, src = pool.read(scene, P, S, cell, st.max_k_pool, k, state0, s, key, can_read,
                                    st.read_convention)
-    if st.read_convention == "conv_a":
-        r = rs.finalize(merged, 1.0, merged.M)
-    else:
-        pi_w, pi_sum_w = pool.mis_terms(scene, P, q, ok, src, merged, k)
-        pi = jnp.where(src >= 0, pi_w, merged.p_hat)
-        own = merged.p_hat * fresh.M if st.fresh else 0.0
-        r = rs.finalize(merged, pi, own + pi_sum_w)
+    r = pool.finalize_read(scene, P, merged, q, ok, src, k, merged.p_hat * fresh.M if st.fresh else 0.0,
+                           st.read_convention)
     r = r.replace(M=jnp.where(s.hit, 1.0, 0.0))
     dst = dest(idx, write, 0)
     if st.insert == "bitterli_ris":
         P = pool.insert_ris(scene, P, dst, fresh, s, rp.m_cap, rng.key(rng.RESTIR_POOL_RIS, seed, frame))
     else:
-        pdf_w = None
-        if st.read_convention == "conv_b_writer_pdf":
-            pdf_w = evaluate(scene, s, fresh.light, fresh.uv)[2].pdf  # the writer's own solid-angle pdf
-        P = pool.insert_at(P, dst, fresh, s, pdf_w)
+        P = pool.insert_at(P, dst, fresh, s, pool.writer_pdf(scene, s, fresh, st.read_convention))
     counters = Counters.zeros().set(vis_queries=jnp.sum(ok) + n_pre, pool_collisions=collisions)
     return r, P, keys, counters
 
@@ -146,19 +134,13 @@ def pool_fill(st, scene, accel, state: FrameState, rp, s: Surface, frame, screen
     fresh, _c, _ = initial_sampling(scene, accel, dataclasses.replace(st, candidate_visibility=False), rp, sw,
                                     screen, seed, frame)
     on = rp.footprint_px > 0
-    base = scene.scale * 2.0**-18
+    base = hashgrid.base_size(scene)
     level = hashgrid.level_of(rp.footprint_px * hashgrid.pixel_size(cam, sw.depth, height), base)
     cell, check, _ = hashgrid.lookup(state.keys, sw.x, level, base)
-    want = sw.hit & on
-    keys = hashgrid.claim(state.keys, cell, check, want)
-    owned = keys[cell] == check
-    n_slots = state.pool.res.light.shape[0]
-    h = hashgrid._mix(lane.astype(jnp.uint32) * jnp.uint32(2654435761) ^ jnp.asarray(frame, jnp.uint32))
-    slot = (h % jnp.uint32(S)).astype(jnp.int32)
-    dst = pool.unique_slots(n_slots, cell * S + slot, want & owned)
-    pdf_w = evaluate(scene, sw, fresh.light, fresh.uv)[2].pdf if st.read_convention == "conv_b_writer_pdf" else None
-    P = pool.insert_at(state.pool, dst, fresh, sw, pdf_w)
-    return P, keys, Counters.zeros().set(pool_collisions=jnp.sum(want & ~owned))
+    keys, dst, collisions = pool.claim_slots(state.keys, cell, check, sw.hit & on, lane, frame, S,
+                                             state.pool.res.light.shape[0])
+    P = pool.insert_at(state.pool, dst, fresh, sw, pool.writer_pdf(scene, sw, fresh, st.read_convention))
+    return P, keys, Counters.zeros().set(pool_collisions=collisions)
 
 
 def pool_fill_pass(cfg, fin: FrameIn, v: FrameVars) -> FrameVars:

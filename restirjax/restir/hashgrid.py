@@ -35,6 +35,11 @@ def auto_capacity(width: int, height: int, footprint_px: float = 16.0) -> int:
     return max(1024, 1 << int(2 * cells - 1).bit_length())
 
 
+def base_size(scene):
+    """The finest cell size of the grid: ``scene.scale * 2^-18``."""
+    return scene.scale * 2.0**-18
+
+
 def pixel_size(cam, depth, height: int):
     """World-space size of one pixel at distance ``depth`` from a pinhole camera."""
     return 2.0 * depth * cam.tan_half_fov / height

@@ -38,9 +38,7 @@ LEVEL_RULES = ("camera", "primary", "cone", "pdf", "fixed")
 GGX_ALPHA_MAX = 0.99  # gamma_lobe's alpha clip (the spread of alpha -> 1 is unbounded)
 
 
-def base_size(scene) -> jax.Array:
-    """The finest cell size of the grid (restir_3d's ``scene.scale * 2^-18``)."""
-    return scene.scale * 2.0**-18
+base_size = hashgrid.base_size  # the finest cell size (restir_3d's)
 
 
 @pytree_dataclass

@@ -19,6 +19,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from . import hashgrid
 from . import reservoir as rs
 from .bridge import Surface, empty_surface, evaluate
 from .reuse import dynamic_scan
@@ -55,6 +56,36 @@ def screen_cells(width: int, height: int, tile: int):
     tiles_x = -(-width // tile)
     cell = (py // tile) * tiles_x + px // tile
     return cell, tiles_x * (-(-height // tile))
+
+
+def bayer_writers(width: int, height: int, n: int, frame):
+    """(W * H,) bool: the pixels whose ``bayer_matrix(n)`` entry is this frame's phase (``frame mod n^2``)."""
+    idx = jnp.arange(width * height, dtype=jnp.int32)
+    sub = (frame % (n * n)).astype(jnp.int32)
+    return bayer_matrix(n)[(idx // width) % n, (idx % width) % n] == sub
+
+
+def hashed_slot(lane, frame, slots: int, salt=0):
+    """A world-space writer's slot in its cell: hash(lane, frame, salt) mod ``slots`` (value-independent;
+    ``salt``: a second insert of the same lane, or the path vertex of a secondary writer)."""
+    h = hashgrid._mix(lane.astype(jnp.uint32) * jnp.uint32(2654435761) ^ jnp.asarray(frame, jnp.uint32)
+                      ^ (jnp.asarray(salt, jnp.uint32) * jnp.uint32(0x9E3779B9)))
+    return (h % jnp.uint32(slots)).astype(jnp.int32)
+
+
+def claim_slots(keys, cell, check, want, lane, frame, slots: int, n_slots: int, salt=0):
+    """World-space writers ``want`` claim empty buckets (``hashgrid.claim``) and get one hashed slot each of the
+    cell they own (``unique_slots``: one writer per slot).  Returns (keys, destination slots, collisions: writers
+    whose bucket another cell owns)."""
+    keys = hashgrid.claim(keys, cell, check, want)
+    owned = keys[cell] == check
+    dst = unique_slots(n_slots, cell * slots + hashed_slot(lane, frame, slots, salt), want & owned)
+    return keys, dst, jnp.sum(want & ~owned).astype(jnp.int32)
+
+
+def writer_pdf(scene, s: Surface, r: rs.Reservoir, convention: str):
+    """The writer's own solid-angle pdf of its sample, stored with the slot for ``conv_b_writer_pdf`` (else None)."""
+    return evaluate(scene, s, r.light, r.uv)[2].pdf if convention == "conv_b_writer_pdf" else None
 
 
 def writer_lanes(width: int, height: int, n: int, phase):
@@ -141,6 +172,16 @@ def read(scene, pool: Pool, slots: int, cell, k_max: int, k, state: rs.Reservoir
     (state, src), _ = dynamic_scan(step, (state, jnp.full((n,), -1, jnp.int32)),
                                    (q, ok, u[1], jnp.arange(k_max, dtype=jnp.int32)), jnp.clip(k, 0, k_max))
     return state, q, ok, src
+
+
+def finalize_read(scene, pool: Pool, merged: rs.Reservoir, q, ok, src, k, own, convention: str) -> rs.Reservoir:
+    """W of a ``read`` result: 1/M (``conv_a``) or Basic MIS over the reader's own domain (``own`` = its target x
+    M, 0 for pool-only) and the read slots' writers (``mis_terms``)."""
+    if convention == "conv_a":
+        return rs.finalize(merged, 1.0, merged.M)
+    pi_w, pi_sum_w = mis_terms(scene, pool, q, ok, src, merged, k)
+    pi = jnp.where(src >= 0, pi_w, merged.p_hat)
+    return rs.finalize(merged, pi, own + pi_sum_w)
 
 
 def mis_terms(scene, pool: Pool, q, ok, src, state: rs.Reservoir, k=None):
