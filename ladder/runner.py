@@ -485,7 +485,7 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
             **{k: float(res.stats[k]) for k in ("shaded", "shadow_rays", "vis_queries", "rays",
                                                  "rays_traced_pct", "shadow_rays_per_px", "rays_per_px",
                                                  "pool_collisions")},
-            **{k: float(res.stats.get(k, float("nan"))) for k in VC_ROW_STATS},
+            **{k: float(res.stats.get(k, float("nan"))) for k in VC_ROW_STATS + ("state_mb", "pool_mb")},
             **pt_bounce_row(res.stats),
             "vc_margin": res.vc_margin, "image_hash": res.image_hash, "stats_hash": res.stats_hash,
             "nonfinite": nonfinite, "status": status, "config_hash": h, **env,

@@ -28,13 +28,14 @@ LABELS = {
     "rays_per_px": "rays/px", "mrays_per_s": "Mrays/s",
     "vc_traced_pct": "vc traced%", "vc_collision_pct": "vc coll%", "vc_live_keys_mean": "live keys",
     "vc_obs_per_key": "obs/key/frame", "vc_halvings": "halvings", "vc_flips": "flips", "vc_margin": "margin m",
-    "pool_collisions": "pool coll",
+    "pool_collisions": "pool coll", "pool_mb": "pool MiB", "state_mb": "state MiB",
 }
 DECIMALS = {
     "err_pct": 2, "art5": 2, "rmse": 4, "relmse": 4, "psnr": 2, "flip": 4, "bias_pct": 2, "ms_per_frame": 2,
     "rays_traced_pct": 2, "shadow_rays_per_px": 3, "rays_per_px": 3, "mrays_per_s": 2,
     "vc_traced_pct": 2, "vc_collision_pct": 2, "vc_live_keys_mean": 0, "vc_obs_per_key": 2, "vc_halvings": 0,
     "vc_flips": 0, "vc_margin": 4, "ms_iqr": 2, "compile_s": 1, "total_ms": 1, "budget_ms": 0, "pool_collisions": 0,
+    "pool_mb": 2, "state_mb": 2,
 }
 PERCENT_METRICS = ("err_pct", "art5", "rays_traced_pct", "vc_traced_pct")  # Δ in percentage points
 CACHE_TABLE_COLUMNS = ("vc_traced_pct", "rays_traced_pct", "vc_collision_pct", "vc_live_keys_mean", "vc_obs_per_key",

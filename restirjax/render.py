@@ -341,6 +341,13 @@ def stats_summary(total: FrameStats, cfg: RenderConfig, n_frames: int) -> dict[s
     }
 
 
+def state_memory(state: FrameState) -> dict[str, float]:
+    """MiB held across frames (exact, from the arrays' shapes): ``state_mb`` (the whole ``FrameState``: reservoirs,
+    surfaces, pool, hash keys, visibility cache) and ``pool_mb`` (the cell pool's slots and hash keys)."""
+    mib = lambda tree: sum(int(a.size) * a.dtype.itemsize for a in jax.tree.leaves(tree)) / 2**20  # noqa: E731
+    return {"state_mb": mib(state), "pool_mb": mib((state.pool, state.keys))}
+
+
 def pt_bounce_stats(total: FrameStats, cfg: RenderConfig, n_frames: int) -> dict[str, float]:
     """pt's per-bounce columns (pathtracing.md §1.6), k = 0 ... pt.max_bounces (vertex x_{k+1}; a sweep over
     pt.bounces keeps the same keys): the totals ``pt_{alive,shadow_rays,bsdf_rays,rr_kills}_b{k}`` and
@@ -410,6 +417,7 @@ def render(scene, cfg: RenderConfig, spp: int, *, seed: int = 0, warmup: int = 0
     margin = float("nan")
     if getattr(state, "viscache", None) is not None and cfg.viscache.diagnostics:
         margin = float(np.asarray(state.viscache.margin))
-    return RenderResult(image=image.astype(np.float32), spp=spp, stats=stats_summary(total, cfg, spp),
+    return RenderResult(image=image.astype(np.float32), spp=spp, stats={**stats_summary(total, cfg, spp),
+                                                                      **state_memory(state)},
                         ms_per_frame=float(np.median(times)), frame_ms=times, compile_s=compile_s,
                         vc_margin=margin, state=state)

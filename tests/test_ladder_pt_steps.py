@@ -71,11 +71,12 @@ def test_an_int_carry_stays_an_int_when_its_column_has_nan_rows(make_cfg):
 @pytest.mark.parametrize("step,n_runs,labels", [
     (21, 10, {"rule_camera", "rule_primary", "rule_cone", "rule_pdf", "rule_fixed"}),
     (22, 24, {"bias_m1", "bias_0", "bias_1", "bias_2"}),
+    (23, 24, {"plain_keys", "normal_keys"}),
     (24, 3 + 18, {"pt_power", "canonical"}),
     (25, 6, {"depth_1", "depth_2", "depth_all"}),
 ])
 def test_multilevel_steps_plan_their_rows(make_cfg, tmp_path, step, n_runs, labels):
-    """Steps 21, 22, 24, 25 (pathtracing.md §6): every row renders the pool at x_j (pt power in 24 excepted), inert
+    """Steps 21-25 (pathtracing.md §6): every row renders the pool at x_j (pt power in 24 excepted), inert
     knobs are planned once (24: jitter x dither do not multiply pt power), the level knobs reach the runs."""
     plan, runs = _plan(make_cfg(f"step={step}", "scene=cornell_1al", "seeds=1", "spp=[4]", f"results_dir={tmp_path}"))
     assert plan.skipped == [] and {r.variant for r in runs} == labels and len(runs) == n_runs
@@ -87,6 +88,10 @@ def test_multilevel_steps_plan_their_rows(make_cfg, tmp_path, step, n_runs, labe
     if step == 22:
         assert {(r.knob_dict()["pt.level_bias"], r.knob_dict()["pt.c_pdf"]) for r in runs} == \
             {(b, c) for b in (-1.0, 0.0, 1.0, 2.0) for c in (0.03, 0.1, 0.3)}
+    if step == 23:
+        assert {(r.knob_dict()["pt.write_levels"], r.knob_dict()["pt.read_fallback"], r.knob_dict()["pt.key_normal"],
+                 r.knob_dict()["pt.bounces"]) for r in runs} == \
+            {(w, f, k, b) for w in (0, 1, 2) for f in (0, 1) for k in (False, True) for b in (1, 4)}
     if step == 25:
         assert {r.knob_dict()["pt.pool_write_depth"] for r in runs} == {0, 1, 2}
     if step == 24:

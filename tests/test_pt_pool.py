@@ -102,7 +102,8 @@ def _run_means(kind: str, b: int):
     if kind.startswith("pool"):
         kv.update({"pt.di_secondary": "pool", "pt.n_local_secondary": 2, "pt.k_pool_secondary": 8})
     if kind == "pool_all":  # secondary writers at every vertex, jittered dithered lookups with fallback reads
-        kv.update({"pt.pool_write_depth": 0, "pt.jitter": 1.0, "pt.level_dither": True, "pt.read_fallback": 2})
+        kv.update({"pt.pool_write_depth": 0, "pt.jitter": 1.0, "pt.level_dither": True, "pt.read_fallback": 2,
+                   "pt.write_levels": 2, "pt.key_normal": True})
     c, sc, accel = _setup(kv, RES)
     out, tot = [], None
     for r in range(RUNS):
@@ -122,7 +123,8 @@ def _run_means(kind: str, b: int):
 def test_T9_pool_at_secondary_vertices_matches_vanilla_di(kind):
     """cornell_3al, 8 x 8, b = 2: per pixel and channel Welch t of the run means, p above the Sidak bound of the
     192 comparisons at ALPHA (t distribution, Welch-Satterthwaite dof).  ``pool``: x_1 writes, x_2 and x_3 read.
-    ``pool_all``: every vertex writes (pt.pool_write_depth 0) and reads with jitter, dither and fallback (T8's
+    ``pool_all``: every vertex writes (pt.pool_write_depth 0, pyramid writes at 2 coarser levels, normal-keyed
+    cells) and reads with jitter, dither and fallback (T8's
     "leave the mean image unchanged", here against the independent vanilla estimate).  The pool is read: the
     secondary vertices find their cells (pool_hit_pct > 0)."""
     mp, tp_ = _run_means(kind, 2)
@@ -188,7 +190,48 @@ def test_pool_knobs_are_traced_and_the_pool_fills():
     assert render.frame._cache_size() == n0
 
 
+def test_pyramid_writes_and_normal_keys_fill_more_cells():
+    """pt.write_levels 0 / 1 / 2 (traced: one compile) claim strictly more buckets, every added one at a coarser
+    level of a writer's cell; pt.key_normal (static) keys cells by the normal octant: a cube whose writers face
+    different octants owns more buckets, and the renders stay finite and deterministic."""
+    c, sc, accel = _setup({"pt.di_secondary": "pool", "pt.bounces": 1}, 12)
+    occupied, n0 = [], None
+    for wl in (0, 1, 2):
+        p = render.make_params(3, c.cfg, pt={"bounces": 1, "write_levels": wl})
+        st = render.init_state(c.cfg, sc)
+        for i in range(16):
+            st, _, _ = render.frame(c.cfg, sc, accel, st, p, jnp.uint32(i))
+        n0 = n0 or render.frame._cache_size()
+        occupied.append(int(np.sum(np.asarray(st.keys) != 0)))
+    assert render.frame._cache_size() == n0
+    assert occupied[0] < occupied[1] < occupied[2], occupied
+    cn, scn, accn = _setup({"pt.di_secondary": "pool", "pt.bounces": 1, "pt.key_normal": True}, 12)
+    p = render.make_params(3, cn.cfg, pt={"bounces": 1, "write_levels": 0})
+    st = render.init_state(cn.cfg, scn)
+    for i in range(16):
+        st, L, _ = render.frame(cn.cfg, scn, accn, st, p, jnp.uint32(i))
+    assert int(np.sum(np.asarray(st.keys) != 0)) > occupied[0]
+    assert np.all(np.isfinite(np.asarray(L)))
+
+
+def test_normal_tag_separates_octants_only():
+    """hashgrid.normal_tag: 8 distinct non-zero tags, one per octant; a tagged key differs from the untagged one
+    and from the opposite octant's in the same cube, and tag None is the plain key."""
+    n = jnp.array([[sx, sy, sz] for sx in (-1.0, 1.0) for sy in (-1.0, 1.0) for sz in (-1.0, 1.0)]) * 0.577
+    tags = np.asarray(hashgrid.normal_tag(n))
+    assert sorted(tags.tolist()) == list(range(1, 9))
+    c = jnp.zeros((8, 3), jnp.int32) + jnp.array([3, -5, 7], jnp.int32)
+    lv = jnp.full((8,), 4, jnp.int32)
+    plain = np.asarray(hashgrid.hash_key(c, lv)[1])
+    tagged = np.asarray(hashgrid.hash_key(c, lv, hashgrid.normal_tag(n))[1])
+    assert len(set(plain.tolist())) == 1 and len(set(tagged.tolist())) == 8 and plain[0] not in set(tagged.tolist())
+    assert np.array_equal(np.asarray(hashgrid.hash_key(c, lv, None)[0]), np.asarray(hashgrid.hash_key(c, lv)[0]))
+
+
 @pytest.mark.parametrize("kv,key", [
+    ({"pt.di_secondary": "pool", "pt.write_levels": 3}, "pt.write_levels"),  # above pt.max_write_levels = 2
+    ({"pt.key_normal": True}, "pt.key_normal"),  # inert without the pool
+
     ({"pt.di_secondary": "pool", "pt.di_primary": "rtxdi_falcor"}, "pt.di_primary"),
     ({"pt.di_secondary": "pool", "pt.k_pool_secondary": 17}, "pt.k_pool_secondary"),
     ({"pt.di_secondary": "pool", "pt.level_rule": "sphere"}, "pt.level_rule"),

@@ -1,9 +1,8 @@
 # @package _global_
 # Step 24 — pathtracing.md §2, §6.  Jittered (pt.jitter) and dithered (pt.level_dither, static) lookups at
-# secondary vertices on the PT-DI canonical (steps 19–22's carries; the pool at x_j in that row), and where the
+# secondary vertices on the PT-DI canonical (steps 19–23's carries; the pool at x_j in that row), and where the
 # canonical stands against the vanilla path tracer (pt power, vanilla DI everywhere: jitter and dither are inert
-# there, so it renders once per b).  Step 23 (pyramid writes, normal-keyed cells) is not configured: those
-# switches are not implemented, so this step's canonical has no pyramid.
+# there, so it renders once per b).
 step:
   id: 24
   title: "PT DI: jittered and dithered lookup; the PT-DI canonical"
@@ -20,7 +19,8 @@ step:
   tables:
     kinds: [metrics, delta, per_bounce, timing, equal_time]
     delta_metrics: [err_pct, relmse]
-  carries_in: [sampler, pt.di_primary, pt.n_local_secondary, pt.level_rule, pt.level_bias, pt.c_pdf, pt.c_cone]
+  carries_in: [sampler, pt.di_primary, pt.n_local_secondary, pt.level_rule, pt.level_bias, pt.c_pdf, pt.c_cone,
+               pt.write_levels, pt.read_fallback, pt.key_normal]
   carries_out: [pt.jitter, pt.level_dither]
   carry_rules:
     pt.jitter: {metric: err_pct, spp: 16, pick: best, variants: [canonical]}

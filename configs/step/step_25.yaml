@@ -21,7 +21,7 @@ step:
     delta_metrics: [err_pct, relmse]
     ratio_metrics: [pool_hit_pct_b1, pool_hit_pct_b2, pool_collisions]
   carries_in: [sampler, pt.di_primary, pt.n_local_secondary, pt.level_rule, pt.level_bias, pt.c_pdf, pt.jitter,
-               pt.level_dither]
+               pt.level_dither, pt.write_levels, pt.read_fallback, pt.key_normal]
   carries_out: [pt.pool_write_depth]
   carry_rules:
     pt.pool_write_depth: {metric: err_pct, spp: 16, pick: best}

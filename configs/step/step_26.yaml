@@ -20,7 +20,7 @@ step:
   tables:
     kinds: [metrics, equal_time, delta, per_bounce, timing]
     delta_metrics: [err_pct, relmse]
-  carries_in: [sampler, pt.di_primary, pt.level_rule, pt.level_bias, pt.c_pdf, pt.jitter, pt.level_dither,
+  carries_in: [sampler, pt.di_primary, pt.level_rule, pt.level_bias, pt.c_pdf, pt.jitter, pt.level_dither, pt.write_levels, pt.read_fallback, pt.key_normal,
                pt.pool_write_depth]
   carries_out: [pt.n_local_secondary, pt.k_pool_secondary]
   carry_rules:

@@ -19,7 +19,7 @@ step:
     kinds: [metrics, delta]
     delta_metrics: [bias_pct, err_pct, art5]
   carries_in: [sampler, pt.di_primary, pt.n_local_secondary, pt.k_pool_secondary, pt.level_rule, pt.level_bias,
-               pt.c_pdf, pt.jitter, pt.level_dither]
+               pt.c_pdf, pt.jitter, pt.level_dither, pt.write_levels, pt.read_fallback, pt.key_normal]
   carries_out: []
 scene: [cornell_1al, cornell_1pl, cornell_3al, cornell_32pl, sponza, bistro_interior, bistro_exterior]
 spp: [4, 16]

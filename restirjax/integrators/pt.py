@@ -44,10 +44,12 @@ pmf pdf_omega on both sides).  ``pool`` (§3.1, ``pool_vertex``): the fresh RIS 
 MIS against the writers), one shadow ray, no MIS with the BSDF ray.  x_j's cell comes from the lane's footprint
 (``restir/levels.py``, §2: ``pt.level_rule`` camera / primary / cone / pdf / fixed, ``pt.level_bias`` at j >= 2,
 ``pt.level_dither``, ``pt.jitter``, ``pt.read_fallback``; stream ``rng.PT_CELL_DRAW``), slots from
-``rng.PT_POOL_READ``.  Only x_1 writes (pool_write_depth 1): with ``pt.di_primary = restir_3d`` its own pool pass,
-else ``rtxdi.pool_fill`` at the Bayer phase's writers.  Reads see the previous frame's pool (the frame's inserts
-land in the next state), so nothing depends on lane order.  Not yet: writes at x_{j >= 2}, pyramid writes,
-normal-keyed cells, slot ageing (pathtracing.md §3.1 items 3, 6, §2's write_levels / key_normal).
+``rng.PT_POOL_READ``.  Writers: x_1's Bayer-phase pixels (with ``pt.di_primary = restir_3d`` its own pool pass,
+else ``rtxdi.pool_fill``) and, with ``pt.pool_write_depth`` != 1, the same pixels' x_j (``pool_write``).  Reads
+see the previous frame's pool (the frame's inserts land in the next state), so nothing depends on lane order.
+``pt.key_normal`` keys every cell of the pool by the normal octant too, and ``pt.write_levels`` makes every writer
+also insert at that many coarser levels (§2's multilevel fill; ``pool.Addressing``).  Not yet: slot ageing
+(§3.1 item 6, ``pt.pool_max_age``).
 
 ReSTIR DI at x_1 (static ``pt.di_primary`` = restir_3d | rtxdi_falcor): that variant's passes (``render.passes``)
 run after the G-buffer with all its knobs; their radiance is L_e + D_1 and the path continues from x_1 with
@@ -96,6 +98,7 @@ from ..types import pytree_dataclass
 from ..viscache import config as vc_config
 from ..viscache import query as vc_query
 from ..viscache import stage as vc_stage
+from . import rtxdi
 from .gbuffer import GBuffer
 from .vanilla import VertexTerms, shade_vertex, vanilla_uniforms
 
@@ -105,6 +108,7 @@ DI_PRIMARY = ("vanilla", "restir_3d", "rtxdi_falcor")  # the DI variant at x_1 (
 DI_MIS = ("none", "proxy")
 PT = ("pt",)
 MAX_READ_FALLBACK = 3  # pt.read_fallback's bound (one hash lookup per coarser level tried)
+MAX_WRITE_LEVELS = 3  # pt.max_write_levels' bound (one claim and insert per coarser level written)
 
 
 def _pool(st) -> bool:
@@ -147,6 +151,12 @@ class PTStatic:
     level_dither: bool = knob(False, "pt.level_dither", "bool", used_by=PT, when=_pool,
                               when_doc="pt.di_secondary=pool",
                               doc="stochastic level choice floor(l) + [u < frac(l)] instead of round(l) (x_j, j >= 2)")
+    key_normal: bool = knob(False, "pt.key_normal", "bool", used_by=PT, when=_pool, when_doc="pt.di_secondary=pool",
+                            doc="the normal octant (3 sign bits, as SHaRC) joins every cell key of the pool (x_1's "
+                                "writers and readers too), so opposite-facing surfaces in one cube own separate cells")
+    max_write_levels: int = knob(2, "pt.max_write_levels", "int", 0, MAX_WRITE_LEVELS, used_by=PT, when=_pool,
+                                 when_doc="pt.di_secondary=pool",
+                                 doc="static capacity of pt.write_levels (0: no pyramid-write code is compiled)")
     max_k_pool_secondary: int = knob(16, "pt.max_k_pool_secondary", "int", 1, 4096, used_by=PT, when=_pool,
                                      when_doc="pt.di_secondary=pool",
                                      doc="static capacity of pt.k_pool_secondary (the slot loop's bound)")
@@ -174,6 +184,11 @@ class PTStatic:
                                 "(the secondary vertices read the restir_3d cell pool, which x_1 writes)")
         if self.level_rule not in levels.LEVEL_RULES:
             raise PTConfigError("pt.level_rule", self.level_rule, f"one of {list(levels.LEVEL_RULES)}")
+        c = self.max_write_levels
+        if isinstance(c, bool) or not isinstance(c, int) or not 0 <= c <= MAX_WRITE_LEVELS:
+            raise PTConfigError("pt.max_write_levels", c, f"an integer in [0, {MAX_WRITE_LEVELS}]")
+        if not isinstance(self.key_normal, bool):
+            raise PTConfigError("pt.key_normal", self.key_normal, "true or false")
         c = self.max_k_pool_secondary
         if isinstance(c, bool) or not isinstance(c, int) or not 1 <= c <= 4096:
             raise PTConfigError("pt.max_k_pool_secondary", c, "an integer in [1, 4096]")
@@ -250,13 +265,17 @@ class PTParams:
     read_fallback: jax.Array = knob(0, "pt.read_fallback", "int", 0, MAX_READ_FALLBACK, used_by=PT, when=_pool,
                                     when_doc="pt.di_secondary=pool",
                                     doc="a reader whose cell at L is empty retries L+1 ... L+read_fallback")
+    write_levels: jax.Array = knob(0, "pt.write_levels", "int", 0, MAX_WRITE_LEVELS, used_by=PT, when=_pool,
+                                   when_doc="pt.di_secondary=pool",
+                                   doc="every pool writer (x_1's and the secondary ones) also inserts its winner at "
+                                       "L+1 ... L+write_levels (pyramid writes); at most pt.max_write_levels")
 
 
 PARAM_DTYPES = {"bounces": jnp.int32, "rr": jnp.bool_, "rr_start": jnp.int32, "rr_pmax": jnp.float32,
                 "only_bounce": jnp.int32, "n_local_secondary": jnp.int32, "k_pool_secondary": jnp.int32,
                 "level_bias": jnp.float32, "c_cone": jnp.float32, "cone_lambert": jnp.float32, "c_pdf": jnp.float32,
                 "level_fixed": jnp.int32, "jitter": jnp.float32, "read_fallback": jnp.int32,
-                "pool_write_depth": jnp.int32}
+                "pool_write_depth": jnp.int32, "write_levels": jnp.int32}
 
 # Per-bounce counters (pathtracing.md §1.6): rows of ``trace_paths``' (len(VERTEX_FIELDS), max_bounces + 1)
 # int32 table; column k is vertex x_{k+1} (bounce k; column 0 is the primary hit x_1, camera rays are not
@@ -288,7 +307,8 @@ def check_params(st: PTStatic, values: dict) -> dict:
     if out["bounces"] > st.max_bounces:
         raise PTConfigError("pt.bounces", out["bounces"],
                             f"an integer in [0, pt.max_bounces={st.max_bounces}] (raise pt.max_bounces, a static knob)")
-    for name, cap, lo in (("n_local_secondary", "max_local_secondary", 1), ("k_pool_secondary", "max_k_pool_secondary", 0)):
+    for name, cap, lo in (("n_local_secondary", "max_local_secondary", 1), ("k_pool_secondary", "max_k_pool_secondary", 0),
+                          ("write_levels", "max_write_levels", 0)):
         bound = getattr(st, cap)  # a traced count within its static capacity (unset: the default, capped)
         if name not in values:
             out[name] = min(out[name], bound)
@@ -429,6 +449,7 @@ class PoolView:
     writers: Any = None  # (N,) bool: the pixels of this frame's Bayer phase (secondary writers)
     next_pool: Any = None  # the pool after x_1's inserts: secondary writers insert into it (the next frame's)
     next_keys: Any = None
+    addr: Any = pool_mod.PLAIN  # the pool's addressing (normal keys, pyramid writes; ``rtxdi.pool_addressing``)
 
 
 def _cell_point(g: GBuffer, fp, p: PTParams, st: PTStatic, base, u):
@@ -451,11 +472,18 @@ def pool_write(scene, pv: PoolView, st: PTStatic, p: PTParams, g: GBuffer, fp, f
     def write(P, keys):
         base = levels.base_size(scene)
         lv, x = _cell_point(g, fp, p, st, base, u_w)
-        cell, check, _ = hashgrid.lookup(keys, x, lv, base)
-        keys, dst, coll = pool_mod.claim_slots(keys, cell, check, want, jnp.arange(n_px, dtype=jnp.int32), frame,
-                                               pv.slots, P.res.light.shape[0], j)
+        tag = pv.addr.tag(g.n)
+        lane = jnp.arange(n_px, dtype=jnp.int32)
+        cell, check, _ = hashgrid.lookup(keys, x, lv, base, tag)
+        keys, dst, coll = pool_mod.claim_slots(keys, cell, check, want, lane, frame, pv.slots, P.res.light.shape[0], j)
         s = surface_of(g)
-        return pool_mod.insert_at(P, dst, fresh, s, pool_mod.writer_pdf(scene, s, fresh, pv.convention)), keys, coll
+        pdf_w = pool_mod.writer_pdf(scene, s, fresh, pv.convention)
+        P = pool_mod.insert_at(P, dst, fresh, s, pdf_w)
+        if pv.addr.max_write_levels:  # pyramid writes (pt.write_levels)
+            P, keys, c_up = pool_mod.insert_coarser(scene, P, keys, x, lv, tag, want, lane, frame, pv.slots, fresh, s,
+                                                    pdf_w, pv.addr.write_levels, pv.addr.max_write_levels, j)
+            coll = coll + c_up
+        return P, keys, coll
 
     return jax.lax.cond(jnp.any(want), write, lambda P, keys: (P, keys, jnp.int32(0)), pv.next_pool, pv.next_keys)
 
@@ -467,10 +495,11 @@ def cell_lookup(scene, pv: PoolView, st: PTStatic, p: PTParams, g: GBuffer, fp, 
     0-2 at index j).  Returns (bucket (N,), found (N,) bool)."""
     base = levels.base_size(scene)
     L0, x = _cell_point(g, fp, p, st, base, u)
-    cell, _check, found = hashgrid.lookup(pv.keys, x, L0, base)
+    tag = pv.addr.tag(g.n)
+    cell, _check, found = hashgrid.lookup(pv.keys, x, L0, base, tag)
     for i in range(1, MAX_READ_FALLBACK + 1):  # static bound; pt.read_fallback (traced) says how many apply
         Li = jnp.minimum(L0 + i, hashgrid.N_LEVELS - 1)
-        ci, _ck, fi = hashgrid.lookup(pv.keys, x, Li, base)
+        ci, _ck, fi = hashgrid.lookup(pv.keys, x, Li, base, tag)
         retry = ~found & fi & (i <= p.read_fallback)
         cell, found = jnp.where(retry, ci, cell), found | retry
     return cell, found
@@ -663,7 +692,7 @@ def pool_view(cfg, fin, v) -> PoolView | None:
     return PoolView(pool=fin.state.pool, keys=fin.state.keys, slots=st.slots_per_cell, convention=st.read_convention,
                     footprint_px=fin.params.restir.footprint_px, cam=v.cam, height=cfg.height,
                     writers=pool_mod.bayer_writers(cfg.width, cfg.height, st.bayer_n, fin.frame),
-                    next_pool=v.next.pool, next_keys=v.next.keys)
+                    next_pool=v.next.pool, next_keys=v.next.keys, addr=rtxdi.pool_addressing(cfg, fin))
 
 
 def pt_pass(cfg, fin, v):

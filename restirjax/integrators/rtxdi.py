@@ -41,7 +41,8 @@ def init_state(st, scene, screen) -> FrameState:
     return state
 
 
-def pool_pass(st, scene, accel, state: FrameState, rp, fresh: rs.Reservoir, s: Surface, frame, screen, seed, cam=None):
+def pool_pass(st, scene, accel, state: FrameState, rp, fresh: rs.Reservoir, s: Surface, frame, screen, seed, cam=None,
+              addr: pool.Addressing = pool.PLAIN):
     """Merge k_pool slots of the pixel's cell into its fresh K-RIS reservoir (Basic MIS against the
     writers' surfaces), then insert the fresh winners of this Bayer phase.
 
@@ -50,7 +51,8 @@ def pool_pass(st, scene, accel, state: FrameState, rp, fresh: rs.Reservoir, s: S
     Optional (static switches): the pre-pass (``st.prepass``: this phase's writers also insert a K-RIS
     winner of ``k_pre`` candidates from ``st.prepass_sampler`` before the read, into a second set of
     slots), pool-only (``st.fresh = False``: the fresh winner fills the pool but is not merged) and
-    Bitterli RIS at insert (``st.insert = "bitterli_ris"``).
+    Bitterli RIS at insert (``st.insert = "bitterli_ris"``).  ``addr`` (world space only): normal-keyed cells and
+    pyramid writes of the fresh winners (``pool.Addressing``; pt's ``pt.key_normal``, ``pt.write_levels``).
     Returns (reservoir, the next frame's pool and hash keys, counters: pool reads and pre-pass
     candidates as visibility queries, collisions).
     """
@@ -79,7 +81,8 @@ def pool_pass(st, scene, accel, state: FrameState, rp, fresh: rs.Reservoir, s: S
         on = rp.footprint_px > 0
         base = hashgrid.base_size(scene)
         level = hashgrid.level_of(rp.footprint_px * hashgrid.pixel_size(cam, s.depth, height), base)
-        cell, check, can_read = hashgrid.lookup(state.keys, s.x, level, base)
+        tag = addr.tag(s.n)
+        cell, check, can_read = hashgrid.lookup(state.keys, s.x, level, base, tag)
         can_read = can_read & on
         k = jnp.where(on, jnp.minimum(rp.k_pool, S), 0)
         keys = hashgrid.claim(state.keys, cell, check, write & on)
@@ -116,15 +119,22 @@ def pool_pass(st, scene, accel, state: FrameState, rp, fresh: rs.Reservoir, s: S
         P = pool.insert_ris(scene, P, dst, fresh, s, rp.m_cap, rng.key(rng.RESTIR_POOL_RIS, seed, frame))
     else:
         P = pool.insert_at(P, dst, fresh, s, pool.writer_pdf(scene, s, fresh, st.read_convention))
+    if addr.max_write_levels and st.cell_space != "screen":  # pyramid writes of the fresh winners
+        P, keys, c_up = pool.insert_coarser(scene, P, keys, s.x, level, tag, write & on, idx, frame, S, fresh, s,
+                                            pool.writer_pdf(scene, s, fresh, st.read_convention), addr.write_levels,
+                                            addr.max_write_levels)
+        collisions = collisions + c_up
     counters = Counters.zeros().set(vis_queries=jnp.sum(ok) + n_pre, pool_collisions=collisions)
     return r, P, keys, counters
 
 
-def pool_fill(st, scene, accel, state: FrameState, rp, s: Surface, frame, screen, seed, cam):
+def pool_fill(st, scene, accel, state: FrameState, rp, s: Surface, frame, screen, seed, cam,
+              addr: pool.Addressing = pool.PLAIN):
     """The restir_3d pool's fill without its read (``pt`` with vanilla DI at x_1 and the pool at x_j): this
     Bayer phase's writers (gathered, 1/bayer_n^2 of the pixels) draw restir_3d's fresh K-RIS (no visibility)
     and insert it into a slot of their cell, exactly as ``pool_pass`` does (the footprint level, the bucket
-    claim, one hashed slot per writer).  Returns (the next frame's pool and keys, counters: collisions)."""
+    claim, one hashed slot per writer; ``addr``'s normal keys and pyramid writes).  Returns (the next frame's pool and
+    keys, counters: collisions)."""
     width, height = screen.width, screen.height
     S = st.slots_per_cell
     sub = (frame % (st.bayer_n * st.bayer_n)).astype(jnp.int32)
@@ -136,22 +146,39 @@ def pool_fill(st, scene, accel, state: FrameState, rp, s: Surface, frame, screen
     on = rp.footprint_px > 0
     base = hashgrid.base_size(scene)
     level = hashgrid.level_of(rp.footprint_px * hashgrid.pixel_size(cam, sw.depth, height), base)
-    cell, check, _ = hashgrid.lookup(state.keys, sw.x, level, base)
+    tag = addr.tag(sw.n)
+    cell, check, _ = hashgrid.lookup(state.keys, sw.x, level, base, tag)
     keys, dst, collisions = pool.claim_slots(state.keys, cell, check, sw.hit & on, lane, frame, S,
                                              state.pool.res.light.shape[0])
-    P = pool.insert_at(state.pool, dst, fresh, sw, pool.writer_pdf(scene, sw, fresh, st.read_convention))
+    pdf_w = pool.writer_pdf(scene, sw, fresh, st.read_convention)
+    P = pool.insert_at(state.pool, dst, fresh, sw, pdf_w)
+    if addr.max_write_levels:
+        P, keys, c_up = pool.insert_coarser(scene, P, keys, sw.x, level, tag, sw.hit & on, lane, frame, S, fresh, sw,
+                                            pdf_w, addr.write_levels, addr.max_write_levels)
+        collisions = collisions + c_up
     return P, keys, Counters.zeros().set(pool_collisions=collisions)
+
+
+def pool_addressing(cfg, fin: FrameIn) -> pool.Addressing:
+    """The restir_3d pool's addressing in this render: pt's ``pt.key_normal`` / ``pt.write_levels`` where pt reads
+    the pool at secondary vertices (every writer and reader of the pool then keys and fills it alike), else
+    restir_3d's plain single-level key."""
+    ptc = getattr(cfg, "pt", None)
+    if ptc is None or ptc.di_secondary != "pool":
+        return pool.PLAIN
+    return pool.Addressing(ptc.key_normal, fin.params.pt.write_levels, ptc.max_write_levels)
 
 
 def pool_fill_pass(cfg, fin: FrameIn, v: FrameVars) -> FrameVars:
     """Stage: the restir_3d pool's fill at this Bayer phase's writers (``pool_fill``), for ``pt``'s secondary
     vertices of later frames."""
     P, keys, c = pool_fill(cfg.restir, fin.scene, fin.accel, fin.state, fin.params.restir, surface_of(v.g), fin.frame,
-                           cfg.screen, fin.params.seed, v.cam)
+                           cfg.screen, fin.params.seed, v.cam, pool_addressing(cfg, fin))
     return v.replace(next=v.next.replace(pool=P, keys=keys), counters=v.counters + c)
 
 
-def initial_stage(st, scene, accel, state: FrameState, rp, s: Surface, frame, screen, seed, cam, qr=None):
+def initial_stage(st, scene, accel, state: FrameState, rp, s: Surface, frame, screen, seed, cam, qr=None,
+                  addr: pool.Addressing = pool.PLAIN):
     """Initial RIS (+ the pool merge and insert for the cell-pool variants, + candidate visibility).
 
     ``qr``: the frame's visibility cache (may answer the candidate-visibility ray).  Returns (reservoir,
@@ -165,7 +192,7 @@ def initial_stage(st, scene, accel, state: FrameState, rp, s: Surface, frame, sc
     # Fresh K-RIS first (no visibility), the pool merge, then candidate visibility on the result.
     fresh, c, _ = initial_sampling(scene, accel, dataclasses.replace(st, candidate_visibility=False), rp, s,
                                    screen, seed, frame)
-    r, new_pool, keys, cp = pool_pass(st, scene, accel, state, rp, fresh, s, frame, screen, seed, cam)
+    r, new_pool, keys, cp = pool_pass(st, scene, accel, state, rp, fresh, s, frame, screen, seed, cam, addr)
     c = c + cp
     ans = None
     if st.candidate_visibility:
@@ -202,7 +229,8 @@ def initial_pass(cfg, fin: FrameIn, v: FrameVars) -> FrameVars:
     st, p = cfg.restir, fin.params
     s = surface_of(v.g)
     r, new_pool, keys, c, ans = initial_stage(st, fin.scene, fin.accel, fin.state, p.restir, s, fin.frame,
-                                              cfg.screen, p.seed, v.cam, vc_stage.querier(cfg, fin, v))
+                                              cfg.screen, p.seed, v.cam, vc_stage.querier(cfg, fin, v),
+                                              pool_addressing(cfg, fin))
     nxt = v.next.replace(pool=new_pool, keys=keys) if new_pool is not None else v.next
     v = vc_stage.take(cfg, v, ans)
     return v.replace(s=s, r=r, next=nxt, counters=v.counters + c)

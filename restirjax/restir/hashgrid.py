@@ -8,6 +8,9 @@ levels - 1)`` (monotone in the footprint), cell ``c = floor(x / (base 2^level))`
 32-bit checksum of the key (0 = empty).  A bucket is claimed by the largest checksum among this
 frame's writers that find it empty; a writer or reader whose checksum differs from the bucket's is a
 *collision*: counted, its insert dropped, its read a miss — never silently merged with another cell.
+
+An optional per-point ``tag`` (``normal_tag``: the octant of the normal, SHaRC's 3 sign bits, ``pt.key_normal``)
+joins the key, so surfaces of opposite orientation in one cube (a thin wall's two sides) own separate cells.
 """
 from __future__ import annotations
 
@@ -56,18 +59,29 @@ def cell_coords(x, level, base):
     return jnp.floor(x / size[:, None]).astype(jnp.int32)
 
 
-def hash_key(c, level):
-    """(bucket hash, checksum != 0) of integer cell coordinates (N, 3) at ``level`` (N,)."""
+def normal_tag(n):
+    """(N,) uint32 key tag of normals ``n`` (N, 3): 1 + their octant (the sign bits of x, y, z), never 0."""
+    bits = (n[:, 0] >= 0).astype(jnp.uint32) | ((n[:, 1] >= 0).astype(jnp.uint32) << 1) | \
+        ((n[:, 2] >= 0).astype(jnp.uint32) << 2)
+    return bits + jnp.uint32(1)
+
+
+def hash_key(c, level, tag=None):
+    """(bucket hash, checksum != 0) of integer cell coordinates (N, 3) at ``level`` (N,) (and ``tag`` (N,) uint32,
+    e.g. ``normal_tag``; None or 0: untagged, the plain key)."""
     u = c.astype(jnp.uint32)
+    lv = level.astype(jnp.uint32)
+    if tag is not None:
+        lv = lv | (jnp.asarray(tag, jnp.uint32) << 5)  # levels < 32 take the low 5 bits
     h1 = _mix(u[:, 0] * jnp.uint32(73856093) ^ _mix(u[:, 1] * jnp.uint32(19349663) ^ _mix(
-        u[:, 2] * jnp.uint32(83492791) ^ level.astype(jnp.uint32))))
+        u[:, 2] * jnp.uint32(83492791) ^ lv)))
     h2 = _mix(h1 ^ jnp.uint32(0x9E3779B9)) | jnp.uint32(1)
     return h1, h2
 
 
-def lookup(keys, x, level, base):
-    """Bucket index and checksum of each point; ``hit`` where the bucket holds this key."""
-    h1, h2 = hash_key(cell_coords(x, level, base), level)
+def lookup(keys, x, level, base, tag=None):
+    """Bucket index and checksum of each point (``tag``: see ``hash_key``); ``hit`` where the bucket holds this key."""
+    h1, h2 = hash_key(cell_coords(x, level, base), level, tag)
     cap = keys.shape[0]
     bucket = (h1 & jnp.uint32(cap - 1)).astype(jnp.int32)
     return bucket, h2, keys[bucket] == h2

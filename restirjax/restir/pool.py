@@ -16,6 +16,8 @@ target, MIS-normalised like RTXDI's Basic mode against the writers' surfaces.
 """
 from __future__ import annotations
 
+from typing import Any, NamedTuple
+
 import jax
 import jax.numpy as jnp
 
@@ -81,6 +83,49 @@ def claim_slots(keys, cell, check, want, lane, frame, slots: int, n_slots: int, 
     owned = keys[cell] == check
     dst = unique_slots(n_slots, cell * slots + hashed_slot(lane, frame, slots, salt), want & owned)
     return keys, dst, jnp.sum(want & ~owned).astype(jnp.int32)
+
+
+class Addressing(NamedTuple):
+    """How a world-space pool's cells are keyed and filled beyond restir_3d's single level: ``key_normal`` (static:
+    the normal octant joins the key, ``hashgrid.normal_tag``), ``write_levels`` (traced: pyramid writes at that
+    many coarser levels, ``insert_coarser``) within the static ``max_write_levels``.  pt sets them
+    (``pt.key_normal``, ``pt.write_levels``); ``PLAIN`` is restir_3d's own."""
+
+    key_normal: bool = False
+    write_levels: Any = 0
+    max_write_levels: int = 0
+
+    def tag(self, n):
+        """The key tag of surfaces with normals ``n`` (None: untagged)."""
+        return hashgrid.normal_tag(n) if self.key_normal else None
+
+
+PLAIN = Addressing()
+LEVEL_SALT = 1 << 8  # hashed_slot salt step of a pyramid write (above the path-vertex salts j <= 65)
+
+
+def insert_coarser(scene, P: Pool, keys, x, level, tag, want, lane, frame, slots: int, r: rs.Reservoir, s: Surface,
+                   pdf_w, n_levels, max_levels: int, salt=0):
+    """Pyramid writes (pathtracing.md §2, multilevel fill): the writers ``want`` (their cell at ``level``, point
+    ``x``, key ``tag``) also insert ``r`` into their cells at level + 1 ... level + ``n_levels`` (traced, at most
+    the static ``max_levels``; never past the grid's last level), claiming buckets as at their own level
+    (``claim_slots``, slot salt ``salt + LEVEL_SALT i``).  Each level runs under ``lax.cond`` (skipped where no
+    writer goes that high).  Cell choice never depends on a sample's value, so this cannot bias a read.
+    Returns (pool, keys, collisions)."""
+    base = hashgrid.base_size(scene)
+    n_tot = P.res.light.shape[0]
+    coll = jnp.int32(0)
+    for i in range(1, max_levels + 1):
+        w = want & (i <= n_levels) & (level + i < hashgrid.N_LEVELS)
+
+        def write(P, keys, w=w, i=i):
+            cell, check, _ = hashgrid.lookup(keys, x, level + i, base, tag)
+            keys, dst, c = claim_slots(keys, cell, check, w, lane, frame, slots, n_tot, salt + LEVEL_SALT * i)
+            return insert_at(P, dst, r, s, pdf_w), keys, c
+
+        P, keys, c = jax.lax.cond(jnp.any(w), write, lambda P, keys: (P, keys, jnp.int32(0)), P, keys)
+        coll = coll + c
+    return P, keys, coll
 
 
 def writer_pdf(scene, s: Surface, r: rs.Reservoir, convention: str):
