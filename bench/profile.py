@@ -113,6 +113,7 @@ def main(argv=None) -> int:
         if tmp is not None:
             tmp.cleanup()
         dev_us = sum(t for t, _n in tot.values())
+        first = len(lines)
         lines += [f"### {variant}" + (f" b={a.bounces}" if variant == "pt" else ""), "",
                   f"compile + first frame {compile_s:.1f} s; traced {'device' if gpu else 'XLA-op'} time "
                   f"{dev_us / 1e3 / a.frames:.2f} ms/frame; wall {wall_ms:.2f} ms/frame (under the profiler)", ""]
@@ -121,7 +122,7 @@ def main(argv=None) -> int:
             add_row(lines, f"| `{name[:90]}` | {us / 1e3 / a.frames:.3f} | {100 * us / max(dev_us, 1e-9):.1f} | "
                            f"{n / a.frames:.0f} |")
         lines.append("")
-        print("\n".join(lines[-(a.top + 6):]), flush=True)
+        print("\n".join(lines[first:]), flush=True)
     write(lines, a.out)
     return 0
 

@@ -37,3 +37,19 @@ def test_bench_restir_pt_rows(tmp_path):
             assert float(c[6]) > 0 and c[8] == "—"  # the pool fill; no cache
         assert len(c[11].split(" / ")) == b + 1  # rays/px at x_1 … x_{b+1}
     assert float(cells[1][9]) < float(cells[0][9]) and float(cells[3][9]) < float(cells[2][9])  # b = 2 reuses b = 0's compile
+
+
+def test_bench_profile_lists_the_frames_ops(tmp_path):
+    """bench.profile traces frames and tabulates the ops by time: on the CPU the XLA ops of the host threads (no
+    dispatch wrappers), shares summing to at most 100 %."""
+    from bench import profile
+
+    out = tmp_path / "profile.md"
+    assert profile.main(["--scene", "cornell_1al", "--variants", "vanilla", "--res", "8x8", "--frames", "2",
+                         "--warmup", "0", "--top", "5", "--out", str(out)]) == 0
+    text = out.read_text()
+    assert "### vanilla" in text and "| kernel | ms/frame | % of traced | launches/frame |" in text
+    rows = [ln for ln in text.splitlines() if ln.startswith("| `")]
+    assert 0 < len(rows) <= 5 and not any("PjitFunction" in r or "Execute" in r for r in rows)
+    share = [float(r.strip("|").split("|")[2]) for r in rows]
+    assert share == sorted(share, reverse=True) and sum(share) <= 100.0 + 1e-6
