@@ -11,9 +11,9 @@ Each backend is a subclass of ``AccelBackend`` registered in ``BACKEND_REGISTRY`
 these queries themselves: they go through ``restirjax.rayquery``.
 
 ``build_accel(scene, backend="auto", options=None)`` picks brute force when ``not
-scene.features.use_bvh``, else Embree on CPU and the JAX BVH elsewhere (the Pallas kernel on NVIDIA
-GPUs once ``AUTO_PALLAS`` is on: it has not been compiled or timed on a GPU yet, so it is opt-in); ``auto`` on a CPU without embreex warns (``AccelFallbackWarning``) that the much slower JAX
-BVH is used.  A backend chosen by name that cannot run raises ``AccelUnavailableError`` naming the
+scene.features.use_bvh``, else Embree on CPU, the Pallas kernel on NVIDIA GPUs (``AUTO_PALLAS``; 11-19x the JAX
+BVH's rays/s on an H100, 0 mismatches: bench/RESULTS.md) and the JAX BVH elsewhere (ROCm, TPU); ``auto`` on a CPU
+without embreex warns (``AccelFallbackWarning``) that the much slower JAX BVH is used.  A backend chosen by name that cannot run raises ``AccelUnavailableError`` naming the
 backend and the fix.  Static options (``AccelOptions``: BVH ray compaction, Embree threads) travel in
 the ``Accel`` and are what its traversal reads; ``accel_info(accel)`` reports the backend and options
 actually used, for a results row.
@@ -32,9 +32,9 @@ from .base import (BACKEND_REGISTRY, Accel, AccelBackend, AccelOptions, AccelUna
                    register_backend, resolve_embree_threads)
 
 BACKENDS = ("auto",) + tuple(BACKEND_REGISTRY)  # ("auto", "brute", "bvh", "embree", "pallas")
-# ``auto`` picks the Pallas kernel on NVIDIA GPUs only once it has been compiled, checked and timed on
-# one (issue 13): until then it is opt-in (``accel=pallas``) and ``auto`` keeps the JAX BVH there.
-AUTO_PALLAS = False
+# ``auto`` picks the Pallas kernel on NVIDIA GPUs: compiled, checked against the JAX BVH (0 mismatches on 262,144
+# rays of each set) and timed on an H100 and an H200 (2026-12-15, bench/RESULTS.md).  False: the JAX BVH there.
+AUTO_PALLAS = True
 
 __all__ = ["Accel", "AccelBackend", "AccelFallbackWarning", "AccelOptions", "AccelUnavailableError", "BACKENDS",
            "BACKEND_REGISTRY", "Hit", "accel_info", "build_accel", "build_accel_from_tris", "closest_hit",
