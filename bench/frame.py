@@ -1,7 +1,7 @@
 """Frame-time benchmark of one integrator (vanilla, an RTXDI preset, or the path tracer at several b).
 
     python -m bench.frame [--scenes cornell_1al,sponza] [--res 256x256] [--frames 16] [--warmup 4]
-                          [--sampler power] [--variant vanilla | pt --bounces 1,4] [--backend auto]
+                          [--sampler power] [--variant vanilla | pt --bounces 1,4 [--compact]] [--backend auto]
                           [--out bench_frame.md]
 
 Prints a Markdown table: scene, variant, b (pt), backend, resolution, compile s, median ms/frame
@@ -31,6 +31,7 @@ def main(argv=None) -> int:
     ap.add_argument("--sampler", default="power")
     ap.add_argument("--variant", default="vanilla", help="vanilla, rtxdi_falcor, rtxdi_library, pt")
     ap.add_argument("--bounces", default="1,4", help="pt only: the b values (one compile: b is traced)")
+    ap.add_argument("--compact", action="store_true", help="pt only: lane compaction (pt.compact)")
     ap.add_argument("--backend", default="auto")
     ap.add_argument("--assets", default=None)
     ap.add_argument("--out", default=None)
@@ -54,7 +55,10 @@ def main(argv=None) -> int:
         build_s = time.perf_counter() - t0
         for b in bounces:
             if pt:
-                c = configure("pt", {"sampler": a.sampler, "pt.bounces": b, "pt.max_bounces": max(bounces)}, w, h, 0)
+                kv = {"sampler": a.sampler, "pt.bounces": b, "pt.max_bounces": max(bounces)}
+                if a.compact:
+                    kv["pt.compact"] = True
+                c = configure("pt", kv, w, h, 0)
                 cfg, params = c.cfg, c.params
             else:
                 cfg, params = RenderConfig(variant=a.variant, sampler=a.sampler, width=w, height=h), None

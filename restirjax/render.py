@@ -92,6 +92,9 @@ class RenderConfig:
             raise PTConfigError("pt.max_bounces", self.pt.max_bounces,
                                 f"an integer in [0, {VC_MAX_VERTICES - 1}] with the visibility cache at secondary "
                                 f"vertices (pt.vis_secondary={vc.vis_secondary})")
+        if self.pt is not None and self.pt.compact and vc is not None and vc.on and vc.vis_secondary != "off":
+            raise PTConfigError("pt.compact", True, f"false with the visibility cache at secondary vertices "
+                                f"(pt.vis_secondary={vc.vis_secondary}): its records are not compaction-invariant yet")
 
     @property
     def n_pixels(self) -> int:

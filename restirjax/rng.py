@@ -288,10 +288,42 @@ def key(stream: Stream, seed, frame, i=0, *, bound: int | None = None):
 
 
 def uniform(stream: Stream, seed, frame, shape, i=0, *, bound: int | None = None) -> jax.Array:
-    """Uniform float32 in [0, 1) of ``shape`` from draw ``i`` of ``stream`` (see ``key``)."""
-    return jax.random.uniform(key(stream, seed, frame, i, bound=bound), shape, dtype=jnp.float32)
+    """Uniform float32 in [0, 1) of ``shape`` from draw ``i`` of ``stream`` (see ``key``; inside ``lanes``: the
+    rows of the lanes' pixels)."""
+    return uniform_key(key(stream, seed, frame, i, bound=bound), shape)
+
+
+_LANES: list = []  # the active ``lanes`` contexts (innermost last): (pixel of each lane, pixel count)
+
+
+@contextlib.contextmanager
+def lanes(pix, n_pixels: int):
+    """Draws made while the body traces are per-pixel tables gathered at ``pix``: a ``uniform`` of shape
+    (len(pix), ...) draws the (n_pixels, ...) table an uncompacted wavefront draws and takes rows ``pix`` of it,
+    so lanes that a compaction permuted (pt.compact) see their own pixels' numbers, bit for bit.  A draw whose
+    lane axis is not len(pix) long is refused (a per-lane draw would silently be indexed by lane)."""
+    _LANES.append((pix, int(n_pixels)))
+    try:
+        yield
+    finally:
+        _LANES.pop()
+
+
+def uniform_key(k, shape, lane_axis: int = 0) -> jax.Array:
+    """``jax.random.uniform(k, shape)`` in [0, 1), float32; inside ``lanes`` the table is the pixels' (axis
+    ``lane_axis`` of ``shape`` runs over the lanes)."""
+    if not _LANES:
+        return jax.random.uniform(k, shape, dtype=jnp.float32)
+    pix, n = _LANES[-1]
+    shape = tuple(shape)
+    if shape[lane_axis] != pix.shape[0]:
+        raise ValueError(f"rng draw of shape {shape} inside rng.lanes over {pix.shape[0]} lanes: axis {lane_axis} "
+                         f"must run over the lanes")
+    full = shape[:lane_axis] + (n,) + shape[lane_axis + 1:]
+    return jnp.take(jax.random.uniform(k, full, dtype=jnp.float32), pix, axis=lane_axis)
 
 
 __all__ = ["CANDIDATE_CAPACITY", "CANDIDATE_STREAMS", "CandidateStreams", "STREAMS", "Stream", "StreamError",
-           "StreamLog", "check_disjoint", "declare", "key", "overlaps", "record_streams", "stage_key", "uniform"] + \
+           "StreamLog", "check_disjoint", "declare", "key", "lanes", "overlaps", "record_streams", "stage_key", "uniform",
+           "uniform_key"] + \
     [n for n, v in list(globals().items()) if isinstance(v, Stream)] + list(STAGES)

@@ -30,6 +30,15 @@ a function of (seed, frame, stream, vertex j, pixel): j = 1 uses ``rng.NEE_SAMPL
 exactly as vanilla; j >= 2 draws (N, 3) tables from ``rng.PT_NEE_SAMPLE`` / ``rng.PT_BSDF_SAMPLE`` at
 index j; the roulette draws ``rng.PT_RR_DRAW`` at index j.  Nothing depends on lane order.
 
+Lane compaction (static ``pt.compact``, off by default): at the start of a vertex, when the live lanes fit the
+next static size of ``compaction_sizes`` (N, N/4, ... >= ``pt.compact_min_lanes``), they are stably partitioned
+to the front (a cumsum scatter, as ``accel/bvh.py``), every per-lane array and the lane's pixel ``pix`` with
+them, and the vertex runs on that prefix (``lax.switch`` over the sizes: one compiled branch each).  Draws inside
+a prefix are the pixels' rows of the full tables (``rng.lanes``), pool writers are tie-broken by pixel, and the
+radiance is scattered back to pixel order once at the end.  Counters, the per-vertex table and the pool are
+identical with and without; the image agrees to a few ulps (XLA's FMA contraction follows its fusions, which
+differ between a prefix and the full array).  Refused with the visibility cache at secondary vertices.
+
 Counters: ``vis_queries`` (live vertices), ``shadow_rays`` and ``bsdf_rays`` are sums over the vertices; the
 per-bounce table (``VERTEX_FIELDS``: alive, shadow_rays, bsdf_rays, rr_kills at each vertex x_{k+1}, k = 0 ...
 max_bounces) reaches the render's stats as ``pt_{field}_b{k}`` (``render.stats_summary``).  ``pt.only_bounce``
@@ -76,7 +85,9 @@ fusion of the loop body); at x_1 the vertex routine's barrier keeps the bits.
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import functools
 from typing import Any
 
 import jax
@@ -151,6 +162,15 @@ class PTStatic:
     level_dither: bool = knob(False, "pt.level_dither", "bool", used_by=PT, when=_pool,
                               when_doc="pt.di_secondary=pool",
                               doc="stochastic level choice floor(l) + [u < frac(l)] instead of round(l) (x_j, j >= 2)")
+    compact: bool = knob(False, "pt.compact", "bool", used_by=PT,
+                         doc="lane compaction (pathtracing.md §1.5): when the live lanes fit the next static size "
+                             "(N, N/4, ... >= pt.compact_min_lanes) they are stably partitioned to the front and "
+                             "later vertices run on that prefix; every random number is the pixel's, so the paths "
+                             "and counters do not change (the image to a few ulps: FMA contraction)")
+    compact_min_lanes: int = knob(8192, "pt.compact_min_lanes", "int", 1, 1 << 30, used_by=PT,
+                                  when=lambda st: st.compact, when_doc="pt.compact=true",
+                                  doc="the smallest compaction size (the BVH's floor, 2^13; each size is a branch "
+                                      "of the compiled loop body)")
     key_normal: bool = knob(False, "pt.key_normal", "bool", used_by=PT, when=_pool, when_doc="pt.di_secondary=pool",
                             doc="the normal octant (3 sign bits, as SHaRC) joins every cell key of the pool (x_1's "
                                 "writers and readers too), so opposite-facing surfaces in one cube own separate cells")
@@ -184,6 +204,11 @@ class PTStatic:
                                 "(the secondary vertices read the restir_3d cell pool, which x_1 writes)")
         if self.level_rule not in levels.LEVEL_RULES:
             raise PTConfigError("pt.level_rule", self.level_rule, f"one of {list(levels.LEVEL_RULES)}")
+        if not isinstance(self.compact, bool):
+            raise PTConfigError("pt.compact", self.compact, "true or false")
+        c = self.compact_min_lanes
+        if isinstance(c, bool) or not isinstance(c, int) or not 1 <= c <= 1 << 30:
+            raise PTConfigError("pt.compact_min_lanes", c, f"an integer in [1, {1 << 30}]")
         c = self.max_write_levels
         if isinstance(c, bool) or not isinstance(c, int) or not 0 <= c <= MAX_WRITE_LEVELS:
             raise PTConfigError("pt.max_write_levels", c, f"an integer in [0, {MAX_WRITE_LEVELS}]")
@@ -336,6 +361,15 @@ def _next_vertex(scene, g: GBuffer, wi, h, alive) -> GBuffer:
                    depth=jnp.where(alive, h.t, jnp.inf), Le=g.Le)
 
 
+def compaction_sizes(n: int, min_lanes: int) -> tuple[int, ...]:
+    """The static lane counts of pt.compact's loop branches: n, ceil(n/4), ... while >= ``min_lanes`` (the JAX
+    BVH's factor 4)."""
+    sizes = [n]
+    while sizes[-1] // 4 >= min_lanes:
+        sizes.append(-(-sizes[-1] // 4))
+    return tuple(sizes)
+
+
 def vertex_zeros(st: PTStatic) -> jax.Array:
     """An empty per-bounce counter table (len(VERTEX_FIELDS), st.max_bounces + 1)."""
     return jnp.zeros((len(VERTEX_FIELDS), st.max_bounces + 1), jnp.int32)
@@ -450,6 +484,7 @@ class PoolView:
     next_pool: Any = None  # the pool after x_1's inserts: secondary writers insert into it (the next frame's)
     next_keys: Any = None
     addr: Any = pool_mod.PLAIN  # the pool's addressing (normal keys, pyramid writes; ``rtxdi.pool_addressing``)
+    lane_ids: Any = None  # (n,) each lane's pixel where compaction permuted the lanes (None: lane = pixel)
 
 
 def _cell_point(g: GBuffer, fp, p: PTParams, st: PTStatic, base, u):
@@ -473,7 +508,7 @@ def pool_write(scene, pv: PoolView, st: PTStatic, p: PTParams, g: GBuffer, fp, f
         base = levels.base_size(scene)
         lv, x = _cell_point(g, fp, p, st, base, u_w)
         tag = pv.addr.tag(g.n)
-        lane = jnp.arange(n_px, dtype=jnp.int32)
+        lane = jnp.arange(n_px, dtype=jnp.int32) if pv.lane_ids is None else pv.lane_ids
         cell, check, _ = hashgrid.lookup(keys, x, lv, base, tag)
         keys, dst, coll = pool_mod.claim_slots(keys, cell, check, want, lane, frame, pv.slots, P.res.light.shape[0], j)
         s = surface_of(g)
@@ -578,7 +613,7 @@ def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
     def gate_at(j, beta, collect=emitters):
         """The BSDF ray from x_j: traced where it may continue (j <= b) or find emission (``collect``: x_j's DI
         estimator weights that emission), and where it survives the roulette.  Returns (mask, (1/P, kills))."""
-        u_rr = rng.uniform(rng.PT_RR_DRAW, seed, frame, (n_px,), j, bound=bound)
+        u_rr = rng.uniform(rng.PT_RR_DRAW, seed, frame, beta.shape[:1], j, bound=bound)
 
         def gate(weight, ok):
             q = jnp.max(beta * weight, axis=-1)
@@ -640,45 +675,84 @@ def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
                             f"(pt.vis_secondary != off: the cache's vertex index k = j - 1 < {vc_config.MAX_VERTICES})")
     recs = vc_query.empty_records(qr, st.max_bounces, n_px) if write else None
 
-    # ---- x_2 ... x_{b+1}: one traced body ----
+    # ---- x_2 ... x_{b+1}: one traced body (pt.compact: one branch per compaction size) ----
+    sizes = compaction_sizes(n_px, st.compact_min_lanes) if st.compact else (n_px,)
+
     def cond(c):
-        j, _L, _beta, gj, _cnt, _pvt, _recs, _fp, _wr = c
-        return (j <= b + 1) & jnp.any(gj.hit)
+        return (c[0] <= b + 1) & jnp.any(c[3].hit)
+
+    def vertex(c, n):
+        """x_j on lanes [0, n): every lane, or (compaction) the prefix that holds the live ones; lanes >= n are
+        dead and keep their values.  Inside a prefix every draw is its lanes' pixels' (``rng.lanes``)."""
+        j, L, beta, gj, cnt, pvt, recs, fp, wr, pix, lvl = c
+        part = n < n_px
+        cut = (lambda a: a[:n]) if part else (lambda a: a)
+        beta_s, g_s, pix_s = cut(beta), jax.tree.map(cut, gj), cut(pix)
+        fp_s = None if fp is None else jax.tree.map(cut, fp)
+        with rng.lanes(pix_s, n_px) if part else contextlib.nullcontext():
+            u_l = rng.uniform(rng.PT_NEE_SAMPLE, seed, frame, (n, 3), j, bound=bound) \
+                if st.di_secondary == "vanilla" else None
+            u_b = rng.uniform(rng.PT_BSDF_SAMPLE, seed, frame, (n, 3), j, bound=bound)
+            qj = None
+            if qr_sec is not None:  # pt.cache_depth: the cache answers x_j for j <= depth (0: every vertex)
+                depth = qr_sec.p.cache_depth
+                qj = qr_sec.replace(active=(depth == 0) | (j <= depth))
+            hits = None
+            if st.di_secondary == "ris":
+                t = ris_vertex(scene, accel, g_s, sampler, st, p, seed, frame, j, u_b,
+                               gate_at(j, beta_s, collect=emitters and st.di_mis == "proxy"), qj)
+            elif st.di_secondary == "pool":
+                pv_s = dataclasses.replace(pv, writers=pv.writers[pix_s], lane_ids=pix_s) if part else pv
+                t, hits, fresh, u_w = pool_vertex(scene, accel, g_s, sampler, st, p, seed, frame, j, u_b,
+                                                  gate_at(j, beta_s, collect=False), qj, pv_s, fp_s)
+                if wr is not None:  # secondary writers into the next frame's pool (pt.pool_write_depth)
+                    P_w, K_w, coll = pool_write(scene, dataclasses.replace(pv_s, next_pool=wr[0], next_keys=wr[1]),
+                                                st, p, t.g, fp_s, fresh, u_w, frame, j)
+                    wr = (P_w, K_w)
+                    t = t._replace(counters=t.counters.add(pool_collisions=coll))
+            else:
+                t = shade_vertex(scene, accel, g_s, sampler, u_l, u_b, qj, j - 1, gate=gate_at(j, beta_s))
+        zero = jnp.zeros((n, 3), jnp.float32)
+        # the vertex's term is rounded before it joins the path's sum (no FMA across the two, in either layout)
+        L_s = cut(L) + jax.lax.optimization_barrier(
+            jnp.where(keep(j), beta_s * (t.L_light + t.L_bsdf * t.gate[0][:, None]), zero))
+        g_n, beta_n = step(j, t.g, beta_s, t)
+        if fp_s is not None:
+            fp_s = footprint_step(fp_s, t.g, t, g_n, u_b)
+        pvt = jax.lax.dynamic_update_slice(pvt, _vertex_counts(t, hits)[:, None], (0, j - 1))
+        if write:  # row j - 2 holds x_j's records in pixel order (the loop visits each j once)
+            recs = jax.tree.map(lambda buf, r: buf.at[j - 2, pix_s].set(r) if part else buf.at[j - 2].set(r),
+                                recs, t.ans.rec)
+        put = (lambda full, a: full.at[:n].set(a)) if part else (lambda full, a: a)
+        gj = jax.tree.map(put, gj, g_n)
+        fp = None if fp is None else jax.tree.map(put, fp, fp_s)
+        return j + 1, put(L, L_s), put(beta, beta_n), gj, cnt + t.counters, pvt, recs, fp, wr, pix, lvl
+
+    def partition(c, level):
+        """Live lanes (``gj.hit``) stably to the front, every per-lane array with them (``pix`` too)."""
+        j, L, beta, gj, cnt, pvt, recs, fp, wr, pix, _lvl = c
+        alive = gj.hit
+        n_alive = jnp.sum(alive, dtype=jnp.int32)
+        dest = jnp.where(alive, jnp.cumsum(alive, dtype=jnp.int32) - 1,
+                         n_alive + jnp.cumsum(~alive, dtype=jnp.int32) - 1)
+        perm = lambda a: jnp.zeros_like(a).at[dest].set(a)  # noqa: E731 - a bijection
+        fp = None if fp is None else jax.tree.map(perm, fp)
+        return j, perm(L), perm(beta), jax.tree.map(perm, gj), cnt, pvt, recs, fp, wr, perm(pix), level
 
     def body(c):
-        j, L, beta, gj, cnt, pvt, recs, fp, wr = c
-        u_l = rng.uniform(rng.PT_NEE_SAMPLE, seed, frame, (n_px, 3), j, bound=bound) if st.di_secondary == "vanilla" else None
-        u_b = rng.uniform(rng.PT_BSDF_SAMPLE, seed, frame, (n_px, 3), j, bound=bound)
-        qj = None
-        if qr_sec is not None:  # pt.cache_depth: the cache answers x_j for j <= depth (0: every vertex)
-            depth = qr_sec.p.cache_depth
-            qj = qr_sec.replace(active=(depth == 0) | (j <= depth))
-        hits = None
-        if st.di_secondary == "ris":
-            t = ris_vertex(scene, accel, gj, sampler, st, p, seed, frame, j, u_b,
-                           gate_at(j, beta, collect=emitters and st.di_mis == "proxy"), qj)
-        elif st.di_secondary == "pool":
-            t, hits, fresh, u_w = pool_vertex(scene, accel, gj, sampler, st, p, seed, frame, j, u_b,
-                                         gate_at(j, beta, collect=False), qj, pv, fp)
-            if wr is not None:  # secondary writers into the next frame's pool (pt.pool_write_depth)
-                P_w, K_w, coll = pool_write(scene, dataclasses.replace(pv, next_pool=wr[0], next_keys=wr[1]), st, p,
-                                            t.g, fp, fresh, u_w, frame, j)
-                wr = (P_w, K_w)
-                t = t._replace(counters=t.counters.add(pool_collisions=coll))
-        else:
-            t = shade_vertex(scene, accel, gj, sampler, u_l, u_b, qj, j - 1, gate=gate_at(j, beta))
-        L = L + jnp.where(keep(j), beta * (t.L_light + t.L_bsdf * t.gate[0][:, None]), zero3)
-        g_n, beta_n = step(j, t.g, beta, t)
-        if fp is not None:
-            fp = footprint_step(fp, t.g, t, g_n, u_b)
-        pvt = jax.lax.dynamic_update_slice(pvt, _vertex_counts(t, hits)[:, None], (0, j - 1))
-        if write:  # row j - 2 holds x_j's records (the loop visits each j once)
-            recs = jax.tree.map(lambda buf, r: buf.at[j - 2].set(r), recs, t.ans.rec)
-        return j + 1, L, beta_n, g_n, cnt + t.counters, pvt, recs, fp, wr
+        if len(sizes) == 1:
+            return vertex(c, n_px)
+        # the smallest static size that holds every live lane (sizes decrease; the level never goes back)
+        level = jnp.sum(jnp.asarray(sizes[1:]) >= jnp.sum(c[3].hit, dtype=jnp.int32)).astype(jnp.int32)
+        c = jax.lax.cond(level > c[-1], lambda c: partition(c, level), lambda c: c, c)
+        return jax.lax.switch(c[-1], [functools.partial(vertex, n=m) for m in sizes], c)
 
     wr0 = (pv.next_pool, pv.next_keys) if pv is not None and pv.next_pool is not None else None
-    _, L, _, _, counters, per_vertex, recs, _, wr = jax.lax.while_loop(
-        cond, body, (jnp.int32(2), L, beta2, g2, counters, per_vertex, recs, fp2, wr0))
+    pix0 = jnp.arange(n_px, dtype=jnp.int32)
+    _, L, _, _, counters, per_vertex, recs, _, wr, pix, _ = jax.lax.while_loop(
+        cond, body, (jnp.int32(2), L, beta2, g2, counters, per_vertex, recs, fp2, wr0, pix0, jnp.int32(0)))
+    if len(sizes) > 1:  # back to pixel order (pix is a permutation)
+        L = jnp.zeros_like(L).at[pix].set(L)
     if recs is not None:
         recs = jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:]), recs)
     return L, counters, t1.ans, per_vertex, recs, wr

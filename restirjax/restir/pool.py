@@ -21,6 +21,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from .. import rng
 from . import hashgrid
 from . import reservoir as rs
 from .bridge import Surface, empty_surface, evaluate
@@ -77,11 +78,12 @@ def hashed_slot(lane, frame, slots: int, salt=0):
 
 def claim_slots(keys, cell, check, want, lane, frame, slots: int, n_slots: int, salt=0):
     """World-space writers ``want`` claim empty buckets (``hashgrid.claim``) and get one hashed slot each of the
-    cell they own (``unique_slots``: one writer per slot).  Returns (keys, destination slots, collisions: writers
+    cell they own (``unique_slots``: one writer per slot, the largest ``lane`` id: the pixel index, so the choice
+    never depends on lane order).  Returns (keys, destination slots, collisions: writers
     whose bucket another cell owns)."""
     keys = hashgrid.claim(keys, cell, check, want)
     owned = keys[cell] == check
-    dst = unique_slots(n_slots, cell * slots + hashed_slot(lane, frame, slots, salt), want & owned)
+    dst = unique_slots(n_slots, cell * slots + hashed_slot(lane, frame, slots, salt), want & owned, lane)
     return keys, dst, jnp.sum(want & ~owned).astype(jnp.int32)
 
 
@@ -173,9 +175,10 @@ def insert_at(pool: Pool, dst, r: rs.Reservoir, s: Surface, pdf_w=None) -> Pool:
     return Pool(res=jax.tree.map(put, pool.res, r), surf=jax.tree.map(put, pool.surf, s), pdf_w=pw)
 
 
-def unique_slots(n_slots_total: int, dst, want):
-    """Keep one writer per destination slot (the largest lane index: deterministic); others dropped."""
-    lane = jnp.arange(dst.shape[0], dtype=jnp.int32)
+def unique_slots(n_slots_total: int, dst, want, ids=None):
+    """Keep one writer per destination slot (the largest id: deterministic; ``ids`` (N,) distinct non-negative
+    int32, default the lane index); others dropped."""
+    lane = jnp.arange(dst.shape[0], dtype=jnp.int32) if ids is None else ids
     d = jnp.where(want, dst, n_slots_total)
     winner = jnp.full((n_slots_total,), -1, jnp.int32).at[d].max(lane, mode="drop")
     ok = want & (winner[jnp.clip(d, 0, n_slots_total - 1)] == lane)
@@ -195,7 +198,7 @@ def read(scene, pool: Pool, slots: int, cell, k_max: int, k, state: rs.Reservoir
     Returns (state, lists for normalisation): slot indices (k_max, N) and their validity.
     """
     n = s.hit.shape[0]
-    u = jax.random.uniform(key, (2, k_max, n))
+    u = rng.uniform_key(key, (2, k_max, n), lane_axis=2)
     slot = jnp.minimum((u[0] * slots).astype(jnp.int32), slots - 1)
     q = cell[None] * slots + slot
     ok = (jnp.arange(k_max)[:, None] < k) & s.hit[None]
