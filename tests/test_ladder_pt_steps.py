@@ -103,6 +103,7 @@ def test_multilevel_steps_plan_their_rows(make_cfg, tmp_path, step, n_runs, labe
 @pytest.mark.parametrize("step,counts", [
     (26, {"di_vanilla": 2, "pool_budget": 18}),
     (27, {"reader_eval": 2, "conv_a": 2, "conv_b_writer_pdf": 2}),
+    (28, {"age_never": 2, "age_4": 2, "age_16": 2, "age_64": 2}),
     (29, {"vis_off": 2, "vis_read": 2, "vis_readwrite": 2}),
     (30, {"offset_0": 2, "offset_1": 2, "offset_2": 2, "offset_3": 2}),
     (31, {"depth_all": 2, "depth_1": 2, "depth_2": 2, "depth_4": 2}),
@@ -121,6 +122,8 @@ def test_ws_di_and_multibounce_steps_plan(make_cfg, tmp_path, step, counts):
         assert {r.knob_dict()["pool.read_convention"] for r in runs} == {"reader_eval", "conv_a", "conv_b_writer_pdf"}
     if step == 34:
         assert all(r.knob_dict()["pt.bounces"] == 8 for r in runs)
+    if step == 28:
+        assert {r.knob_dict()["pt.pool_max_age"] for r in runs} == {0, 4, 16, 64}
 
 
 def test_step35_plans_cache_modes(make_cfg, tmp_path):

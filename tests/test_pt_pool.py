@@ -103,7 +103,7 @@ def _run_means(kind: str, b: int):
         kv.update({"pt.di_secondary": "pool", "pt.n_local_secondary": 2, "pt.k_pool_secondary": 8})
     if kind == "pool_all":  # secondary writers at every vertex, jittered dithered lookups with fallback reads
         kv.update({"pt.pool_write_depth": 0, "pt.jitter": 1.0, "pt.level_dither": True, "pt.read_fallback": 2,
-                   "pt.write_levels": 2, "pt.key_normal": True})
+                   "pt.write_levels": 2, "pt.key_normal": True, "pt.pool_max_age": 3})
     c, sc, accel = _setup(kv, RES)
     out, tot = [], None
     for r in range(RUNS):
@@ -124,7 +124,7 @@ def test_T9_pool_at_secondary_vertices_matches_vanilla_di(kind):
     """cornell_3al, 8 x 8, b = 2: per pixel and channel Welch t of the run means, p above the Sidak bound of the
     192 comparisons at ALPHA (t distribution, Welch-Satterthwaite dof).  ``pool``: x_1 writes, x_2 and x_3 read.
     ``pool_all``: every vertex writes (pt.pool_write_depth 0, pyramid writes at 2 coarser levels, normal-keyed
-    cells) and reads with jitter, dither and fallback (T8's
+    cells) and reads slots at most 3 frames old with jitter, dither and fallback (T8's
     "leave the mean image unchanged", here against the independent vanilla estimate).  The pool is read: the
     secondary vertices find their cells (pool_hit_pct > 0)."""
     mp, tp_ = _run_means(kind, 2)
@@ -212,6 +212,41 @@ def test_pyramid_writes_and_normal_keys_fill_more_cells():
         st, L, _ = render.frame(cn.cfg, scn, accn, st, p, jnp.uint32(i))
     assert int(np.sum(np.asarray(st.keys) != 0)) > occupied[0]
     assert np.all(np.isfinite(np.asarray(L)))
+
+
+def test_pool_max_age_expires_slots_by_their_write_frame():
+    """pt.pool_max_age (traced): slots carry their write frame (``Pool.born``); a read at frame f takes a drawn slot
+    only if f - born <= max_age (0: any age).  In a render, ageing changes the image without a recompile, and
+    max_age >= the frame count reads exactly what max_age 0 reads."""
+    from restirjax.restir import pool as pool_mod
+    from restirjax.restir import reservoir as rs
+
+    c, sc, accel = _setup({"pt.di_secondary": "pool", "pt.bounces": 1}, 8)
+    p0 = render.make_params(5, c.cfg, pt={"bounces": 1})
+    st = render.init_state(c.cfg, sc)
+    for i in range(10):
+        st, _, _ = render.frame(c.cfg, sc, accel, st, p0, jnp.uint32(i))
+    born = np.asarray(st.pool.born)
+    written = np.asarray(st.pool.res.light) >= 0
+    assert np.all(born[written] >= 0) and np.all(born <= 9) and np.all(born >= -1)  # (a writer may store an empty
+    assert 0 < np.sum(born >= 0) < born.size  # reservoir: born, light -1); untouched slots stay -1
+    n0 = render.frame._cache_size()
+    imgs = {a: np.asarray(render.frame(c.cfg, sc, accel, st, render.make_params(5, c.cfg, pt={"bounces": 1,
+                                                                                             "pool_max_age": a}),
+                                       jnp.uint32(10))[1]) for a in (0, 1, 10)}
+    assert render.frame._cache_size() == n0
+    assert np.array_equal(imgs[0], imgs[10]) and not np.array_equal(imgs[0], imgs[1])
+    # pool.read directly: one cell of 4 slots written at frames 0, 5, 8, 9; at frame 10 with max_age 2 only the
+    # last two may be drawn
+    P = pool_mod.empty_pool(1, 4)
+    r = rs.empty(4).replace(light=jnp.zeros(4, jnp.int32), W=jnp.ones(4), M=jnp.ones(4))
+    P = P.replace(res=r, born=jnp.array([0, 5, 8, 9], jnp.int32))
+    from restirjax.restir.bridge import empty_surface
+    s = empty_surface(64).replace(hit=jnp.ones(64, bool))
+    _st, q, ok, _src = pool_mod.read(sc, P, 4, jnp.zeros(64, jnp.int32), 16, 16, rs.empty(64), s, jax.random.key(0),
+                                     max_age=jnp.int32(2), frame=jnp.uint32(10))
+    q, ok = np.asarray(q), np.asarray(ok)
+    assert set(q[ok].tolist()) == {2, 3} and set(q[~ok].tolist()) <= {0, 1} and ok.any() and (~ok).any()
 
 
 def test_normal_tag_separates_octants_only():

@@ -18,7 +18,7 @@ step:
     kinds: [metrics, ratio, delta, per_bounce]
     delta_metrics: [bias_pct, err_pct, relmse]
     ratio_metrics: [rays_traced_pct, rays_per_px_b1, rays_per_px_b2]
-  carries_in: [sampler, pt.di_primary, pt.n_local_secondary, pt.level_rule, pt.level_bias, pt.c_pdf, pt.jitter, pt.level_dither, pt.write_levels, pt.read_fallback, pt.key_normal, pt.pool_write_depth, pt.k_pool_secondary, viscache.ct, viscache.vt]
+  carries_in: [sampler, pt.di_primary, pt.n_local_secondary, pt.level_rule, pt.level_bias, pt.c_pdf, pt.jitter, pt.level_dither, pt.write_levels, pt.read_fallback, pt.key_normal, pt.pool_write_depth, pt.k_pool_secondary, pt.pool_max_age, viscache.ct, viscache.vt]
   carries_out: [pt.vis_secondary]
   carry_rules:
     pt.vis_secondary: {metric: err_pct, spp: 16, pick: best}

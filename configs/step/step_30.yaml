@@ -19,7 +19,7 @@ step:
     kinds: [metrics, delta, ratio, per_bounce]
     delta_metrics: [bias_pct, err_pct, relmse]
     ratio_metrics: [rays_traced_pct, rays_per_px_b1, rays_per_px_b2]
-  carries_in: [sampler, pt.di_primary, pt.n_local_secondary, pt.level_rule, pt.level_bias, pt.c_pdf, pt.jitter, pt.level_dither, pt.write_levels, pt.read_fallback, pt.key_normal, pt.pool_write_depth, pt.k_pool_secondary, viscache.ct, viscache.vt, pt.vis_secondary]
+  carries_in: [sampler, pt.di_primary, pt.n_local_secondary, pt.level_rule, pt.level_bias, pt.c_pdf, pt.jitter, pt.level_dither, pt.write_levels, pt.read_fallback, pt.key_normal, pt.pool_write_depth, pt.k_pool_secondary, pt.pool_max_age, viscache.ct, viscache.vt, pt.vis_secondary]
   carries_out: [viscache.pt_level_offset]
   carry_rules:
     viscache.pt_level_offset: {metric: err_pct, spp: 16, pick: best}

@@ -18,7 +18,7 @@ step:
   tables:
     kinds: [metrics, per_bounce, equal_time, timing, delta]
     delta_metrics: [err_pct, relmse]
-  carries_in: [sampler, pt.di_primary, pt.n_local_secondary, pt.level_rule, pt.level_bias, pt.c_pdf, pt.jitter, pt.level_dither, pt.write_levels, pt.read_fallback, pt.key_normal, pt.pool_write_depth, pt.k_pool_secondary, viscache.ct, viscache.vt, pt.vis_secondary, viscache.pt_level_offset]
+  carries_in: [sampler, pt.di_primary, pt.n_local_secondary, pt.level_rule, pt.level_bias, pt.c_pdf, pt.jitter, pt.level_dither, pt.write_levels, pt.read_fallback, pt.key_normal, pt.pool_write_depth, pt.k_pool_secondary, pt.pool_max_age, viscache.ct, viscache.vt, pt.vis_secondary, viscache.pt_level_offset]
   carries_out: [pt.cache_depth]
   carry_rules:
     pt.cache_depth: {metric: err_pct, spp: 16, pick: best}

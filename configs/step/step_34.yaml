@@ -18,7 +18,7 @@ step:
     kinds: [metrics, equal_time, per_bounce, delta, timing]
     delta_metrics: [bias_pct, relmse]
     equal_time_metric: relmse
-  carries_in: [sampler, pt.di_primary, pt.n_local_secondary, pt.level_rule, pt.level_bias, pt.c_pdf, pt.jitter, pt.level_dither, pt.write_levels, pt.read_fallback, pt.key_normal, pt.pool_write_depth, pt.k_pool_secondary, viscache.ct, viscache.vt, pt.di_secondary, pt.vis_secondary, viscache.pt_level_offset, pt.cache_depth]
+  carries_in: [sampler, pt.di_primary, pt.n_local_secondary, pt.level_rule, pt.level_bias, pt.c_pdf, pt.jitter, pt.level_dither, pt.write_levels, pt.read_fallback, pt.key_normal, pt.pool_write_depth, pt.k_pool_secondary, pt.pool_max_age, viscache.ct, viscache.vt, pt.di_secondary, pt.vis_secondary, viscache.pt_level_offset, pt.cache_depth]
   carries_out: [pt.rr_start, pt.rr_pmax]
   carry_rules:
     pt.rr_start: {metric: relmse, spp: 16, pick: best, variants: [rr_on]}

@@ -18,7 +18,7 @@ step:
     kinds: [metrics, delta, ratio, equal_time]
     delta_metrics: [bias_pct, err_pct, relmse]
     ratio_metrics: [rays_traced_pct]
-  carries_in: [sampler, pt.di_primary, pt.n_local_secondary, pt.level_rule, pt.level_bias, pt.c_pdf, pt.jitter, pt.level_dither, pt.write_levels, pt.read_fallback, pt.key_normal, pt.pool_write_depth, pt.k_pool_secondary, viscache.ct, viscache.vt, pt.di_secondary, viscache.pt_level_offset, pt.cache_depth, pt.rr_start, pt.rr_pmax]
+  carries_in: [sampler, pt.di_primary, pt.n_local_secondary, pt.level_rule, pt.level_bias, pt.c_pdf, pt.jitter, pt.level_dither, pt.write_levels, pt.read_fallback, pt.key_normal, pt.pool_write_depth, pt.k_pool_secondary, pt.pool_max_age, viscache.ct, viscache.vt, pt.di_secondary, viscache.pt_level_offset, pt.cache_depth, pt.rr_start, pt.rr_pmax]
   carries_out: [viscache.mode, viscache.q_min]
   carry_rules:
     viscache.mode: {metric: relmse, spp: 16, pick: best}

@@ -57,8 +57,8 @@ MIS against the writers), one shadow ray, no MIS with the BSDF ray.  x_j's cell 
 else ``rtxdi.pool_fill``) and, with ``pt.pool_write_depth`` != 1, the same pixels' x_j (``pool_write``).  Reads
 see the previous frame's pool (the frame's inserts land in the next state), so nothing depends on lane order.
 ``pt.key_normal`` keys every cell of the pool by the normal octant too, and ``pt.write_levels`` makes every writer
-also insert at that many coarser levels (§2's multilevel fill; ``pool.Addressing``).  Not yet: slot ageing
-(§3.1 item 6, ``pt.pool_max_age``).
+also insert at that many coarser levels (§2's multilevel fill; ``pool.Addressing``).  Slots record their write
+frame, and ``pt.pool_max_age`` (traced; 0 = never) makes secondary reads skip older ones (§3.1 item 6).
 
 ReSTIR DI at x_1 (static ``pt.di_primary`` = restir_3d | rtxdi_falcor): that variant's passes (``render.passes``)
 run after the G-buffer with all its knobs; their radiance is L_e + D_1 and the path continues from x_1 with
@@ -290,6 +290,11 @@ class PTParams:
     read_fallback: jax.Array = knob(0, "pt.read_fallback", "int", 0, MAX_READ_FALLBACK, used_by=PT, when=_pool,
                                     when_doc="pt.di_secondary=pool",
                                     doc="a reader whose cell at L is empty retries L+1 ... L+read_fallback")
+    pool_max_age: jax.Array = knob(0, "pt.pool_max_age", "int", 0, 1 << 30, used_by=PT, when=_pool,
+                                   when_doc="pt.di_secondary=pool",
+                                   doc="a secondary vertex reads only slots written at most this many frames ago "
+                                       "(0: any age); the slots of cells that screen coverage does not refresh "
+                                       "expire (§3.1 item 6)")
     write_levels: jax.Array = knob(0, "pt.write_levels", "int", 0, MAX_WRITE_LEVELS, used_by=PT, when=_pool,
                                    when_doc="pt.di_secondary=pool",
                                    doc="every pool writer (x_1's and the secondary ones) also inserts its winner at "
@@ -300,7 +305,7 @@ PARAM_DTYPES = {"bounces": jnp.int32, "rr": jnp.bool_, "rr_start": jnp.int32, "r
                 "only_bounce": jnp.int32, "n_local_secondary": jnp.int32, "k_pool_secondary": jnp.int32,
                 "level_bias": jnp.float32, "c_cone": jnp.float32, "cone_lambert": jnp.float32, "c_pdf": jnp.float32,
                 "level_fixed": jnp.int32, "jitter": jnp.float32, "read_fallback": jnp.int32,
-                "pool_write_depth": jnp.int32, "write_levels": jnp.int32}
+                "pool_write_depth": jnp.int32, "write_levels": jnp.int32, "pool_max_age": jnp.int32}
 
 # Per-bounce counters (pathtracing.md §1.6): rows of ``trace_paths``' (len(VERTEX_FIELDS), max_bounces + 1)
 # int32 table; column k is vertex x_{k+1} (bounce k; column 0 is the primary hit x_1, camera rays are not
@@ -513,7 +518,7 @@ def pool_write(scene, pv: PoolView, st: PTStatic, p: PTParams, g: GBuffer, fp, f
         keys, dst, coll = pool_mod.claim_slots(keys, cell, check, want, lane, frame, pv.slots, P.res.light.shape[0], j)
         s = surface_of(g)
         pdf_w = pool_mod.writer_pdf(scene, s, fresh, pv.convention)
-        P = pool_mod.insert_at(P, dst, fresh, s, pdf_w)
+        P = pool_mod.insert_at(P, dst, fresh, s, pdf_w, frame)
         if pv.addr.max_write_levels:  # pyramid writes (pt.write_levels)
             P, keys, c_up = pool_mod.insert_coarser(scene, P, keys, x, lv, tag, want, lane, frame, pv.slots, fresh, s,
                                                     pdf_w, pv.addr.write_levels, pv.addr.max_write_levels, j)
@@ -562,7 +567,7 @@ def pool_vertex(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
     key = rng.key(rng.PT_POOL_READ, seed, frame, j, bound=rng.PT_MAX_VERTICES)
     state0 = rs.combine(rs.empty(n_px), fresh, fresh.p_hat, jnp.full((n_px,), 0.5))
     merged, q, ok, src = pool_mod.read(scene, pv.pool, S, cell, st.max_k_pool_secondary, k, state0, s, key,
-                                       can_read, pv.convention)
+                                       can_read, pv.convention, jnp.asarray(p.pool_max_age, jnp.int32), frame)
     r = pool_mod.finalize_read(scene, pv.pool, merged, q, ok, src, k, merged.p_hat * fresh.M, pv.convention)
     F, _ph, ls, live = evaluate(scene, s, r.light, r.uv)
     live = live & (r.W > 0)

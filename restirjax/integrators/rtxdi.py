@@ -103,7 +103,7 @@ def pool_pass(st, scene, accel, state: FrameState, rp, fresh: rs.Reservoir, s: S
         pre, cpre, _ = initial_sampling(scene, accel, st_pre, rp.replace(n_local=rp.k_pre), sw, screen, seed,
                                         frame, stage=rng.RESTIR_PREPASS)
         P = pool.insert_at(P, dest(lane, sw.hit, S // 2 if st.cell_space == "screen" else 1), pre, sw,
-                           pool.writer_pdf(scene, sw, pre, st.read_convention))
+                           pool.writer_pdf(scene, sw, pre, st.read_convention), frame)
         n_pre = cpre.vis_queries
     if st.fresh:
         state0 = rs.combine(rs.empty(n), fresh, fresh.p_hat, jnp.full((n,), 0.5))
@@ -116,9 +116,9 @@ def pool_pass(st, scene, accel, state: FrameState, rp, fresh: rs.Reservoir, s: S
     r = r.replace(M=jnp.where(s.hit, 1.0, 0.0))
     dst = dest(idx, write, 0)
     if st.insert == "bitterli_ris":
-        P = pool.insert_ris(scene, P, dst, fresh, s, rp.m_cap, rng.key(rng.RESTIR_POOL_RIS, seed, frame))
+        P = pool.insert_ris(scene, P, dst, fresh, s, rp.m_cap, rng.key(rng.RESTIR_POOL_RIS, seed, frame), frame)
     else:
-        P = pool.insert_at(P, dst, fresh, s, pool.writer_pdf(scene, s, fresh, st.read_convention))
+        P = pool.insert_at(P, dst, fresh, s, pool.writer_pdf(scene, s, fresh, st.read_convention), frame)
     if addr.max_write_levels and st.cell_space != "screen":  # pyramid writes of the fresh winners
         P, keys, c_up = pool.insert_coarser(scene, P, keys, s.x, level, tag, write & on, idx, frame, S, fresh, s,
                                             pool.writer_pdf(scene, s, fresh, st.read_convention), addr.write_levels,
@@ -151,7 +151,7 @@ def pool_fill(st, scene, accel, state: FrameState, rp, s: Surface, frame, screen
     keys, dst, collisions = pool.claim_slots(state.keys, cell, check, sw.hit & on, lane, frame, S,
                                              state.pool.res.light.shape[0])
     pdf_w = pool.writer_pdf(scene, sw, fresh, st.read_convention)
-    P = pool.insert_at(state.pool, dst, fresh, sw, pdf_w)
+    P = pool.insert_at(state.pool, dst, fresh, sw, pdf_w, frame)
     if addr.max_write_levels:
         P, keys, c_up = pool.insert_coarser(scene, P, keys, sw.x, level, tag, sw.hit & on, lane, frame, S, fresh, sw,
                                             pdf_w, addr.write_levels, addr.max_write_levels)

@@ -34,6 +34,7 @@ class Pool:
     res: rs.Reservoir  # (C * S,) slot reservoirs (finalized; light -1 = empty)
     surf: Surface  # (C * S,) the writers' surfaces
     pdf_w: jax.Array  # (C * S,) the writer's solid-angle pdf of its sample (conv_b_writer_pdf only)
+    born: jax.Array  # (C * S,) int32: the frame that wrote the slot (-1: never written; pt.pool_max_age reads it)
 
 
 READ_CONVENTIONS = ("reader_eval", "conv_b_writer_pdf", "conv_a")
@@ -41,7 +42,8 @@ READ_CONVENTIONS = ("reader_eval", "conv_b_writer_pdf", "conv_a")
 
 def empty_pool(n_cells: int, slots: int) -> Pool:
     n = n_cells * slots
-    return Pool(res=rs.empty(n), surf=empty_surface(n), pdf_w=jnp.zeros((n,), jnp.float32))
+    return Pool(res=rs.empty(n), surf=empty_surface(n), pdf_w=jnp.zeros((n,), jnp.float32),
+                born=jnp.full((n,), -1, jnp.int32))
 
 
 def bayer_matrix(n: int):
@@ -123,7 +125,7 @@ def insert_coarser(scene, P: Pool, keys, x, level, tag, want, lane, frame, slots
         def write(P, keys, w=w, i=i):
             cell, check, _ = hashgrid.lookup(keys, x, level + i, base, tag)
             keys, dst, c = claim_slots(keys, cell, check, w, lane, frame, slots, n_tot, salt + LEVEL_SALT * i)
-            return insert_at(P, dst, r, s, pdf_w), keys, c
+            return insert_at(P, dst, r, s, pdf_w, frame), keys, c
 
         P, keys, c = jax.lax.cond(jnp.any(w), write, lambda P, keys: (P, keys, jnp.int32(0)), P, keys)
         coll = coll + c
@@ -152,7 +154,7 @@ def writer_lanes(width: int, height: int, n: int, phase):
     return jnp.where(valid, py * width + px, 0), valid
 
 
-def insert_ris(scene, pool: Pool, dst, r: rs.Reservoir, s: Surface, m_cap, key) -> Pool:
+def insert_ris(scene, pool: Pool, dst, r: rs.Reservoir, s: Surface, m_cap, key, frame) -> Pool:
     """Bitterli RIS at insert (a failed approach kept as a switch): the slot's old reservoir and the
     writer's winner are resampled with the *writer's* target, 1/M normalised, M capped at ``m_cap``;
     the slot then claims the writer's surface.  Biases the pool toward the writer's shading point."""
@@ -165,14 +167,16 @@ def insert_ris(scene, pool: Pool, dst, r: rs.Reservoir, s: Surface, m_cap, key) 
     m = rs.combine(rs.empty(dst.shape[0]), old, ph_old, u[0])
     m = rs.combine(m, r, r.p_hat, u[1])
     m = rs.finalize(m, 1.0, m.M)
-    return insert_at(pool, dst, m, s)
+    return insert_at(pool, dst, m, s, frame=frame)
 
 
-def insert_at(pool: Pool, dst, r: rs.Reservoir, s: Surface, pdf_w=None) -> Pool:
-    """Scatter lanes into slots ``dst`` (out of range: dropped).  Callers make ``dst`` collision-free."""
+def insert_at(pool: Pool, dst, r: rs.Reservoir, s: Surface, pdf_w=None, frame=0) -> Pool:
+    """Scatter lanes into slots ``dst`` (out of range: dropped), stamped with the writing ``frame``.  Callers make
+    ``dst`` collision-free."""
     put = lambda a, b: a.at[dst].set(b, mode="drop")  # noqa: E731
     pw = pool.pdf_w if pdf_w is None else put(pool.pdf_w, pdf_w)
-    return Pool(res=jax.tree.map(put, pool.res, r), surf=jax.tree.map(put, pool.surf, s), pdf_w=pw)
+    born = put(pool.born, jnp.broadcast_to(jnp.asarray(frame, jnp.int32), dst.shape))
+    return Pool(res=jax.tree.map(put, pool.res, r), surf=jax.tree.map(put, pool.surf, s), pdf_w=pw, born=born)
 
 
 def unique_slots(n_slots_total: int, dst, want, ids=None):
@@ -186,7 +190,7 @@ def unique_slots(n_slots_total: int, dst, want, ids=None):
 
 
 def read(scene, pool: Pool, slots: int, cell, k_max: int, k, state: rs.Reservoir, s: Surface, key, can_read=None,
-         convention: str = "reader_eval"):
+         convention: str = "reader_eval", max_age=None, frame=None):
     """Resample ``k`` (<= k_max) uniformly drawn slots of each lane's cell into ``state``.
 
     ``convention`` (how a reader weights a slot, selectable to reproduce the notebook's diagnoses):
@@ -195,6 +199,8 @@ def read(scene, pool: Pool, slots: int, cell, k_max: int, k, state: rs.Reservoir
     notebook's failure: the weight is off by pdf_reader / pdf_writer = (r_r^2 cos_w) / (r_w^2 cos_r),
     bright where readers are farther from the light than writers); ``conv_a`` — reader-evaluated
     targets but the merge is normalised by 1/M (no MIS against the writers' domains).
+    ``max_age`` (traced; None or 0: never): a slot written more than ``max_age`` frames before ``frame`` counts as
+    empty (pt.pool_max_age: a drawn slot is dropped from the merge and from the MIS alike, whatever it holds).
     Returns (state, lists for normalisation): slot indices (k_max, N) and their validity.
     """
     n = s.hit.shape[0]
@@ -204,6 +210,9 @@ def read(scene, pool: Pool, slots: int, cell, k_max: int, k, state: rs.Reservoir
     ok = (jnp.arange(k_max)[:, None] < k) & s.hit[None]
     if can_read is not None:
         ok = ok & can_read[None]
+    if max_age is not None:
+        age = jnp.asarray(frame, jnp.int32) - pool.born[q]
+        ok = ok & ((max_age <= 0) | (age <= max_age))
 
     def step(carry, xs):
         st, src = carry
