@@ -701,7 +701,7 @@ def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
             qj = None
             if qr_sec is not None:  # pt.cache_depth: the cache answers x_j for j <= depth (0: every vertex)
                 depth = qr_sec.p.cache_depth
-                qj = qr_sec.replace(active=(depth == 0) | (j <= depth))
+                qj = qr_sec.replace(active=(depth == 0) | (j <= depth), lane_pix=pix_s if part else None)
             hits = None
             if st.di_secondary == "ris":
                 t = ris_vertex(scene, accel, g_s, sampler, st, p, seed, frame, j, u_b,

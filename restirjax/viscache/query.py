@@ -39,6 +39,7 @@ class Querier:
     width: int = static()
     bayer_n: int = static(4)
     active: jax.Array | None = None  # () bool: the cache answers this batch (pt.cache_depth); None: always
+    lane_pix: jax.Array | None = None  # (Q,) int32: each lane's pixel where the lanes are permuted (pt.compact)
 
 
 def make_querier(vc, params, table, cam, scene, screen, frame, seed, bayer_n: int = 4) -> Querier:
@@ -180,13 +181,13 @@ def estimate(qr: Querier, qy: Query, V, stage: str):
 
 
 def writers(qr: Querier, lanes: int):
-    """Lanes that may update the table this frame (all, or this frame's N x N Bayer phase)."""
+    """Lanes that may update the table this frame (all, or this frame's N x N Bayer phase of their pixels)."""
     if qr.vc.writers == "all":
         return jnp.ones((lanes,), bool)
     from ..restir.pool import bayer_matrix
 
     nb = qr.bayer_n
-    idx = jnp.arange(lanes, dtype=jnp.int32)
+    idx = jnp.arange(lanes, dtype=jnp.int32) if qr.lane_pix is None else qr.lane_pix
     px, py = idx % qr.width, idx // qr.width
     sub = (qr.frame % jnp.uint32(nb * nb)).astype(jnp.int32)
     return bayer_matrix(nb)[py % nb, px % nb] == sub
