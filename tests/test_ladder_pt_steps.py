@@ -107,10 +107,11 @@ def test_multilevel_steps_plan_their_rows(make_cfg, tmp_path, step, n_runs, labe
     (29, {"vis_off": 2, "vis_read": 2, "vis_readwrite": 2}),
     (30, {"offset_0": 2, "offset_1": 2, "offset_2": 2, "offset_3": 2}),
     (31, {"depth_all": 2, "depth_1": 2, "depth_2": 2, "depth_4": 2}),
+    (32, {"canonical_24": 2, "canonical_31": 2, "pt_power": 2}),
     (34, {"rr_off": 1, "rr_on": 12}),
 ])
 def test_ws_di_and_multibounce_steps_plan(make_cfg, tmp_path, step, counts):
-    """Steps 26–31, 34 plan without skipped rows; knobs inert in a row (the budget at vanilla DI, the roulette's at
+    """Steps 26–32, 34 plan without skipped rows; knobs inert in a row (the budget at vanilla DI, the roulette's at
     pt.rr false) do not multiply it."""
     plan, runs = _plan(make_cfg(f"step={step}", "scene=cornell_1al", "seeds=1", "spp=[4]", f"results_dir={tmp_path}"))
     assert plan.skipped == []
@@ -122,6 +123,10 @@ def test_ws_di_and_multibounce_steps_plan(make_cfg, tmp_path, step, counts):
         assert {r.knob_dict()["pool.read_convention"] for r in runs} == {"reader_eval", "conv_a", "conv_b_writer_pdf"}
     if step == 34:
         assert all(r.knob_dict()["pt.bounces"] == 8 for r in runs)
+    if step == 32:
+        kd = {r.variant: r.knob_dict() for r in runs}
+        assert kd["canonical_31"]["pt.vis_secondary"] == "readwrite" and "pt.vis_secondary" not in kd["canonical_24"]
+        assert kd["canonical_24"]["pt.pool_write_depth"] == 1 and kd["pt_power"]["pt.di_secondary"] == "vanilla"
     if step == 28:
         assert {r.knob_dict()["pt.pool_max_age"] for r in runs} == {0, 4, 16, 64}
 
