@@ -115,14 +115,14 @@ def pool_pass(st, scene, accel, state: FrameState, rp, fresh: rs.Reservoir, s: S
                            st.read_convention)
     r = r.replace(M=jnp.where(s.hit, 1.0, 0.0))
     dst = dest(idx, write, 0)
+    pdf_w = pool.writer_pdf(scene, s, fresh, st.read_convention)
     if st.insert == "bitterli_ris":
         P = pool.insert_ris(scene, P, dst, fresh, s, rp.m_cap, rng.key(rng.RESTIR_POOL_RIS, seed, frame), frame)
     else:
-        P = pool.insert_at(P, dst, fresh, s, pool.writer_pdf(scene, s, fresh, st.read_convention), frame)
+        P = pool.insert_at(P, dst, fresh, s, pdf_w, frame)
     if addr.max_write_levels and st.cell_space != "screen":  # pyramid writes of the fresh winners
         P, keys, c_up = pool.insert_coarser(scene, P, keys, s.x, level, tag, write & on, idx, frame, S, fresh, s,
-                                            pool.writer_pdf(scene, s, fresh, st.read_convention), addr.write_levels,
-                                            addr.max_write_levels)
+                                            pdf_w, addr.write_levels, addr.max_write_levels)
         collisions = collisions + c_up
     counters = Counters.zeros().set(vis_queries=jnp.sum(ok) + n_pre, pool_collisions=collisions)
     return r, P, keys, counters
