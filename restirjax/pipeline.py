@@ -80,7 +80,7 @@ class FrameState:
 
     ``res``/``surf``: last frame's pixel reservoirs and their surfaces (temporal reuse);
     ``has_prev``: whether they exist; ``pool``: the cell pool; ``keys``: restir_3d's hash-grid keys;
-    ``viscache``: the visibility cache's table; ``vc_aov``: its diagnostics AOVs of the frame
+    ``viscache``: the visibility cache's table; ``cv``: pt's radiance cells; ``vc_aov``: its diagnostics AOVs of the frame
     (``viscache.stage.Aov``; outputs only, never read by the next frame)."""
 
     res: Any = None
@@ -90,6 +90,7 @@ class FrameState:
     keys: Any = None
     viscache: Any = None
     vc_aov: Any = None
+    cv: Any = None  # pt's radiance cells (``integrators/cv.py``; pt.cv.mode != off)
 
 
 @pytree_dataclass

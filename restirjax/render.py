@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .accel import Accel, build_accel
+from .integrators import cv as cv_cells
 from .integrators import rtxdi
 from .integrators.gbuffer import gbuffer_pass
 from .integrators.pt import PTConfigError, PTParams, PTStatic, pt_pass, vertex_zeros
@@ -243,6 +244,8 @@ def init_state(cfg: RenderConfig, scene) -> FrameState:
     state = rtxdi.init_state(cfg.restir, scene, cfg.screen) if cfg.restir is not None else FrameState()
     if vc_stage.enabled(cfg):
         state = state.replace(viscache=vc_stage.init(cfg, scene), vc_aov=vc_stage.init_aov(cfg))
+    if cfg.pt is not None and cfg.pt.cv_mode != "off":
+        state = state.replace(cv=cv_cells.empty(cfg.pt.cv_cells))
     return state
 
 
@@ -346,9 +349,10 @@ def stats_summary(total: FrameStats, cfg: RenderConfig, n_frames: int) -> dict[s
 
 def state_memory(state: FrameState) -> dict[str, float]:
     """MiB held across frames (exact, from the arrays' shapes): ``state_mb`` (the whole ``FrameState``: reservoirs,
-    surfaces, pool, hash keys, visibility cache) and ``pool_mb`` (the cell pool's slots and hash keys)."""
+    surfaces, pool, hash keys, visibility cache, radiance cells), ``pool_mb`` (the cell pool's slots and hash keys)
+    and ``cv_mb`` (pt's radiance cells)."""
     mib = lambda tree: sum(int(a.size) * a.dtype.itemsize for a in jax.tree.leaves(tree)) / 2**20  # noqa: E731
-    return {"state_mb": mib(state), "pool_mb": mib((state.pool, state.keys))}
+    return {"state_mb": mib(state), "pool_mb": mib((state.pool, state.keys)), "cv_mb": mib(state.cv)}
 
 
 def pt_bounce_stats(total: FrameStats, cfg: RenderConfig, n_frames: int) -> dict[str, float]:
@@ -357,7 +361,8 @@ def pt_bounce_stats(total: FrameStats, cfg: RenderConfig, n_frames: int) -> dict
     ``pt_rays_b{k}`` (shadow + BSDF rays at x_{k+1}: rays = camera rays + sum_k pt_rays_b{k}), and the rates
     ``pt_rays_per_px_b{k}``, ``pt_shadow_rays_per_px_b{k}``, ``pt_alive_pct_b{k}`` (lanes alive at x_{k+1},
     % of pixels) and ``pt_pool_hit_pct_b{k}`` (pt.di_secondary = pool: % of the live lanes at x_{k+1} whose cell
-    the pool holds).  Empty for the other integrators."""
+    the pool holds) and ``pt_cv_skip_pct_b{k}`` (pt.cv.mode != off: % of the lanes reaching x_{k+1} that the
+    radiance control variate ended there).  Empty for the other integrators."""
     if total.pt_vertex is None:
         return {}
     from .integrators.pt import VERTEX_FIELDS
@@ -374,6 +379,8 @@ def pt_bounce_stats(total: FrameStats, cfg: RenderConfig, n_frames: int) -> dict
         out[f"pt_shadow_rays_per_px_b{k}"] = col["shadow_rays"] / n
         out[f"pt_alive_pct_b{k}"] = 100.0 * col["alive"] / n
         out[f"pt_pool_hit_pct_b{k}"] = 100.0 * col["pool_hits"] / col["alive"] if col["alive"] else 0.0
+        reach = col["alive"] + col["cv_skips"]  # lanes that reached x_{k+1}: shaded, or ended there by the CV
+        out[f"pt_cv_skip_pct_b{k}"] = 100.0 * col["cv_skips"] / reach if reach else 0.0
     return out
 
 

@@ -46,20 +46,21 @@ RESTIR_POOL = 8  # pool reads: slot choice + selection, 2 x k_max per pixel
 RESTIR_PREPASS = 9  # pool pre-pass: candidate streams as RESTIR_INITIAL, at the Bayer phase's writers
 RESTIR_POOL_INSERT = 10  # Bitterli RIS at insert: 2 selections per writer
 VISCACHE = 11  # visibility cache: one trace decision per query, per (cache stage, path vertex)
-# The path tracer ``pt`` (pathtracing.md §1.5; 13-15 are unassigned, 21-23 reserved for RESTIR_PT, BDPT_LIGHT,
+# The path tracer ``pt`` (pathtracing.md §1.5; 14-15 are unassigned, 21-23 reserved for RESTIR_PT, BDPT_LIGHT,
 # BDPT_CONNECT): per path vertex j >= 2 (vertex 1 draws NEE / BSDF as vanilla)
 PT_NEE = 16  # 3 per pixel per vertex: light selection, uv on the light
 PT_BSDF = 17  # 3 per pixel per vertex: BSDF direction, lobe choice
 PT_RR = 18  # 1 per pixel per vertex (j >= 1): Russian roulette
 PT_CELL = 19  # pt.di_secondary = pool: 3 per pixel per vertex j >= 2 (level dither, lookup jitter)
 PT_DI = 20  # pt.di_secondary = ris | pool: 4 per pixel per (vertex j >= 2, candidate)
+PT_CV = 13  # pt.cv.mode = rad: 1 per pixel per vertex j >= 2 (the control variate's continuation B)
 PT_POOL = 12  # pt.di_secondary = pool: slot choice + selection, 2 x max_k_pool_secondary per pixel per vertex
 
 STAGES = {"CAMERA": CAMERA, "NEE": NEE, "BSDF": BSDF, "RESTIR_TILES": RESTIR_TILES, "RESTIR_INITIAL": RESTIR_INITIAL,
           "RESTIR_TEMPORAL": RESTIR_TEMPORAL, "RESTIR_SPATIAL": RESTIR_SPATIAL, "RESTIR_POOL": RESTIR_POOL,
           "RESTIR_PREPASS": RESTIR_PREPASS, "RESTIR_POOL_INSERT": RESTIR_POOL_INSERT,
           "VISCACHE": VISCACHE, "PT_NEE": PT_NEE, "PT_BSDF": PT_BSDF, "PT_RR": PT_RR,
-          "PT_DI": PT_DI, "PT_CELL": PT_CELL, "PT_POOL": PT_POOL}
+          "PT_DI": PT_DI, "PT_CELL": PT_CELL, "PT_POOL": PT_POOL, "PT_CV": PT_CV}
 
 _FOLD_MAX = 2**32  # fold_in data is a uint32
 
@@ -196,6 +197,8 @@ PT_DI_SAMPLE = declare("pt.di", PT_DI, 0, PT_MAX_VERTICES * PT_DI_CANDIDATES,
                        "(N, 4) per (path vertex j >= 2, candidate i) at index j * 32 + i: light choice, uv, selection")
 PT_CELL_DRAW = declare("pt.cell", PT_CELL, 0, PT_MAX_VERTICES,
                        "(N, 3) per path vertex j >= 2 at index j: level dither, tangent-plane lookup jitter (u, v)")
+PT_CV_DRAW = declare("pt.cv", PT_CV, 0, PT_MAX_VERTICES,
+                     "(N,) per path vertex j >= 2 at index j: the radiance control variate's continuation B < q")
 PT_POOL_READ = declare("pt.pool.read", PT_POOL, 0, PT_MAX_VERTICES,
                        "a key per path vertex j >= 2 at index j: (2, max_k_pool_secondary, N) slot choice, selection")
 

@@ -163,6 +163,8 @@ def _max_configs():
     # and the cell pool at secondary vertices (its cell dither / jitter draws and slot reads)
     out.append(("pt+pool", render.RenderConfig(variant="pt", width=RES, height=RES,
                                                pt=PTStatic(di_secondary="pool", level_dither=True))))
+    # pt's radiance control variate (its continuation draw at every secondary vertex)
+    out.append(("pt+cv", render.RenderConfig(variant="pt", width=RES, height=RES, pt=PTStatic(cv_mode="rad"))))
     return out
 
 

@@ -109,6 +109,7 @@ from ..types import pytree_dataclass
 from ..viscache import config as vc_config
 from ..viscache import query as vc_query
 from ..viscache import stage as vc_stage
+from . import cv as cv_mod
 from . import rtxdi
 from .gbuffer import GBuffer
 from .vanilla import VertexTerms, shade_vertex, vanilla_uniforms
@@ -124,6 +125,14 @@ MAX_WRITE_LEVELS = 3  # pt.max_write_levels' bound (one claim and insert per coa
 
 def _pool(st) -> bool:
     return st.di_secondary == "pool"
+
+
+def _cv(st) -> bool:
+    return st.cv_mode != "off"
+
+
+def _cv_rad(st) -> bool:
+    return st.cv_mode == "rad"
 
 
 def _rule(*rules):
@@ -191,6 +200,18 @@ class PTStatic:
                            "sampler's density pmf pdf_omega on both sides: bounded where light sampling alone "
                            "has infinite variance, e.g. next to an emitting wall)")
 
+    cv_mode: str = knob("off", "pt.cv.mode", "choice", choices=cv_mod.MODES, used_by=PT,
+                        doc="the per-cell radiance control variate at x_j, j >= pt.cv.start (pathtracing.md §3.4, "
+                            "integrators/cv.py): off | rad (cell mean + Russian-rouletted residual: unbiased) | "
+                            "biased_terminate (the cell mean replaces the rest of the path where the cell is trusted "
+                            "and the path spread exceeds the cell: biased, a failed-approach candidate)")
+    cv_cells: int = knob(1 << 20, "pt.cv.cells", "int", 1, 1 << 26, pow2=True, used_by=PT, when=_cv,
+                         when_doc="pt.cv.mode=rad|biased_terminate",
+                         doc="buckets of the radiance cells (24 B each: key, count, mean RGB, m2 of luminance)")
+    cv_bayer_n: int = knob(2, "pt.cv.bayer_n", "int", 1, 16, used_by=PT, when=_cv,
+                           when_doc="pt.cv.mode=rad|biased_terminate",
+                           doc="the Bayer phase of the CV's writers: 1 in bayer_n^2 pixels records its path's R̂ a frame")
+
     def __post_init__(self):
         m = self.max_bounces
         if isinstance(m, bool) or not isinstance(m, int) or not 0 <= m <= MAX_BOUNCES:
@@ -217,6 +238,14 @@ class PTStatic:
         c = self.max_k_pool_secondary
         if isinstance(c, bool) or not isinstance(c, int) or not 1 <= c <= 4096:
             raise PTConfigError("pt.max_k_pool_secondary", c, "an integer in [1, 4096]")
+        if self.cv_mode not in cv_mod.MODES:
+            raise PTConfigError("pt.cv.mode", self.cv_mode, f"one of {list(cv_mod.MODES)}")
+        c = self.cv_cells
+        if isinstance(c, bool) or not isinstance(c, int) or not 1 <= c <= 1 << 26 or c & (c - 1):
+            raise PTConfigError("pt.cv.cells", c, f"a power of two in [1, {1 << 26}]")
+        c = self.cv_bayer_n
+        if isinstance(c, bool) or not isinstance(c, int) or not 1 <= c <= 16:
+            raise PTConfigError("pt.cv.bayer_n", c, "an integer in [1, 16]")
         if self.di_mis not in DI_MIS:
             raise PTConfigError("pt.di_mis", self.di_mis, f"one of {list(DI_MIS)}")
         c = self.max_local_secondary
@@ -299,13 +328,38 @@ class PTParams:
                                    when_doc="pt.di_secondary=pool",
                                    doc="every pool writer (x_1's and the secondary ones) also inserts its winner at "
                                        "L+1 ... L+write_levels (pyramid writes); at most pt.max_write_levels")
+    cv_start: jax.Array = knob(2, "pt.cv.start", "int", 2, MAX_BOUNCES + 1, used_by=PT, when=_cv,
+                               when_doc="pt.cv.mode=rad|biased_terminate",
+                               doc="first vertex x_j that the radiance control variate may end (x_1 never)")
+    cv_alpha: jax.Array = knob(1.0, "pt.cv.alpha", "float", 0.0, 1.0, used_by=PT, when=_cv_rad,
+                               when_doc="pt.cv.mode=rad",
+                               doc="CV coefficient: R̂' = alpha g + (B/q)(R̂ - alpha g) (0: plain Russian roulette)")
+    cv_kappa: jax.Array = knob(2.0, "pt.cv.kappa", "float", 0.0, 1e6, used_by=PT, when=_cv_rad,
+                               when_doc="pt.cv.mode=rad",
+                               doc="survival scale: q = clip(kappa rho_c, q_min, 1), rho_c the cell's relative RMS "
+                                   "residual of luminance")
+    cv_q_min: jax.Array = knob(0.0625, "pt.cv.q_min", "float", 1e-6, 1.0, used_by=PT, when=_cv_rad,
+                               when_doc="pt.cv.mode=rad",
+                               doc="survival floor (1: the CV never ends a path: the no-CV image)")
+    cv_n_min: jax.Array = knob(16, "pt.cv.n_min", "int", 1, 1 << 24, used_by=PT, when=_cv,
+                               when_doc="pt.cv.mode=rad|biased_terminate",
+                               doc="samples a cell needs before it is trusted (q = 1, no termination before)")
+    cv_m_cap: jax.Array = knob(256, "pt.cv.m_cap", "int", 1, 1 << 24, used_by=PT, when=_cv,
+                               when_doc="pt.cv.mode=rad|biased_terminate",
+                               doc="a cell's count saturates here (forgetting: older frames weigh less)")
+    cv_footprint_px: jax.Array = knob(8.0, "pt.cv.footprint_px", "float", 1e-3, 1e4, used_by=PT, when=_cv,
+                                      when_doc="pt.cv.mode=rad|biased_terminate",
+                                      doc="a radiance cell spans this many pixels at the vertex's camera distance "
+                                          "(SHaRC's voxel rule; our definition)")
 
 
 PARAM_DTYPES = {"bounces": jnp.int32, "rr": jnp.bool_, "rr_start": jnp.int32, "rr_pmax": jnp.float32,
                 "only_bounce": jnp.int32, "n_local_secondary": jnp.int32, "k_pool_secondary": jnp.int32,
                 "level_bias": jnp.float32, "c_cone": jnp.float32, "cone_lambert": jnp.float32, "c_pdf": jnp.float32,
                 "level_fixed": jnp.int32, "jitter": jnp.float32, "read_fallback": jnp.int32,
-                "pool_write_depth": jnp.int32, "write_levels": jnp.int32, "pool_max_age": jnp.int32}
+                "pool_write_depth": jnp.int32, "write_levels": jnp.int32, "pool_max_age": jnp.int32,
+                "cv_start": jnp.int32, "cv_alpha": jnp.float32, "cv_kappa": jnp.float32, "cv_q_min": jnp.float32,
+                "cv_n_min": jnp.int32, "cv_m_cap": jnp.int32, "cv_footprint_px": jnp.float32}
 
 # Per-bounce counters (pathtracing.md §1.6): rows of ``trace_paths``' (len(VERTEX_FIELDS), max_bounces + 1)
 # int32 table; column k is vertex x_{k+1} (bounce k; column 0 is the primary hit x_1, camera rays are not
@@ -316,6 +370,7 @@ VERTEX_FIELDS = (
     "bsdf_rays",  # BSDF rays traced from x_{k+1} (continuation or emission; sum + camera + shadow = rays)
     "rr_kills",  # lanes whose BSDF ray from x_{k+1} the roulette refused (a valid sample that was needed)
     "pool_hits",  # pt.di_secondary = pool: live lanes at x_{k+1}, k >= 1, whose cell the pool holds (reads ran)
+    "cv_skips",  # pt.cv.mode != off: lanes the radiance control variate ended at x_{k+1} (not in alive)
 )
 
 
@@ -380,12 +435,13 @@ def vertex_zeros(st: PTStatic) -> jax.Array:
     return jnp.zeros((len(VERTEX_FIELDS), st.max_bounces + 1), jnp.int32)
 
 
-def _vertex_counts(t, pool_hits=None, shadow_rays=None) -> jax.Array:
+def _vertex_counts(t, pool_hits=None, shadow_rays=None, cv_skips=None) -> jax.Array:
     """One vertex's column of the per-bounce table, from its ``VertexTerms`` (gate extra: (1/P, kills))."""
     c = t.counters
     hits = jnp.int32(0) if pool_hits is None else jnp.sum(pool_hits).astype(jnp.int32)
+    skips = jnp.int32(0) if cv_skips is None else jnp.sum(cv_skips).astype(jnp.int32)
     sh = c.shadow_rays if shadow_rays is None else shadow_rays
-    return jnp.stack([c.vis_queries, sh, c.bsdf_rays, jnp.sum(t.gate[1]).astype(jnp.int32), hits])
+    return jnp.stack([c.vis_queries, sh, c.bsdf_rays, jnp.sum(t.gate[1]).astype(jnp.int32), hits, skips])
 
 
 def fresh_ris(scene, g: GBuffer, sampler: str, st: PTStatic, p: PTParams, seed, frame, j) -> rs.Reservoir:
@@ -580,7 +636,7 @@ def pool_vertex(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
 
 
 def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParams, seed, frame, qr=None, pv=None,
-                primary=None):
+                primary=None, cvv=None):
     """Radiance (N, 3) of b-bounce paths from the G-buffer ``g``, the frame's ``Counters`` (vis_queries,
     shadow_rays, bsdf_rays and the cache's vc_* query counters summed over the vertices), x_1's shadow
     ``VisAnswer`` (its lane records and diagnostics), the per-bounce counter table (``VERTEX_FIELDS`` x
@@ -598,15 +654,19 @@ def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
     ``pv``: the ``PoolView`` that ``pt.di_secondary = pool`` reads (None otherwise); the lanes carry their
     §2 footprint from x_1 on.  ``primary``: (radiance L_e + D_1, shadow rays) of the ReSTIR DI variant that
     shaded x_1 (``pt.di_primary != vanilla``): x_1 then only samples the BSDF ray that continues the path (vanilla's
-    BSDF stream; its emission is not collected, the ReSTIR estimate covers it)."""
+    BSDF stream; its emission is not collected, the ReSTIR estimate covers it).
+
+    ``cvv``: the ``cv.CVView`` of ``pt.cv.mode != off`` (None otherwise); the return then has a seventh entry, the
+    frame's CV records (bucket, checksum, valid, R̂, pixel) for ``cv.update``."""
     f = scene.features
     n_px = g.hit.shape[0]
     zero3 = jnp.zeros((n_px, 3), jnp.float32)
     only = jnp.asarray(p.only_bounce, jnp.int32)
     if f.n_lights == 0:  # nothing emits: vanilla's answer (black without visible emission)
         n_hit = jnp.sum(g.hit).astype(jnp.int32)
-        return (jnp.where(only < 0, g.Le, zero3), Counters.zeros().set(vis_queries=n_hit), None,
-                vertex_zeros(st).at[0, 0].set(n_hit), None, None)
+        out = (jnp.where(only < 0, g.Le, zero3), Counters.zeros().set(vis_queries=n_hit), None,
+               vertex_zeros(st).at[0, 0].set(n_hit), None, None)
+        return out + ((None,) if cvv is not None else ())
     emitters = f.n_emissive > 0 or f.has_env  # what a BSDF ray can hit
     b = jnp.clip(jnp.asarray(p.bounces, jnp.int32), 0, st.max_bounces)
     bound = st.max_bounces + 2  # vertex indices j in [1, max_bounces + 1]
@@ -664,8 +724,44 @@ def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
         L = jnp.where(only < 0, L1, jnp.where(keep(1) & g.hit[:, None], L1 - g.Le, zero3))
         per_vertex = vertex_zeros(st).at[:, 0].set(_vertex_counts(t1, shadow_rays=sh1))
     if st.max_bounces == 0:
-        return L, counters, t1.ans, per_vertex, None, None
+        return (L, counters, t1.ans, per_vertex, None, None) + ((None,) if cvv is not None else ())
     g2, beta2 = step(1, g, one, t1)
+    biased = st.cv_mode == "biased_terminate"
+
+    def spread_step(a, g, terms, g_n):
+        """The path spread at x_{j+1} (levels' pdf rule, unscaled) from x_j's: + t / sqrt(p_b |cos_{j+1}|)."""
+        pdf_b = bsdf_pdf(scene, g.mat, g.n, g.wo, terms.wi)
+        d = jnp.where(g_n.hit, terms.hit.t, 0.0) / jnp.sqrt(jnp.maximum(pdf_b * jnp.abs(dot(g_n.n, terms.wi)), 1e-30))
+        return a + jnp.where(g_n.hit & jnp.isfinite(d), d, 0.0)
+
+    def cv_vertex(j, gs, beta, cvl, pix_s, n):
+        """The radiance CV at x_j (integrators/cv.py): before x_j is shaded, lanes with j >= cv.start add
+        beta alpha g (1 - B/q) and go on with beta B/q (B = 0 ends them: no NEE at x_j); biased_terminate adds
+        beta g and ends trusted lanes whose spread exceeds the cell.  Returns (g, beta, term, cvl, ended)."""
+        L_all, rb, rc, rL, rbeta, a = cvl
+        active = gs.hit & (j >= p.cv_start)
+        bucket, check, found, size = cv_mod.cell_of(scene, cvv, gs.x, gs.n, p.cv_footprint_px)
+        gbar, q, trusted = cv_mod.survival(cvv.cells, bucket, found, p)
+        if biased:
+            ended = active & trusted & (a >= size)
+            term = jnp.where(ended[:, None], beta * gbar, 0.0)
+            beta_n = jnp.where(ended[:, None], 0.0, beta)
+        else:
+            u = rng.uniform(rng.PT_CV_DRAW, seed, frame, (n,), j, bound=bound)
+            q = jnp.where(active, q, 1.0)
+            keep_b = u < q  # q = 1: always
+            inv = jnp.where(keep_b, 1.0 / q, 0.0)
+            ended = active & ~keep_b
+            term = jnp.where(active[:, None], beta * (jnp.asarray(p.cv_alpha, jnp.float32) * gbar) *
+                             (1.0 - inv)[:, None], 0.0)
+            beta_n = jnp.where(active[:, None], beta * inv[:, None], beta)
+        gs = gs.replace(hit=gs.hit & ~ended)
+        rec = cvv.writers[pix_s] & gs.hit & active & (rb < 0)  # the lane's first CV vertex where it goes on
+        rb = jnp.where(rec, bucket, rb)
+        rc = jnp.where(rec, check, rc)
+        rL = jnp.where(rec[:, None], L_all + term, rL)
+        rbeta = jnp.where(rec[:, None], beta_n, rbeta)
+        return gs, beta_n, term, (L_all, rb, rc, rL, rbeta, a), ended
     fp2 = None
     if pv is not None:  # the footprint at x_1 (restir_3d's) and at x_2
         fp2 = footprint_step(levels.start(pv.cam, g.depth, pv.height, pv.footprint_px), g, t1, g2, u_b1)
@@ -689,12 +785,16 @@ def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
     def vertex(c, n):
         """x_j on lanes [0, n): every lane, or (compaction) the prefix that holds the live ones; lanes >= n are
         dead and keep their values.  Inside a prefix every draw is its lanes' pixels' (``rng.lanes``)."""
-        j, L, beta, gj, cnt, pvt, recs, fp, wr, pix, lvl = c
+        j, L, beta, gj, cnt, pvt, recs, fp, wr, cvl, pix, lvl = c
         part = n < n_px
         cut = (lambda a: a[:n]) if part else (lambda a: a)
         beta_s, g_s, pix_s = cut(beta), jax.tree.map(cut, gj), cut(pix)
         fp_s = None if fp is None else jax.tree.map(cut, fp)
+        cvl_s = None if cvl is None else jax.tree.map(cut, cvl)
+        cv_term = ended = None
         with rng.lanes(pix_s, n_px) if part else contextlib.nullcontext():
+            if cvl_s is not None:  # the radiance CV decides before x_j is shaded
+                g_s, beta_s, cv_term, cvl_s, ended = cv_vertex(j, g_s, beta_s, cvl_s, pix_s, n)
             u_l = rng.uniform(rng.PT_NEE_SAMPLE, seed, frame, (n, 3), j, bound=bound) \
                 if st.di_secondary == "vanilla" else None
             u_b = rng.uniform(rng.PT_BSDF_SAMPLE, seed, frame, (n, 3), j, bound=bound)
@@ -719,30 +819,39 @@ def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
                 t = shade_vertex(scene, accel, g_s, sampler, u_l, u_b, qj, j - 1, gate=gate_at(j, beta_s))
         zero = jnp.zeros((n, 3), jnp.float32)
         # the vertex's term is rounded before it joins the path's sum (no FMA across the two, in either layout)
-        L_s = cut(L) + jax.lax.optimization_barrier(
-            jnp.where(keep(j), beta_s * (t.L_light + t.L_bsdf * t.gate[0][:, None]), zero))
+        if cvl_s is None:
+            L_s = cut(L) + jax.lax.optimization_barrier(
+                jnp.where(keep(j), beta_s * (t.L_light + t.L_bsdf * t.gate[0][:, None]), zero))
+        else:  # the CV's term joins bounce j - 1's; L_all (every bounce) feeds the CV records
+            term = jax.lax.optimization_barrier(beta_s * (t.L_light + t.L_bsdf * t.gate[0][:, None]) + cv_term)
+            L_s = cut(L) + jnp.where(keep(j), term, zero)
+            cvl_s = (cvl_s[0] + term,) + cvl_s[1:]
         g_n, beta_n = step(j, t.g, beta_s, t)
         if fp_s is not None:
             fp_s = footprint_step(fp_s, t.g, t, g_n, u_b)
-        pvt = jax.lax.dynamic_update_slice(pvt, _vertex_counts(t, hits)[:, None], (0, j - 1))
+        if cvl_s is not None and biased:
+            cvl_s = cvl_s[:5] + (spread_step(cvl_s[5], t.g, t, g_n),)
+        pvt = jax.lax.dynamic_update_slice(pvt, _vertex_counts(t, hits, cv_skips=ended)[:, None], (0, j - 1))
         if write:  # row j - 2 holds x_j's records in pixel order (the loop visits each j once)
             recs = jax.tree.map(lambda buf, r: buf.at[j - 2, pix_s].set(r) if part else buf.at[j - 2].set(r),
                                 recs, t.ans.rec)
         put = (lambda full, a: full.at[:n].set(a)) if part else (lambda full, a: a)
         gj = jax.tree.map(put, gj, g_n)
         fp = None if fp is None else jax.tree.map(put, fp, fp_s)
-        return j + 1, put(L, L_s), put(beta, beta_n), gj, cnt + t.counters, pvt, recs, fp, wr, pix, lvl
+        cvl = None if cvl is None else jax.tree.map(put, cvl, cvl_s)
+        return j + 1, put(L, L_s), put(beta, beta_n), gj, cnt + t.counters, pvt, recs, fp, wr, cvl, pix, lvl
 
     def partition(c, level):
         """Live lanes (``gj.hit``) stably to the front, every per-lane array with them (``pix`` too)."""
-        j, L, beta, gj, cnt, pvt, recs, fp, wr, pix, _lvl = c
+        j, L, beta, gj, cnt, pvt, recs, fp, wr, cvl, pix, _lvl = c
         alive = gj.hit
         n_alive = jnp.sum(alive, dtype=jnp.int32)
         dest = jnp.where(alive, jnp.cumsum(alive, dtype=jnp.int32) - 1,
                          n_alive + jnp.cumsum(~alive, dtype=jnp.int32) - 1)
         perm = lambda a: jnp.zeros_like(a).at[dest].set(a)  # noqa: E731 - a bijection
         fp = None if fp is None else jax.tree.map(perm, fp)
-        return j, perm(L), perm(beta), jax.tree.map(perm, gj), cnt, pvt, recs, fp, wr, perm(pix), level
+        cvl = None if cvl is None else jax.tree.map(perm, cvl)
+        return j, perm(L), perm(beta), jax.tree.map(perm, gj), cnt, pvt, recs, fp, wr, cvl, perm(pix), level
 
     def body(c):
         if len(sizes) == 1:
@@ -754,13 +863,24 @@ def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
 
     wr0 = (pv.next_pool, pv.next_keys) if pv is not None and pv.next_pool is not None else None
     pix0 = jnp.arange(n_px, dtype=jnp.int32)
-    _, L, _, _, counters, per_vertex, recs, _, wr, pix, _ = jax.lax.while_loop(
-        cond, body, (jnp.int32(2), L, beta2, g2, counters, per_vertex, recs, fp2, wr0, pix0, jnp.int32(0)))
+    cvl0 = None
+    if cvv is not None:  # (L_all, record bucket (-1: none), checksum, L_rec, beta_rec, path spread)
+        a2 = spread_step(jnp.zeros((n_px,), jnp.float32), g, t1, g2) if biased else jnp.zeros((n_px,), jnp.float32)
+        # L holds only pt.only_bounce's terms; L_all every bounce (x_1: vanilla's L_e + D_1 + E_2, or the ReSTIR one)
+        L_all0 = primary[0] if primary is not None else \
+            g.Le + jnp.where(g.hit[:, None], t1.L_light + t1.L_bsdf * t1.gate[0][:, None], zero3)
+        cvl0 = (L_all0, jnp.full((n_px,), -1, jnp.int32), jnp.zeros((n_px,), jnp.uint32), zero3, zero3, a2)
+    _, L, _, _, counters, per_vertex, recs, _, wr, cvl, pix, _ = jax.lax.while_loop(
+        cond, body, (jnp.int32(2), L, beta2, g2, counters, per_vertex, recs, fp2, wr0, cvl0, pix0, jnp.int32(0)))
     if len(sizes) > 1:  # back to pixel order (pix is a permutation)
         L = jnp.zeros_like(L).at[pix].set(L)
     if recs is not None:
         recs = jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:]), recs)
-    return L, counters, t1.ans, per_vertex, recs, wr
+    if cvv is None:
+        return L, counters, t1.ans, per_vertex, recs, wr
+    L_all, rb, rc, rL, rbeta, _a = cvl
+    R = safe_div(L_all - rL, rbeta)  # R̂ = (L_final - L_rec) / beta_rec, per channel (0 where beta_rec is)
+    return L, counters, t1.ans, per_vertex, recs, wr, (rb, rc, rb >= 0, R, pix)
 
 
 def pool_view(cfg, fin, v) -> PoolView | None:
@@ -774,14 +894,29 @@ def pool_view(cfg, fin, v) -> PoolView | None:
                     next_pool=v.next.pool, next_keys=v.next.keys, addr=rtxdi.pool_addressing(cfg, fin))
 
 
+def cv_view(cfg, fin, v) -> cv_mod.CVView | None:
+    """The previous frames' radiance cells as ``pt.cv.mode != off`` reads them (None with the CV off)."""
+    if cfg.pt.cv_mode == "off":
+        return None
+    return cv_mod.CVView(cells=fin.state.cv, cam=v.cam, height=cfg.height,
+                         writers=pool_mod.bayer_writers(cfg.width, cfg.height, cfg.pt.cv_bayer_n, fin.frame))
+
+
 def pt_pass(cfg, fin, v):
     """Stage: the path tracer from the G-buffer (the radiance and its ray counts).  With ``pt.di_primary`` a
     ReSTIR variant, its passes ran before this one: their radiance ``v.L`` is x_1's L_e + D_1 and their counters
     are in ``v.counters`` (the per-bounce table's x_1 column counts their shadow rays)."""
     primary = None if cfg.pt.di_primary == "vanilla" else (v.L, v.counters.shadow_rays)
-    L, c, ans, per_vertex, recs, written = trace_paths(fin.scene, fin.accel, v.g, cfg.sampler, cfg.pt, fin.params.pt,
-                                              fin.params.seed, fin.frame, vc_stage.querier(cfg, fin, v),
-                                              pool_view(cfg, fin, v), primary)
+    cvv = cv_view(cfg, fin, v)
+    out = trace_paths(fin.scene, fin.accel, v.g, cfg.sampler, cfg.pt, fin.params.pt, fin.params.seed, fin.frame,
+                      vc_stage.querier(cfg, fin, v), pool_view(cfg, fin, v), primary, cvv)
+    L, c, ans, per_vertex, recs, written = out[:6]
+    if cvv is not None:  # this frame's R̂ records: the next frame's cells (readers saw only the previous ones)
+        cells = cvv.cells
+        if out[6] is not None:
+            rb, rc, ok, R, pix = out[6]
+            cells, _dropped = cv_mod.update(cells, jnp.maximum(rb, 0), rc, ok, R, pix, fin.params.pt.cv_m_cap)
+        v = v.replace(next=v.next.replace(cv=cells))
     if ans is not None:
         v = vc_stage.take(cfg, v, ans, aov=True)  # x_1's records and the diagnostics AOVs
     if recs is not None:  # x_2 ... x_{max_bounces+1}: into the same update (one scatter with x_1's)
@@ -791,6 +926,6 @@ def pt_pass(cfg, fin, v):
     return v.replace(L=L, counters=v.counters + c, pt_vertex=per_vertex)
 
 
-__all__ = ["DI_MIS", "DI_PRIMARY", "DI_SECONDARY", "PoolView", "bsdf_continuation", "cell_lookup", "fresh_ris",
+__all__ = ["cv_view", "DI_MIS", "DI_PRIMARY", "DI_SECONDARY", "PoolView", "bsdf_continuation", "cell_lookup", "fresh_ris",
            "pool_vertex", "pool_view", "MAX_BOUNCES", "PTConfigError", "PTParams", "PTStatic", "VERTEX_FIELDS", "check_params", "make_params",
            "pt_pass", "ris_vertex", "trace_paths", "vertex_zeros"]
