@@ -7,7 +7,10 @@ A step decides each carried-out knob from its own job's rows with the rule in ``
 - ``{metric: err_pct, spp: 16, pick: best}``: the swept value whose mean metric (over scenes and
   seeds) is best (psnr highest, every other metric lowest); ``variants: [labels]`` restricts the rows;
 - ``{metric: art5, spp: 4, pick: smallest_at_parity}``: the smallest swept value whose metric is at
-  parity with (or better than) the best value's, by the tables' seed-spread verdict (|Δ| ≤ 2 SE).
+  parity with (or better than) the best value's, by the tables' seed-spread verdict (|Δ| ≤ 2 SE);
+- ``bias_parity_with: <value>`` (with either pick): only values whose |bias_pct| is at parity with (or below)
+  that value's, by the same verdict, are candidates (a biased switch is carried only where its bias is not
+  measurable: step 38's decision between the unbiased CV and terminating into cells).
 
 The decisions are merged into ``<results_dir>/carries.json`` (atomically, under a lock), each with the
 step, the rule, the job folder and the per-value means it was decided from.  A later step reads the
@@ -107,6 +110,11 @@ def decide(df, step) -> dict[str, dict]:
         finite = {v: x for v, x in means.items() if np.isfinite(x)}
         if not finite:
             continue
+        ref = r.get("bias_parity_with")
+        if ref is not None and "bias_pct" in sub:  # candidates: |bias| not significantly above ref's
+            ab = {v: sub[sub[key] == v]["bias_pct"].astype(float).abs().tolist() for v in vals}
+            if ref in ab:
+                finite = {v: x for v, x in finite.items() if v == ref or compare(ab[v], ab[ref], False)[2] != "trail"}
         best = (max if hib else min)(finite, key=finite.get)
         pick = r.get("pick", "best")
         choice = best
@@ -117,7 +125,8 @@ def decide(df, step) -> dict[str, dict]:
                     choice = v
                     break
         where = f" at x{int(r['spp'])}" if r.get("spp") is not None else ""
-        out[key] = {"value": _plain(choice, key), "rule": f"{pick} {m}{where}",
+        bias_note = f" among values with |bias%| at parity with {ref}" if ref is not None else ""
+        out[key] = {"value": _plain(choice, key), "rule": f"{pick} {m}{where}{bias_note}",
                     "evidence": {str(_plain(v, key)): x for v, x in means.items()}}
     return out
 

@@ -90,6 +90,7 @@ class StepCfg:
 class ReferenceCfg:
     spp: int = 1024
     sampler: str = "power"
+    truncation_b: int = -1  # >= 0: pt rows are also scored against reference(truncation_b) (trunc_* columns)
 
 
 def _knob_groups():
@@ -197,9 +198,9 @@ TABLE_KINDS = ("metrics", "delta", "ratio", "timing", "equal_time", "pareto", "p
 TABLE_METRICS = ("err_pct", "art5", "rmse", "relmse", "psnr", "flip", "bias_pct", "ms_per_frame", "rays_traced_pct",
                  "shadow_rays_per_px", "rays_per_px", "mrays_per_s", "vc_traced_pct", "vc_collision_pct",
                  "vc_live_keys_mean", "vc_obs_per_key", "vc_halvings", "vc_flips", "pool_collisions", "pool_mb",
-                 "state_mb")
+                 "state_mb", "cv_mb", "energy_pct", "trunc_err_pct", "trunc_relmse", "trunc_bias_pct")
 # pt's per-vertex columns are metrics too: ``<rate>_b<k>`` (runner.PT_BOUNCE_RATES, vertex x_{k+1})
-PT_VERTEX_METRIC = re.compile(r"^(rays_per_px|shadow_rays_per_px|alive_pct|pool_hit_pct)_b(\d|[1-5]\d|6[0-4])$")
+PT_VERTEX_METRIC = re.compile(r"^(rays_per_px|shadow_rays_per_px|alive_pct|pool_hit_pct|cv_skip_pct)_b(\d|[1-5]\d|6[0-4])$")
 
 
 def is_table_metric(m) -> bool:
@@ -374,6 +375,7 @@ def validate(cfg: DictConfig) -> None:
         if cfg[k] is not None:
             _check_int(k, cfg[k], 1, MAX_RESOLUTION)
     _check_int("reference.spp", cfg.reference.spp, 1, 1 << 24)
+    _check_int("reference.truncation_b", cfg.reference.get("truncation_b", -1), -1, 64)
     if cfg.reference.sampler not in KNOWN_SAMPLERS:
         raise LadderConfigError("reference.sampler", cfg.reference.sampler, f"one of {list(KNOWN_SAMPLERS)}")
     if cfg.accel not in BACKENDS:

@@ -200,7 +200,7 @@ def plan_runs(cfg, scenes, variants, warn: bool = True) -> list[RunSpec]:
     combos = [dict(zip(keys, vals)) for vals in itertools.product(*(axes[k] for k in keys))] or [{}]
     consumed = {k: False for k in list(scalars) + keys}
     index = {v.label: i for i, v in enumerate(st.variants)}
-    runs, seen = [], set()
+    runs, seen, empty_bounce = [], set(), set()
     for v in variants:
         where = f"step.variants[{index.get(v.label, '?')}] ({v.label})."
         own = {k: check_knob(k, x, where + "params.") for k, x in v.params.items()}
@@ -243,9 +243,16 @@ def plan_runs(cfg, scenes, variants, warn: bool = True) -> list[RunSpec]:
                               bvh_compact=bool(cfg.bvh_compact), embree_threads=int(cfg.embree_threads),
                               static=repr(c.cfg), budget_ms=bud)
                 ident = (run.scene_used, run.variant, run.spp, run.budget_ms, run.seed, run.knobs, run.static)
+                eff = dict(run.knobs)
+                if int(eff.get("pt.only_bounce", -1)) > int(eff.get("pt.bounces", 0)):
+                    empty_bounce.add((v.label, eff["pt.only_bounce"], eff["pt.bounces"]))
+                    continue  # bounce k of a b < k path tracer: nothing to render
                 if ident not in seen:
                     seen.add(ident)
                     runs.append(run)
+    if empty_bounce and warn:
+        log.info("not planned: %d pt.only_bounce > pt.bounces combinations (that bounce is not rendered), e.g. "
+                 "%s only_bounce=%s at bounces=%s", len(empty_bounce), *sorted(empty_bounce)[0])
     for k, used in consumed.items():
         if not used:
             val = scalars.get(k, axes.get(k))
@@ -261,12 +268,16 @@ def timing_mode(cfg) -> bool:
     return bool(cfg.get("timing_mode", False)) or bool(budgets(cfg))
 
 
-def reference_of(run: RunSpec) -> tuple[str, int]:
-    """The reference a run is scored against: direct illumination for the DI integrators, the converged
-    ``pt`` image at the run's own b for the path tracer (every error and bias% of a pt row uses it)."""
+def reference_of(run: RunSpec) -> tuple[str, int, int]:
+    """The reference a run is scored against, (integrator, b, only_bounce): direct illumination for the DI
+    integrators, the converged ``pt`` image at the run's own b for the path tracer (every error and bias% of a pt
+    row uses it), and for a row of ``pt.only_bounce`` = k the converged image of bounce k alone (keyed at b = k:
+    its expectation is the same at every b >= k)."""
     if run.integrator == "pt":
-        return "pt", int(dict(run.knobs)["pt.bounces"])
-    return "vanilla", 0
+        kn = dict(run.knobs)
+        only = int(kn.get("pt.only_bounce", -1))
+        return ("pt", only, only) if only >= 0 else ("pt", int(kn["pt.bounces"]), -1)
+    return "vanilla", 0, -1
 
 
 def parity_meta(runs, baseline: str):
@@ -287,7 +298,9 @@ def config_hash(run: RunSpec, scene, cfg, device: str = "") -> str:
                     run.width, run.height, run.spp, run.seed, run.warmup, run.accel, run.bvh_compact,
                     run.embree_threads] + ([run.budget_ms] if run.budget_ms else []),
             "knobs": [[k, v] for k, v in run.knobs], "static": run.static, "scene_hash": scene.content_hash,
-            "reference": [cfg.reference.spp, cfg.reference.sampler], "flip": bool(cfg.flip),
+            "reference": [cfg.reference.spp, cfg.reference.sampler] + (
+                [int(cfg.reference.truncation_b)] if int(cfg.reference.get("truncation_b", -1)) >= 0 else []),
+            "flip": bool(cfg.flip),
             "code": code_version(everything=True), "device": device}
     return hashlib.sha256(json.dumps(blob, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
@@ -438,17 +451,26 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
         if akey not in accels:
             accels[akey] = make_accel(sc, run)
         accel = accels[akey]
-        integ, b = reference_of(run)
-        rkey = (run.scene_used, run.width, run.height, integ, b)
-        if rkey not in refs:
-            with file_lock(results_dir / "references" / f".{run.scene_used}.lock"):
-                what = f"reference {run.scene_used}" + (f" pt b={b}" if integ == "pt" else "")
-                rbar = _progress(cfg.reference.spp, what, cfg.progress, 1, False)
-                refs[rkey] = ensure_reference(sc, run.width, run.height, spp=int(cfg.reference.spp),
-                                              sampler=cfg.reference.sampler, results_dir=results_dir,
-                                              progress=rbar, accel=accel, integrator=integ, bounces=b)
-                rbar.close()
-        ref_mean = refs[rkey][0]
+
+        def reference(integ, b, only=-1):
+            rkey = (run.scene_used, run.width, run.height, integ, b, only)
+            if rkey not in refs:
+                with file_lock(results_dir / "references" / f".{run.scene_used}.lock"):
+                    what = f"reference {run.scene_used}" + (f" pt b={b}" if integ == "pt" else "") + (
+                        f" bounce {only} only" if only >= 0 else "")
+                    rbar = _progress(cfg.reference.spp, what, cfg.progress, 1, False)
+                    refs[rkey] = ensure_reference(sc, run.width, run.height, spp=int(cfg.reference.spp),
+                                                  sampler=cfg.reference.sampler, results_dir=results_dir,
+                                                  progress=rbar, accel=accel, integrator=integ, bounces=b,
+                                                  only_bounce=only)
+                    rbar.close()
+            return refs[rkey][0]
+
+        integ, b, only = reference_of(run)
+        ref_mean = reference(integ, b, only)
+        trunc_b = int(cfg.reference.get("truncation_b", -1))
+        pt_full = reference("pt", int(dict(run.knobs)["pt.bounces"])) if integ == "pt" else None
+        trunc = reference("pt", trunc_b) if integ == "pt" and only < 0 and trunc_b >= 0 else None
         rc, params = to_runtime(run)
         fbar = _progress(run.spp, f"{run.scene_used} {run.variant} x{run.spp} s{run.seed}", cfg.progress, 1, False)
         res = render(sc, rc, run.spp, seed=run.seed, warmup=run.warmup, accel=accel, params=params, progress=fbar)
@@ -457,7 +479,17 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
         m = compute_metrics(res.image, ref_mean, exposure, flip=bool(cfg.flip))
         # Signed mean error of the image in % of the reference mean (bias sign; noise averages out).
         rm = float(np.mean(ref_mean, dtype=np.float64))
-        m["bias_pct"] = 100.0 * (float(np.mean(res.image, dtype=np.float64)) - rm) / rm if rm > 0 else float("nan")
+        img_mean = float(np.mean(res.image, dtype=np.float64))
+        m["bias_pct"] = 100.0 * (img_mean - rm) / rm if rm > 0 else float("nan")
+        # pt: the row's share of the full image at its b (pt.only_bounce rows: that bounce's energy %), and with
+        # reference.truncation_b = B the full rows' error against reference(B) (truncation error included)
+        fm = float(np.mean(pt_full, dtype=np.float64)) if pt_full is not None else float("nan")
+        m["energy_pct"] = 100.0 * img_mean / fm if fm > 0 else float("nan")
+        mt = compute_metrics(res.image, trunc, exposure, flip=False) if trunc is not None else {}
+        tm = float(np.mean(trunc, dtype=np.float64)) if trunc is not None else float("nan")
+        m.update(trunc_b=float(trunc_b) if trunc is not None else float("nan"),
+                 trunc_err_pct=float(mt.get("err_pct", float("nan"))), trunc_relmse=float(mt.get("relmse", float("nan"))),
+                 trunc_bias_pct=100.0 * (img_mean - tm) / tm if tm > 0 else float("nan"))
         rays_per_frame = res.stats["rays"] / run.spp
         nonfinite = int(res.stats["nonfinite"])
         status = "ok"
@@ -485,7 +517,7 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
             **{k: float(res.stats[k]) for k in ("shaded", "shadow_rays", "vis_queries", "rays",
                                                  "rays_traced_pct", "shadow_rays_per_px", "rays_per_px",
                                                  "pool_collisions")},
-            **{k: float(res.stats.get(k, float("nan"))) for k in VC_ROW_STATS + ("state_mb", "pool_mb")},
+            **{k: float(res.stats.get(k, float("nan"))) for k in VC_ROW_STATS + ("state_mb", "pool_mb", "cv_mb")},
             **pt_bounce_row(res.stats),
             "vc_margin": res.vc_margin, "image_hash": res.image_hash, "stats_hash": res.stats_hash,
             "nonfinite": nonfinite, "status": status, "config_hash": h, **env,
@@ -556,9 +588,9 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
         exp = float(np.asarray(scene_of[r["scene_used"]].exposure))
         write_exr(img_dir / f"{stem}.exr", img)
         write_png(img_dir / f"{stem}.png", img, exposure=exp)
-    for (used, _w, _h, integ, b), (mean, _var, _p) in refs.items():
+    for (used, _w, _h, integ, b, only), (mean, _var, _p) in refs.items():
         exp = float(np.asarray(scene_of[used].exposure))
-        stem = f"{used}__reference" + (f"_pt_b{b}" if integ == "pt" else "")
+        stem = f"{used}__reference" + (f"_pt_b{b}" if integ == "pt" else "") + (f"_only{only}" if only >= 0 else "")
         write_exr(img_dir / f"{stem}.exr", mean)
         write_png(img_dir / f"{stem}.png", mean, exposure=exp)
     ok = df[df["status"] == "ok"] if len(df) else df
@@ -577,7 +609,7 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
     return summary
 
 
-PT_BOUNCE_RATES = ("rays_per_px", "shadow_rays_per_px", "alive_pct", "pool_hit_pct")  # per vertex x_{k+1}: §1.6
+PT_BOUNCE_RATES = ("rays_per_px", "shadow_rays_per_px", "alive_pct", "pool_hit_pct", "cv_skip_pct")  # per vertex x_{k+1}: §1.6
 
 
 def pt_bounce_row(stats: dict) -> dict:

@@ -28,14 +28,17 @@ LABELS = {
     "rays_per_px": "rays/px", "mrays_per_s": "Mrays/s",
     "vc_traced_pct": "vc traced%", "vc_collision_pct": "vc coll%", "vc_live_keys_mean": "live keys",
     "vc_obs_per_key": "obs/key/frame", "vc_halvings": "halvings", "vc_flips": "flips", "vc_margin": "margin m",
-    "pool_collisions": "pool coll", "pool_mb": "pool MiB", "state_mb": "state MiB",
+    "pool_collisions": "pool coll", "pool_mb": "pool MiB", "state_mb": "state MiB", "cv_mb": "cv MiB",
+    "energy_pct": "energy%", "trunc_err_pct": "err% vs ref(B)", "trunc_relmse": "relmse vs ref(B)",
+    "trunc_bias_pct": "bias% vs ref(B)",
 }
 DECIMALS = {
     "err_pct": 2, "art5": 2, "rmse": 4, "relmse": 4, "psnr": 2, "flip": 4, "bias_pct": 2, "ms_per_frame": 2,
     "rays_traced_pct": 2, "shadow_rays_per_px": 3, "rays_per_px": 3, "mrays_per_s": 2,
     "vc_traced_pct": 2, "vc_collision_pct": 2, "vc_live_keys_mean": 0, "vc_obs_per_key": 2, "vc_halvings": 0,
     "vc_flips": 0, "vc_margin": 4, "ms_iqr": 2, "compile_s": 1, "total_ms": 1, "budget_ms": 0, "pool_collisions": 0,
-    "pool_mb": 2, "state_mb": 2,
+    "pool_mb": 2, "state_mb": 2, "cv_mb": 2, "energy_pct": 2, "trunc_err_pct": 2, "trunc_relmse": 4,
+    "trunc_bias_pct": 2,
 }
 PERCENT_METRICS = ("err_pct", "art5", "rays_traced_pct", "vc_traced_pct")  # Δ in percentage points
 CACHE_TABLE_COLUMNS = ("vc_traced_pct", "rays_traced_pct", "vc_collision_pct", "vc_live_keys_mean", "vc_obs_per_key",
@@ -420,15 +423,23 @@ def equal_time_table(df: pd.DataFrame, metric: str = "err_pct", baseline: str | 
 
 
 PER_BOUNCE_METRICS = ("rays_per_px", "rays_traced_pct", "err_pct", "psnr", "relmse")
+PER_BOUNCE_EXTRA = ("energy_pct", "trunc_err_pct", "trunc_bias_pct")  # shown when a row has them (step 33)
 
 
 def per_bounce_table(df: pd.DataFrame, spp: int) -> str:
     """``| Scene | Variant | b | rays/px | rays% | err% | psnr | relmse | rays/px at x_1 / x_2 / … |`` at one spp:
-    the path tracer's rows by bounce count (``pt.bounces``), each error against reference(b), and the rays
-    per pixel at each vertex (``rays_per_px_b{k}``, vertex x_{k+1}, up to the row's b)."""
+    the path tracer's rows by bounce count (``pt.bounces``), each error against reference(b) (a ``pt.only_bounce``
+    row: against the converged image of that bounce), and the rays per pixel at each vertex (``rays_per_px_b{k}``,
+    vertex x_{k+1}, up to the row's b).  Where the rows have them: energy% (the row's mean in % of reference(b)'s
+    full image: a bounce's share) and err% / bias% vs ref(B) (``reference.truncation_b`` = B: the full image
+    against the deeper reference, truncation included)."""
     if "pt.bounces" not in df.columns:
         return "No path-tracer rows (no `pt.bounces` column)."
     d = df[(df["spp"] == spp) & df["pt.bounces"].notna()]
+    extra = tuple(m for m in PER_BOUNCE_EXTRA if m in d.columns and pd.to_numeric(d[m], errors="coerce").notna().any())
+    if "energy_pct" in extra and not ("pt.only_bounce" in d.columns and (pd.to_numeric(d["pt.only_bounce"]) >= 0).any()):
+        extra = tuple(m for m in extra if m != "energy_pct")  # ~100 on every full row: only with bounce rows
+    metrics = PER_BOUNCE_METRICS + extra
     others = [k for k in knob_columns(df) if k != "pt.bounces"]
     names = knob_names(others)
     rows = []
@@ -439,12 +450,12 @@ def per_bounce_table(df: pd.DataFrame, spp: int) -> str:
         label = var + (" · " + ", ".join(f"{n}={_knob_value(v)}" for n, v in zip(names, kv) if not _missing(v))
                        if any(not _missing(v) for v in kv) else "")
         per = [_mean(g, f"rays_per_px_b{k}") for k in range(b + 1)]
-        rows.append([scene, label, str(b), *(fmt(_mean(g, m), m) for m in PER_BOUNCE_METRICS),
+        rows.append([scene, label, str(b), *(fmt(_mean(g, m), m) for m in metrics),
                      " / ".join(fmt(x, "rays_per_px") for x in per)])
     so = {x: i for i, x in enumerate(_ordered(r[0] for r in rows))}
     vo = {x: i for i, x in enumerate(_ordered(r[1] for r in rows))}
     rows.sort(key=lambda r: (so[r[0]], vo[r[1]], int(r[2])))
-    return md_table(["Scene", "Variant", "b", *(LABELS.get(m, m) for m in PER_BOUNCE_METRICS),
+    return md_table(["Scene", "Variant", "b", *(LABELS.get(m, m) for m in metrics),
                      "rays/px at x_1 / x_2 / …"], rows)
 
 
@@ -762,7 +773,8 @@ def render_tables_md(df: pd.DataFrame, meta: dict) -> str:
                     f"## Quality status at x{hs} ({p['ours']} against {baseline})", "",
                     quality_status_table(ok, p["ours"], baseline, hs), ""]
         elif kind == "per_bounce":
-            out += [f"## Per bounce at x{hs} (errors against the pt reference of each row's b)", "",
+            out += [f"## Per bounce at x{hs} (errors against the pt reference of each row's b; an only_bounce = k "
+                    f"row's against bounce k's)", "",
                     per_bounce_table(ok, hs), ""]
         elif kind == "cache":
             out += [f"## Visibility cache (mean over {nseed} seed{'s' if nseed != 1 else ''}; observations per "

@@ -133,12 +133,15 @@ REFERENCE_INTEGRATORS = ("vanilla", "pt")
 
 
 def reference_key(scene, width: int, height: int, spp: int, sampler: str = "power", integrator: str = "vanilla",
-                  bounces: int = 0) -> str:
-    """The cache key of a reference; ``integrator="vanilla"`` (DI) keys have no integrator or b field."""
+                  bounces: int = 0, only_bounce: int = -1) -> str:
+    """The cache key of a reference; ``integrator="vanilla"`` (DI) keys have no integrator or b field, and a full
+    pt image (``only_bounce`` -1) none for the bounce."""
     d = {"scene": scene.content_hash, "w": width, "h": height, "spp": spp, "sampler": sampler,
          "seed": REFERENCE_SEED, "code": code_version()}
     if integrator != "vanilla":
         d.update(integrator=integrator, b=int(bounces))
+        if only_bounce >= 0:
+            d.update(only=int(only_bounce))
     blob = json.dumps(d, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
@@ -190,11 +193,13 @@ def _read_cached(scene, width, height, path, vpath, meta):
 
 def ensure_reference(scene, width: int, height: int, *, spp: int = DEFAULT_SPP, sampler: str = "power",
                      results_dir=None, chunk: int = 64, progress=None, accel=None, integrator: str = "vanilla",
-                     bounces: int = 0):
+                     bounces: int = 0, only_bounce: int = -1):
     """Return ``(mean (H,W,3), var (H,W,3), path)``, rendering and caching the reference if missing.
 
     ``integrator``: ``vanilla`` (direct illumination; ``bounces`` ignored) or ``pt`` at ``bounces`` = b
-    (RR off); every error against a pt run must use the reference of its b.
+    (RR off); every error against a pt run must use the reference of its b.  ``only_bounce`` = k >= 0: the pt
+    image of bounce k alone (``pt.only_bounce``; its expectation is the same at every b >= k, so the ladder keys
+    it at b = k).
 
     Raises :class:`InvalidReference` (and caches nothing) when the rendered reference has NaN/Inf
     pixels, dropped non-finite samples, or is all black or constant.  A cached reference that cannot
@@ -208,7 +213,10 @@ def ensure_reference(scene, width: int, height: int, *, spp: int = DEFAULT_SPP, 
     if integrator not in REFERENCE_INTEGRATORS:
         raise ValueError(f"reference integrator={integrator!r} is not one of {list(REFERENCE_INTEGRATORS)}")
     bounces = int(bounces) if integrator == "pt" else 0
-    key = reference_key(scene, width, height, spp, sampler, integrator, bounces)
+    only_bounce = int(only_bounce) if integrator == "pt" else -1
+    if only_bounce > bounces:
+        raise ValueError(f"reference only_bounce={only_bounce} > bounces={bounces}: that bounce is not rendered")
+    key = reference_key(scene, width, height, spp, sampler, integrator, bounces, only_bounce)
     d = reference_dir(results_dir) / scene.name
     path, vpath, meta = d / f"{key}.exr", d / f"{key}.var.exr", d / f"{key}.json"
     if path.exists():  # the mean is written last: without it there is no cached reference (yet)
@@ -229,7 +237,7 @@ def ensure_reference(scene, width: int, height: int, *, spp: int = DEFAULT_SPP, 
         # one compiled frame for every b up to the default capacity (b's image does not depend on it)
         cfg = RenderConfig(variant="pt", sampler=sampler, width=width, height=height,
                            pt=PTStatic(max_bounces=max(bounces, PTStatic().max_bounces)))
-        pt_knobs = {"bounces": bounces, "rr": False}
+        pt_knobs = {"bounces": bounces, "rr": False, "only_bounce": only_bounce}
     else:
         cfg = RenderConfig(variant="vanilla", sampler=sampler, width=width, height=height)
         pt_knobs = None
@@ -258,7 +266,8 @@ def ensure_reference(scene, width: int, height: int, *, spp: int = DEFAULT_SPP, 
         mean = s1 / spp
         var = np.maximum(s2 / spp - mean * mean, 0.0) * spp / max(spp - 1, 1)
     mean32, var32 = mean.astype(np.float32), var.astype(np.float32)
-    what = "" if integrator == "vanilla" else f", {integrator} b={bounces}"
+    what = "" if integrator == "vanilla" else f", {integrator} b={bounces}" + (
+        f" bounce {only_bounce} only" if only_bounce >= 0 else "")
     check_reference(mean32, var32, f"reference for scene {scene.name!r} at {width}x{height} ({spp} spp, "
                     f"sampler {sampler}{what})", dropped=nonfinite)
     d.mkdir(parents=True, exist_ok=True)
@@ -269,7 +278,9 @@ def ensure_reference(scene, width: int, height: int, *, spp: int = DEFAULT_SPP, 
                                          "seed": REFERENCE_SEED, "code_version": code_version(),
                                          "nonfinite": nonfinite,
                                          **({} if integrator == "vanilla" else {"integrator": integrator,
-                                                                                 "b": bounces})}, indent=1))
+                                                                                 "b": bounces,
+                                                                                 "only_bounce": only_bounce})},
+                                         indent=1))
     write_exr(path, mean32)
     log.info("reference %s rendered (%dx%d, %d spp%s) in %.1f s -> %s", scene.name, width, height, spp, what,
              time.perf_counter() - t0, path)

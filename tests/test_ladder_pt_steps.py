@@ -153,3 +153,84 @@ def test_a_step_whose_rows_are_all_pending_cannot_run(make_cfg, tmp_path, monkey
     with pytest.raises(lc.StepUnavailable, match=r"step 20 \(.*\) cannot run: not implemented: di_pool: pt.di_secondary=pool: fake"):
         runner.run_step(cfg, tmp_path / "out")
     assert not list(tmp_path.rglob("metrics.parquet")) and app.EXIT_UNAVAILABLE == 3
+
+
+@pytest.mark.parametrize("step,counts", [
+    (33, {"canonical_32": 3 + 4 + 5 + 6 + 8 + 9}),  # only_bounce -1 ... b at each b of 1/2/3/4/6/8
+    (36, {"cv_off": 2, "rad": 6, "rad_cell_rule": 6}),
+    (37, {"cv_off": 1, "rad": 9}),
+    (38, {"rad": 2, "biased_terminate": 2}),
+    (39, {"no_cv": 3, "cv_rr": 3, "cv_rr_rad": 3}),
+    (40, {"canonical_32": 4, "canonical_40": 4}),
+])
+def test_cv_and_per_bounce_steps_plan(make_cfg, tmp_path, step, counts):
+    """Steps 33, 36–40 plan without skipped rows: cv.* knobs at pt.cv.mode off are inert (cv_off renders once per
+    b), and step 33 plans no bounce k of a b < k path tracer."""
+    plan, runs = _plan(make_cfg(f"step={step}", "scene=cornell_3al", "seeds=1", "spp=[4]", f"results_dir={tmp_path}"))
+    assert plan.skipped == []
+    got = {}
+    for r in runs:
+        got[r.variant] = got.get(r.variant, 0) + 1
+    assert got == counts
+    kd = [r.knob_dict() for r in runs]
+    if step == 33:
+        assert all(k["pt.only_bounce"] <= k["pt.bounces"] for k in kd)
+        assert {runner.reference_of(r) for r in runs if r.knob_dict()["pt.only_bounce"] == 2} == {("pt", 2, 2)}
+        assert {runner.reference_of(r) for r in runs if r.knob_dict()["pt.only_bounce"] < 0} == \
+            {("pt", b, -1) for b in (1, 2, 3, 4, 6, 8)}
+    if step == 36:
+        assert all("pt.cv.start" not in k for k in kd if k["pt.cv.mode"] == "off")
+        assert sorted({k["pt.cv.start"] for k in kd if k["pt.cv.mode"] == "rad"}) == [2, 3, 4]
+    if step == 38:
+        assert {k["pt.cv.mode"] for k in kd} == {"rad", "biased_terminate"}
+        assert all("pt.cv.alpha" not in k for k in kd if k["pt.cv.mode"] == "biased_terminate")
+
+
+def test_per_bounce_table_shows_energy_and_truncation_columns():
+    from ladder import tables
+
+    df = pd.DataFrame([
+        {"scene_label": "s", "variant": "v", "spp": 4, "pt.bounces": 2, "pt.only_bounce": -1, "err_pct": 3.0,
+         "energy_pct": 100.1, "trunc_err_pct": 5.0, "trunc_bias_pct": -2.0, "rays_per_px": 4.0},
+        {"scene_label": "s", "variant": "v", "spp": 4, "pt.bounces": 2, "pt.only_bounce": 1, "err_pct": 9.0,
+         "energy_pct": 12.5, "trunc_err_pct": float("nan"), "trunc_bias_pct": float("nan"), "rays_per_px": 4.0},
+    ])
+    t = tables.per_bounce_table(df, 4)
+    assert "energy%" in t and "err% vs ref(B)" in t and "12.50" in t and "5.00" in t
+    t2 = tables.per_bounce_table(df.drop(columns=["energy_pct", "trunc_err_pct", "trunc_bias_pct"]), 4)
+    assert "energy%" not in t2 and "ref(B)" not in t2
+
+
+def test_only_bounce_reference_keys_and_range(tmp_path):
+    from restirjax import reference as ref
+    from restirjax.scene.registry import load_scene
+
+    sc = load_scene("cornell_1al")
+    k_full = ref.reference_key(sc, 8, 8, 16, "power", "pt", 2)
+    assert k_full == ref.reference_key(sc, 8, 8, 16, "power", "pt", 2, -1)  # existing keys unchanged
+    assert k_full != ref.reference_key(sc, 8, 8, 16, "power", "pt", 2, 2)
+    with pytest.raises(ValueError, match="only_bounce=3 > bounces=2"):
+        ref.ensure_reference(sc, 8, 8, spp=4, results_dir=tmp_path, integrator="pt", bounces=2, only_bounce=3)
+
+
+def test_bias_parity_rule_keeps_a_measurably_biased_value_out():
+    """``bias_parity_with``: the lower-relmse value is carried only when its |bias_pct| is at parity with the named
+    value's (3 seeds each; Δ|bias| beyond 2 SE is a trail and drops it)."""
+    from omegaconf import OmegaConf
+
+    def df(bias_biased):
+        rows = []
+        for s, (rb, bb) in enumerate(zip([0.1, -0.2, 0.15], bias_biased)):
+            rows.append({"status": "ok", "variant": "rad", "spp": 16, "pt.cv.mode": "rad", "relmse": 0.02 + 0.001 * s,
+                         "bias_pct": rb})
+            rows.append({"status": "ok", "variant": "b", "spp": 16, "pt.cv.mode": "biased_terminate",
+                         "relmse": 0.01 + 0.001 * s, "bias_pct": bb})
+        return pd.DataFrame(rows)
+
+    step = OmegaConf.create({"carries_out": ["pt.cv.mode"], "carry_rules": {
+        "pt.cv.mode": {"metric": "relmse", "spp": 16, "pick": "best", "bias_parity_with": "rad"}}})
+    assert C.decide(df([-5.0, -5.2, -4.9]), step)["pt.cv.mode"]["value"] == "rad"  # measurably biased: out
+    assert C.decide(df([0.3, -0.1, 0.2]), step)["pt.cv.mode"]["value"] == "biased_terminate"  # bias not measurable
+    plain = OmegaConf.create({"carries_out": ["pt.cv.mode"], "carry_rules": {
+        "pt.cv.mode": {"metric": "relmse", "spp": 16, "pick": "best"}}})
+    assert C.decide(df([-5.0, -5.2, -4.9]), plain)["pt.cv.mode"]["value"] == "biased_terminate"

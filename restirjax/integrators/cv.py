@@ -9,9 +9,12 @@ there).  With the cell mean g of R̂ (RGB) and B ~ Bernoulli(q):
 so the vertex adds beta_j alpha g (1 - B / q) to the pixel and the path goes on with beta_j B / q; B = 0 ends the
 lane at x_j (no NEE there, no further rays).  E[R̂'] = E[R̂] for any g independent of the path's random numbers,
 which holds because every reader sees the cells of earlier frames only (the frame's records land in the next
-state).  q = 1 while the cell holds fewer than ``pt.cv.n_min`` samples, else clip(kappa rho_c, ``pt.cv.q_min``, 1)
-with rho_c = sqrt(m2 / n) / lum(g), the relative RMS residual of the cell's luminance (lum(g) = 0: rho = inf,
-q = 1).  alpha = 0 is ordinary Russian roulette; q_min = 1 reproduces the no-CV image.  ``biased_terminate``
+state).  q = 1 while the cell holds fewer than ``pt.cv.n_min`` samples, else clip(kappa rho, ``pt.cv.q_min``, 1).  The
+spec's rho (``pt.cv.q_rule = cell``) is rho_c = sqrt(m2 / n) / lum(g), the cell's relative RMS residual; measured on
+cornell_3al 32² and sponza_proxy 64² (b = 4, 48 frames) its median is 1.0 and 2.0, so q = 1 almost everywhere and the
+CV ended 0.15 % and 0 % of the lanes.  The default (``pixel``, our definition) is ADRRS's efficiency-optimal
+survival with the residual in place of the radiance: rho = |beta_j| RMS(R̂ - alpha g) / I, I the pixel's current
+estimate (what the path has collected plus beta_j alpha g); it ended 4-36 % of the lanes there (``survival``).  alpha = 0 is ordinary Russian roulette; q_min = 1 reproduces the no-CV image.  ``biased_terminate``
 (a labelled failed-approach candidate, SHaRC's query rule / NRC's termination): R̂' = g, the lane ends, wherever
 the cell is trusted (n >= n_min) and the path spread a_j (``restir/levels.py``'s pdf-rule spread, unscaled)
 exceeds the cell size.
@@ -39,6 +42,7 @@ from ..sampling import luminance, safe_div
 from ..types import pytree_dataclass
 
 MODES = ("off", "rad", "biased_terminate")
+Q_RULES = ("cell", "pixel")  # pt.cv.q_rule
 
 
 @pytree_dataclass
@@ -83,16 +87,30 @@ def cell_of(scene, cv: CVView, x, n, footprint_px):
     return bucket, check, found, base * jnp.exp2(lv.astype(jnp.float32))
 
 
-def survival(cells: Cells, bucket, found, p):
+def survival(cells: Cells, bucket, found, p, rule: str = "pixel", beta=None, L_path=None):
     """(g, q, trusted) of each lane's cell: the cell mean (0 where not found), the CV's survival probability
-    (1 where untrusted) and whether the cell holds >= cv.n_min samples."""
+    (1 where untrusted) and whether the cell holds >= cv.n_min samples.
+
+    ``rule`` (``pt.cv.q_rule``): ``cell`` -- q = clip(kappa rho_c, q_min, 1), rho_c = sqrt(m2 / n) / lum(g) (the
+    spec's); ``pixel`` -- q = clip(kappa lum(beta) sqrt(E_c[(lum R̂ - alpha lum g)^2]) / lum(I), q_min, 1), the
+    residual this vertex would add in units of the pixel's current estimate I = L_path + beta alpha g (the
+    efficiency-optimal survival of ADRRS, Vorba & Křivánek 2016, with the residual in place of the radiance; our
+    definition).  q may depend on anything of the path's prefix: E[B / q | prefix] = 1 keeps it unbiased."""
     n = jnp.where(found, cells.n[bucket], 0.0)
     g = jnp.where(found[:, None], cells.mean[bucket], 0.0)
     trusted = found & (n >= jnp.asarray(p.cv_n_min, jnp.float32))
     lum_g = luminance(g)
-    rho = jnp.where(lum_g > 0, jnp.sqrt(safe_div(jnp.where(found, cells.m2[bucket], 0.0), n)) / jnp.where(
-        lum_g > 0, lum_g, 1.0), jnp.inf)
-    q = jnp.clip(jnp.asarray(p.cv_kappa, jnp.float32) * rho, jnp.asarray(p.cv_q_min, jnp.float32), 1.0)
+    var = safe_div(jnp.where(found, cells.m2[bucket], 0.0), n)
+    kappa, q_min = jnp.asarray(p.cv_kappa, jnp.float32), jnp.asarray(p.cv_q_min, jnp.float32)
+    if rule == "pixel":
+        alpha = jnp.asarray(p.cv_alpha, jnp.float32)
+        rms = jnp.sqrt(var + ((1.0 - alpha) * lum_g) ** 2)  # E[(R̂ - alpha g)^2] in luminance
+        lum_b = luminance(beta)
+        I = luminance(L_path) + lum_b * alpha * lum_g
+        rho = jnp.where(I > 0, lum_b * rms / jnp.where(I > 0, I, 1.0), jnp.inf)
+    else:
+        rho = jnp.where(lum_g > 0, jnp.sqrt(var) / jnp.where(lum_g > 0, lum_g, 1.0), jnp.inf)
+    q = jnp.clip(kappa * rho, q_min, 1.0)
     q = jnp.where(trusted & jnp.isfinite(rho), q, 1.0)
     return g, q, trusted
 
@@ -155,4 +173,4 @@ def nbytes(c: Cells) -> int:
     return sum(int(a.size) * a.dtype.itemsize for a in jax.tree.leaves(c))
 
 
-__all__ = ["Cells", "CVView", "MODES", "cell_of", "empty", "nbytes", "survival", "update"]
+__all__ = ["Cells", "CVView", "MODES", "Q_RULES", "cell_of", "empty", "nbytes", "survival", "update"]

@@ -208,6 +208,11 @@ class PTStatic:
     cv_cells: int = knob(1 << 20, "pt.cv.cells", "int", 1, 1 << 26, pow2=True, used_by=PT, when=_cv,
                          when_doc="pt.cv.mode=rad|biased_terminate",
                          doc="buckets of the radiance cells (24 B each: key, count, mean RGB, m2 of luminance)")
+    cv_q_rule: str = knob("pixel", "pt.cv.q_rule", "choice", choices=cv_mod.Q_RULES, used_by=PT, when=_cv_rad,
+                          when_doc="pt.cv.mode=rad",
+                          doc="the CV's survival rule: cell (q = clip(kappa rho_c, q_min, 1), rho_c the cell's relative "
+                              "RMS residual: the spec's) | pixel (q = clip(kappa |beta| RMS residual / the pixel's "
+                              "current estimate, q_min, 1): ADRRS's efficiency-optimal survival; our definition)")
     cv_bayer_n: int = knob(2, "pt.cv.bayer_n", "int", 1, 16, used_by=PT, when=_cv,
                            when_doc="pt.cv.mode=rad|biased_terminate",
                            doc="the Bayer phase of the CV's writers: 1 in bayer_n^2 pixels records its path's R̂ a frame")
@@ -243,6 +248,8 @@ class PTStatic:
         c = self.cv_cells
         if isinstance(c, bool) or not isinstance(c, int) or not 1 <= c <= 1 << 26 or c & (c - 1):
             raise PTConfigError("pt.cv.cells", c, f"a power of two in [1, {1 << 26}]")
+        if self.cv_q_rule not in cv_mod.Q_RULES:
+            raise PTConfigError("pt.cv.q_rule", self.cv_q_rule, f"one of {list(cv_mod.Q_RULES)}")
         c = self.cv_bayer_n
         if isinstance(c, bool) or not isinstance(c, int) or not 1 <= c <= 16:
             raise PTConfigError("pt.cv.bayer_n", c, "an integer in [1, 16]")
@@ -741,7 +748,7 @@ def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
         L_all, rb, rc, rL, rbeta, a = cvl
         active = gs.hit & (j >= p.cv_start)
         bucket, check, found, size = cv_mod.cell_of(scene, cvv, gs.x, gs.n, p.cv_footprint_px)
-        gbar, q, trusted = cv_mod.survival(cvv.cells, bucket, found, p)
+        gbar, q, trusted = cv_mod.survival(cvv.cells, bucket, found, p, st.cv_q_rule, beta, L_all)
         if biased:
             ended = active & trusted & (a >= size)
             term = jnp.where(ended[:, None], beta * gbar, 0.0)
