@@ -56,6 +56,8 @@ HIGHER_IS_BETTER = _Metrics(("psnr", "mrays_per_s", "pool_hit_pct"))  # pool_hit
 METRICS_TABLE_COLUMNS = ("err_pct", "art5", "rmse", "relmse", "psnr", "flip", "ms_per_frame",
                          "rays_traced_pct", "rays_per_px")
 NON_KNOB_DOTTED = ()  # every dotted column is a knob (``viscache.vt``, ``pool.k_pool``, ...)
+# declared knobs whose key has no dot: a sweep over them splits rows too (tests check this against the registry)
+UNDOTTED_KNOBS = ("sampler", "camera_orbit")
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -181,10 +183,11 @@ def knob_columns(df: pd.DataFrame) -> list[str]:
     """Knob columns (dotted names) that split table rows: those that vary *within* a variant (a sweep
     axis).  A knob that is constant per variant but differs between variants (a variant's own
     ``params``) defines the variant, not a row."""
-    cols = [c for c in df.columns if "." in c and c not in NON_KNOB_DOTTED]
+    cols = [c for c in df.columns if ("." in c and c not in NON_KNOB_DOTTED) or c in UNDOTTED_KNOBS]
     if "variant" not in df.columns:
-        return [c for c in cols if df[c].astype(str).nunique() > 1]
-    return [c for c in cols if df[c].astype(str).groupby(df["variant"]).nunique().max() > 1]
+        return [c for c in cols if df[c].astype(str).nunique(dropna=False) > 1]
+    # dropna=False: a knob inert in some rows of a variant (NaN, e.g. camera_orbit 0) and set in others splits them
+    return [c for c in cols if df[c].astype(str).groupby(df["variant"]).nunique(dropna=False).max() > 1]
 
 
 def _ordered(values) -> list:

@@ -68,7 +68,7 @@ class Knob:
     doc: str = ""
     rtxdi: str = ""  # the RTXDI / Falcor option it corresponds to (the parameter-parity table's row)
     # filled in by the registry: where the knob lives
-    owner: str = ""  # "render" | "static" | "params" | "vc_static" | "vc_params" | "pt_static" | "pt_params" | "pending"
+    owner: str = ""  # "render" | "render_params" | "static" | "params" | "vc_static" | "vc_params" | "pt_static" | "pt_params" | "pending"
     field: str = ""
     traced: bool = False
 
@@ -180,13 +180,13 @@ PT_POOL_FILL_KNOBS = ("main.sampler", "restir.presampled_tiles", "restir.candida
 
 
 def _collect() -> dict[str, Knob]:
-    from .render import RenderConfig
+    from .render import Params, RenderConfig
     from .restir.config import RestirParams, RestirStatic
     from .viscache.config import VisCacheParams, VisCacheStatic
     from .integrators.pt import PTParams, PTStatic
 
     reg: dict[str, Knob] = {}
-    for owner, cls in (("render", RenderConfig), ("static", RestirStatic), ("params", RestirParams),
+    for owner, cls in (("render", RenderConfig), ("render_params", Params), ("static", RestirStatic), ("params", RestirParams),
                        ("vc_static", VisCacheStatic), ("vc_params", VisCacheParams),
                        ("pt_static", PTStatic), ("pt_params", PTParams)):
         for f in dataclasses.fields(cls):
@@ -213,7 +213,7 @@ def registry() -> dict[str, Knob]:
 
 VC_OWNERS = ("vc_static", "vc_params")
 PT_OWNERS = ("pt_static", "pt_params")
-TRACED_OWNERS = ("params", "vc_params", "pt_params")
+TRACED_OWNERS = ("params", "vc_params", "pt_params", "render_params")
 
 
 def consumes(k: Knob, integrator: str, st=None, vc=None, pt=None) -> bool:
@@ -279,6 +279,7 @@ def configure(integrator: str, knob_values: dict[str, Any], width: int, height: 
             m = dict(k.follow_map)
             vals[k.key] = m.get(vals[k.follows], vals[k.follows])
     render_kw = {"variant": integrator, "width": int(width), "height": int(height)}
+    render_param_kw: dict[str, Any] = {}
     static_kw: dict[str, Any] = {}
     param_kw: dict[str, Any] = {}
     vc_static_kw: dict[str, Any] = {}
@@ -302,7 +303,7 @@ def configure(integrator: str, knob_values: dict[str, Any], width: int, height: 
         user = rv if integrator == "pt" and k.owner in ("static", "params") else integrator
         if user is None or user not in k.used_by or (k.owner in VC_OWNERS and not has_vc):
             continue
-        {"render": render_kw, "static": static_kw, "params": param_kw, "vc_static": vc_static_kw,
+        {"render": render_kw, "render_params": render_param_kw, "static": static_kw, "params": param_kw, "vc_static": vc_static_kw,
          "vc_params": vc_param_kw, "pt_static": pt_static_kw, "pt_params": pt_param_kw}[k.owner][k.field] = v
     # capacities follow the traced counts (a count above the preset's capacity raises it)
     if rv is not None:
@@ -350,7 +351,7 @@ def configure(integrator: str, knob_values: dict[str, Any], width: int, height: 
         except ptm.PTConfigError as e:
             raise KnobError(where + e.key, e.value, e.allowed) from None
     try:
-        params = make_params(int(seed), rc, pt=ptp, **({kk: param_kw[kk] for kk in RestirParams.__dataclass_fields__}
+        params = make_params(int(seed), rc, pt=ptp, camera_orbit=float(render_param_kw.get("camera_orbit", 0.0)), **({kk: param_kw[kk] for kk in RestirParams.__dataclass_fields__}
                                                         if st is not None else {}))
     except ValueError as e:
         raise KnobError(where + "config", "", str(e)) from None
@@ -366,7 +367,7 @@ def effective_values(rc, params) -> dict[str, Any]:
     out = {}
     st = rc.restir
     vc = getattr(rc, "viscache", None)
-    traced = {"params": params.restir, "vc_params": params.viscache, "pt_params": params.pt}
+    traced = {"params": params.restir, "vc_params": params.viscache, "pt_params": params.pt, "render_params": params}
     for k in registry().values():
         if k.owner == "pending" or not consumes(k, rc.variant, st, vc, getattr(rc, "pt", None)):
             continue

@@ -124,7 +124,11 @@ class Params:
     """Traced knobs (a sweep over them never recompiles)."""
 
     seed: jax.Array  # () uint32
-    camera_orbit: jax.Array  # () amplitude of the animated camera path (0 = static camera)
+    camera_orbit: jax.Array = knob(0.0, "camera_orbit", "float", 0.0, 100.0, used_by=VARIANTS,
+                                   doc="amplitude of the animated camera path (a sway of 2 % x scene size per unit, "
+                                       "period 32 frames; 0: static).  > 0: ``render`` accumulates only the frames "
+                                       "at the home position (every 16th), so the image is scored against the static "
+                                       "reference while the frames between move the camera and feed the caches")
     restir: RestirParams | None = None
     viscache: VisCacheParams | None = None
     pt: PTParams | None = None
@@ -384,10 +388,16 @@ def pt_bounce_stats(total: FrameStats, cfg: RenderConfig, n_frames: int) -> dict
     return out
 
 
+HOME_PERIOD = 16  # frames between two home positions of the animated camera (gbuffer.ORBIT_PERIOD / 2)
+
+
 def render(scene, cfg: RenderConfig, spp: int, *, seed: int = 0, warmup: int = 0,
            accel: Accel | None = None, params: Params | None = None, progress: Any = None,
            timing: bool = True) -> RenderResult:
-    """Accumulate ``spp`` 1-spp frames after ``warmup`` frames (frames are timed one by one).
+    """Accumulate ``spp`` 1-spp frames after ``warmup`` frames (frames are timed one by one).  With
+    ``params.camera_orbit`` > 0 the accumulated frames are the camera's home frames (indices 0 mod 16, the first at
+    or after ``warmup``) and the 15 frames between two of them run unaccumulated: the image then has the static
+    camera's expectation, rendered with caches that saw the camera move (stats and times: the home frames).
 
     ``progress``: a tqdm-like object with ``update(n)`` or None.  Non-finite pixel values are counted
     in ``stats['nonfinite']`` and left out of the mean (they are never silently averaged in).
@@ -404,15 +414,22 @@ def render(scene, cfg: RenderConfig, spp: int, *, seed: int = 0, warmup: int = 0
     _, L, _ = frame(cfg, scene, accel, state, params, jnp.uint32(0))  # throwaway: compile
     jax.block_until_ready(L)
     compile_s = time.perf_counter() - t0  # first call: compile + one frame
-    for i in range(warmup):
+    home = HOME_PERIOD if float(np.asarray(params.camera_orbit)) > 0 else 1  # measured frames: home positions
+    first = -(-warmup // home) * home  # the first measured frame index (warm-up frames come before it)
+    for i in range(first):
         state, L, s = frame(cfg, scene, accel, state, params, jnp.uint32(i))
     jax.block_until_ready((state, L))  # the first timed frame must not pay for the warm-up frames
     acc = jnp.zeros((cfg.height, cfg.width, 3), jnp.float32)
     per_frame = []  # each frame's int32 stats stay on the device; summed in 64 bits on the host at the end
     times = []
     for i in range(spp):
+        f = first + i * home
+        for g in range(f - home + 1, f) if i else ():  # a moving camera: the frames between two home frames
+            state, _L, _s = frame(cfg, scene, accel, state, params, jnp.uint32(g))
+        if i and home > 1:
+            jax.block_until_ready(state)
         t1 = time.perf_counter()
-        state, L, s = frame(cfg, scene, accel, state, params, jnp.uint32(warmup + i))
+        state, L, s = frame(cfg, scene, accel, state, params, jnp.uint32(f))
         if timing:
             jax.block_until_ready(L)
             times.append(1e3 * (time.perf_counter() - t1))

@@ -68,8 +68,11 @@ def test_registry_declarations_are_complete():
     assert len(reg) == len(set(reg))
     fields = {f for f in RestirParams.__dataclass_fields__}
     for k in reg.values():
-        assert k.owner in ("render", "static", "params", "vc_static", "vc_params", "pt_static", "pt_params",
-                           "pending"), k
+        assert k.owner in ("render", "render_params", "static", "params", "vc_static", "vc_params", "pt_static",
+                           "pt_params", "pending"), k
+        if k.owner == "render_params":  # the render's own traced leaves (camera_orbit)
+            from restirjax.render import Params
+            assert k.traced and k.field in Params.__dataclass_fields__
         if k.owner == "vc_params":
             assert k.traced and k.field in VisCacheParams.__dataclass_fields__
         if k.owner != "pending":
@@ -93,7 +96,7 @@ def test_preset_round_trip(preset):
     for key, v in c.effective.items():
         k = K.registry()[key]
         want = getattr(st, k.field) if k.owner == "static" else pv.get(k.field)
-        if k.owner == "render":
+        if k.owner in ("render", "render_params"):
             continue
         assert v == pytest.approx(want), (key, v, want)
     lib = K.configure("rtxdi_library", {}, 16, 16).effective

@@ -193,7 +193,7 @@ def test_step17_resolves_and_runs_in_full(make_cfg):
     # pt rows are scored against the pt reference of their own b
     runs = runner.plan_runs(cfg, [("sponza", "sponza", None, [])],
                             steps.plan_variants(cfg.step, list(cfg.step.variants), True).run, warn=False)
-    assert {runner.reference_of(r) for r in runs} == {("pt", 0), ("pt", 1), ("pt", 4)}
+    assert {runner.reference_of(r) for r in runs} == {("pt", 0, -1), ("pt", 1, -1), ("pt", 4, -1)}
 
 
 def test_to_runtime_is_plain():

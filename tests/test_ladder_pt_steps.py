@@ -103,7 +103,7 @@ def test_multilevel_steps_plan_their_rows(make_cfg, tmp_path, step, n_runs, labe
 @pytest.mark.parametrize("step,counts", [
     (26, {"di_vanilla": 2, "pool_budget": 18}),
     (27, {"reader_eval": 2, "conv_a": 2, "conv_b_writer_pdf": 2}),
-    (28, {"age_never": 2, "age_4": 2, "age_16": 2, "age_64": 2}),
+    (28, {"age_never": 4, "age_4": 4, "age_16": 4, "age_64": 4}),
     (29, {"vis_off": 2, "vis_read": 2, "vis_readwrite": 2}),
     (30, {"offset_0": 2, "offset_1": 2, "offset_2": 2, "offset_3": 2}),
     (31, {"depth_all": 2, "depth_1": 2, "depth_2": 2, "depth_4": 2}),
@@ -234,3 +234,41 @@ def test_bias_parity_rule_keeps_a_measurably_biased_value_out():
     plain = OmegaConf.create({"carries_out": ["pt.cv.mode"], "carry_rules": {
         "pt.cv.mode": {"metric": "relmse", "spp": 16, "pick": "best"}}})
     assert C.decide(df([-5.0, -5.2, -4.9]), plain)["pt.cv.mode"]["value"] == "biased_terminate"
+
+
+def test_undotted_knobs_split_table_rows():
+    """Every declared knob without a dot in its key is a knob column (a camera_orbit sweep never merges rows)."""
+    from ladder import tables
+    from restirjax.knobs import registry
+
+    assert set(tables.UNDOTTED_KNOBS) == {k for k in registry() if "." not in k}
+    df = pd.DataFrame([{"variant": "v", "camera_orbit": x, "pt.bounces": 1} for x in (0.0, 1.0)])
+    assert "camera_orbit" in tables.knob_columns(df)
+
+
+def test_camera_orbit_is_a_traced_knob_and_home_frames_are_accumulated():
+    """camera_orbit round-trips through configure (0, the static camera, is a value every row records); with it on, ``render`` accumulates
+    the home frames (0 mod 16), whose image is the static camera's for a stateless integrator (vanilla: bit for
+    bit the static render of the same frame indices)."""
+    import numpy as np
+    import jax.numpy as jnp
+
+    from restirjax import knobs as K
+    from restirjax import render as R
+    from restirjax.scene.registry import load_scene
+
+    c0 = K.configure("vanilla", {}, 8, 8)
+    assert c0.effective["camera_orbit"] == 0.0
+    c1 = K.configure("vanilla", {"camera_orbit": 1.0}, 8, 8)
+    assert c1.effective["camera_orbit"] == 1.0 and float(c1.params.camera_orbit) == 1.0
+    with pytest.raises(K.KnobError, match="camera_orbit"):
+        K.configure("vanilla", {"camera_orbit": -1.0}, 8, 8)
+    sc = load_scene("cornell_1al")
+    moving = R.render(sc, c1.cfg, 3, warmup=5, params=c1.params, timing=False)
+    sp = R.prepare(sc, c0.cfg)
+    accel = R.build_accel(sp)
+    acc = 0
+    for f in (16, 32, 48):  # the home frames at and after warm-up 5
+        _, L, _ = R.frame(c0.cfg, sp, accel, R.init_state(c0.cfg, sp), c0.params, jnp.uint32(f))
+        acc = acc + np.asarray(L)
+    np.testing.assert_array_equal(moving.image, (acc / 3).astype(np.float32))

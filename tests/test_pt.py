@@ -289,7 +289,7 @@ def test_pt_knobs_round_trip_and_other_integrators_refuse_them():
     assert eff.pop("pt.rr_pmax") == pytest.approx(0.9, rel=1e-6)  # a float32 leaf read back
     assert eff == {"sampler": "light_bvh", "pt.max_bounces": 8, "pt.bounces": 2, "pt.rr": True, "pt.rr_start": 3,
                    "pt.only_bounce": -1, "pt.di_secondary": "vanilla", "pt.di_primary": "vanilla",
-                   "pt.compact": False, "pt.cv.mode": "off"}  # ris and cv.* knobs: inert
+                   "pt.compact": False, "pt.cv.mode": "off", "camera_orbit": 0.0}  # ris and cv.* knobs: inert
     # knobs made inert by the values they are given are left out of the effective values (the row and the
     # run's hash), so a sweep over rr_start / rr_pmax at pt.rr = false renders such a run once
     off = K.configure("pt", {"pt.rr": False, "pt.rr_pmax": 0.9, "pt.rr_start": 5}, 8, 8).effective

@@ -1,10 +1,10 @@
 # @package _global_
 # Step 28 — pathtracing.md §3.1 item 6, §6 (25–32).  Slot ageing without reprojection: secondary vertices read
 # only slots written at most pt.pool_max_age frames ago (0 = any age, the baseline), on the canonical of step 26.
-# One row per age, so the delta table compares each age with "never" at the same b.  The spec crosses this with a
-# moving camera (camera_orbit 0 / 1); camera_orbit is not a ladder knob yet (a moving camera's accumulated image
-# needs a reference rendered along the same camera path, which the reference cache does not make), so every row
-# here has a static camera: ageing can only discard history, and the step measures what that costs.
+# One row per age, so the delta table compares each age with "never" at the same b.  camera_orbit 1 moves the
+# camera (a sway of 2 % of the scene size, period 32 frames); its rows accumulate only the frames at the home
+# position (every 16th; the 15 between move the camera and feed the pool), so they are scored against the static
+# reference while their pool saw cells the home view does not refresh.  A home-frame row costs 16 frames a sample.
 step:
   id: 28
   title: "WS-DI at every vertex: slot ageing"
@@ -18,6 +18,7 @@ step:
   baseline: age_never
   sweep:
     pt.bounces: [1, 4]
+    camera_orbit: [0.0, 1.0]
   tables:
     kinds: [metrics, delta, timing]
     delta_metrics: [err_pct, relmse, bias_pct]
