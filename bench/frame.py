@@ -1,13 +1,15 @@
 """Frame-time benchmark of one integrator (vanilla, an RTXDI preset, or the path tracer at several b).
 
     python -m bench.frame [--scenes cornell_1al,sponza] [--res 256x256] [--frames 16] [--warmup 4]
-                          [--sampler power] [--variant vanilla | pt --bounces 1,4 [--compact]] [--backend auto]
-                          [--out bench_frame.md]
+                          [--sampler power] [--variant vanilla | pt --bounces 1,4 [--compact]
+                          [--knobs 'pt.di_secondary=pool;pt.cv.mode=rad'] [--features viscache] [--label name]]
+                          [--backend auto] [--out bench_frame.md]
 
 Prints a Markdown table: scene, variant, b (pt), backend, resolution, compile s, median ms/frame
 (device-synchronised, after warm-up), ms per bounce (pt: ms/frame / (b + 1), the vertices shaded),
 Mrays/s (camera + shadow + BSDF rays per frame / frame time), rays/px, shadow rays/px, rays/px at each
-vertex x_1 / x_2 / … (pt), peak device memory (where the backend reports it) and the device.  pt's b is
+vertex x_1 / x_2 / … (pt), the MiB the frame state holds across frames (pool, caches, radiance cells), peak
+device memory (where the backend reports it) and the device.  pt's b is
 traced: the first b of a scene compiles the frame, the others reuse it (their compile s is one frame).
 Defaults: 256x256 on the CPU, 1920x1080 on a GPU.
 """
@@ -32,6 +34,9 @@ def main(argv=None) -> int:
     ap.add_argument("--variant", default="vanilla", help="vanilla, rtxdi_falcor, rtxdi_library, pt")
     ap.add_argument("--bounces", default="1,4", help="pt only: the b values (one compile: b is traced)")
     ap.add_argument("--compact", action="store_true", help="pt only: lane compaction (pt.compact)")
+    ap.add_argument("--knobs", default="", help="pt only: extra knobs 'key=value;key=value' (values parsed as YAML)")
+    ap.add_argument("--features", default="", help="pt only: ladder features, e.g. viscache")
+    ap.add_argument("--label", default="", help="the variant column's text (default: --variant)")
     ap.add_argument("--backend", default="auto")
     ap.add_argument("--assets", default=None)
     ap.add_argument("--out", default=None)
@@ -47,7 +52,8 @@ def main(argv=None) -> int:
     bounces = [int(b) for b in a.bounces.split(",")] if pt else [None]
     lines = start_table([device_line(), ""], ["scene", "variant", "b", "sampler", "backend", "res", "build s",
                                               "compile s", "ms/frame", "ms/bounce", "Mrays/s", "rays/px",
-                                              "shadow rays/px", "rays/px at x_1 / x_2 / …", "peak MiB"])
+                                              "shadow rays/px", "rays/px at x_1 / x_2 / …", "state MiB",
+                                              "peak MiB"])
     for name in a.scenes.split(","):
         scene = load_scene(name, assets_dir=a.assets)
         t0 = time.perf_counter()
@@ -58,7 +64,8 @@ def main(argv=None) -> int:
                 kv = {"sampler": a.sampler, "pt.bounces": b, "pt.max_bounces": max(bounces)}
                 if a.compact:
                     kv["pt.compact"] = True
-                c = configure("pt", kv, w, h, 0)
+                kv.update(parse_knobs(a.knobs))
+                c = configure("pt", kv, w, h, 0, features=tuple(f for f in a.features.split(",") if f))
                 cfg, params = c.cfg, c.params
             else:
                 cfg, params = RenderConfig(variant=a.variant, sampler=a.sampler, width=w, height=h), None
@@ -68,14 +75,29 @@ def main(argv=None) -> int:
             smp = a.sampler if a.variant in ("vanilla", "pt") else cfg.samplers_needed[0]
             per = pt_vertex_rays(r.stats, b) if pt else "—"
             per_bounce = r.ms_per_frame / (b + 1) if pt else r.ms_per_frame
-            row = (f"| {scene.label} | {a.variant} | {b if pt else '—'} | {smp} | {accel.kind} | {w}x{h} | "
+            row = (f"| {scene.label} | {a.label or a.variant} | {b if pt else '—'} | {smp} | {accel.kind} | {w}x{h} | "
                    f"{build_s:.2f} | {r.compile_s:.2f} | {r.ms_per_frame:.2f} | {per_bounce:.2f} | {mrays:.2f} | "
                    f"{r.stats['rays_per_px']:.2f} | {r.stats['shadow_rays_per_px']:.2f} | {per} | "
-                   f"{peak_mib()} |")
+                   f"{r.stats.get('state_mb', float('nan')):.1f} | {peak_mib()} |")
             add_row(lines, row)
             assert np.isfinite(r.image).all()
     write(lines, a.out)
     return 0
+
+
+def parse_knobs(text: str) -> dict:
+    """``'pt.di_secondary=pool;viscache.mode=cv_rr'`` -> a knob dict (each value parsed as YAML: 1, 0.5, true)."""
+    import yaml
+
+    out = {}
+    for part in (p.strip() for p in text.split(";")):
+        if not part:
+            continue
+        if "=" not in part:
+            raise SystemExit(f"--knobs: {part!r} is not key=value")
+        k, v = part.split("=", 1)
+        out[k.strip()] = yaml.safe_load(v.strip())
+    return out
 
 
 if __name__ == "__main__":
