@@ -87,13 +87,19 @@ RES3, WARM3, FRAMES3, SEEDS3 = 16, 8, 16, 6
 
 @pytest.mark.slow
 @pytest.mark.stat(2)
-def test_cv_rr_b1_unbiased_against_pt_without_cache():
-    """cornell_3al 16², b = 1, RR off, every vertex cached (readwrite), warm-up 8, 16 measured frames, 6 seeds:
-    paired differences (cv_rr - no cache) pass the image-mean Student t test and the per-pixel chi-square test,
-    each at ALPHA (two statistical tests: false-alarm rate about 2 ALPHA).  Preconditions: the cache skipped
-    rays at x_2 (cv_rr had something to do there) and vc_traced_pct <= 90.  Positive control, which must
-    reject in the per-pixel test: skip/mean with vt = 0.5 (every booted key trusted; a frozen mean is biased)."""
-    kn = {**PT, "pt.bounces": 1, "pt.rr": False}
+@pytest.mark.parametrize("b", [1, 2])
+def test_cv_rr_unbiased_against_pt_without_cache(b):
+    """cornell_3al 16², b = 1 and 2 (T10: viscache.md's paired test extended to b = 2), RR off, every vertex
+    cached (readwrite), warm-up 8, 16 measured frames, 6 seeds: paired differences (cv_rr - no cache) pass the
+    image-mean Student t test (default q_min) and the per-pixel chi-square test (q_min 1/2), each at ALPHA (two
+    statistical tests per b: false-alarm rate about 2 ALPHA).  The per-pixel test runs at q_min 1/2 for the reason
+    of test_viscache_render's xfail: at the default 1/16 the rare (1 - 1/q)-weighted residuals make per-pixel z far
+    from normal.  Measured (b = 0, a frozen warm table, 6 seeds): sum z²/dof stays 2.3-2.6 from 32 to 512 frames
+    (a bias would grow it with the frame count), no lag-1...32 autocorrelation, and a per-pixel t over the 6 seeds'
+    means rejects 1.2 % of pixels at 0.01.  Preconditions: the cache skipped rays at x_2 (cv_rr had something to
+    do there) and vc_traced_pct <= 90.  Positive control, which must reject in the per-pixel test: skip/mean with
+    vt = 0.5 (every booted key trusted; a frozen mean is biased)."""
+    kn = {**PT, "pt.bounces": b, "pt.rr": False}
     off = [run_pv(configure("pt", kn, res=RES3, seed=21 + s, cache=False), "cornell_3al", WARM3 + FRAMES3)
            for s in range(SEEDS3)]
 
@@ -115,6 +121,8 @@ def test_cv_rr_b1_unbiased_against_pt_without_cache():
     assert pct <= 90.0 and saved2 > 0, (pct, saved2)
     t, crit = image_mean_t(d)
     assert t < crit, (t, crit)
+    d, _pct, saved2 = paired({"viscache.mode": "cv_rr", "viscache.q_min": 0.5, "pt.vis_secondary": "readwrite"})
+    assert saved2 > 0, saved2
     p, n_px = pixel_chi2_p(d)
     assert p > ALPHA, (p, n_px)
     dc, _, _ = paired({"viscache.mode": "skip", "viscache.vt": 0.5, "pt.vis_secondary": "readwrite"})

@@ -202,8 +202,8 @@ def test_cv_rr_unbiased_and_skip_controls_reject(scene_name):
     frames x 10 seeds scaled down for time): image-mean paired t (default q_min) and per-pixel chi2 (q_min
     1/2), each at ALPHA.
     Precondition: vc_traced_pct <= 80 % (the cache really answers).  Positive controls that must reject
-    (power tests, not counted at ALPHA): skip/binary at vt = 0.3 (image mean) and skip/mean at vt = 0.3
-    (per pixel)."""
+    (power tests, not counted at ALPHA): skip/binary at vt = 0.3 (per pixel, and the image mean on cornell_3al)
+    and skip/mean at vt = 0.3 (per pixel)."""
     off = _off_runs(scene_name)
     d, pct = _paired(scene_name, {"viscache.mode": "cv_rr"}, off)
     assert pct <= 80.0, pct
@@ -218,7 +218,10 @@ def test_cv_rr_unbiased_and_skip_controls_reject(scene_name):
     # positive controls
     d, _ = _paired(scene_name, {"viscache.skip_value": "binary", "viscache.vt": 0.3}, off)
     t, crit = image_mean_t(d)
-    assert t > crit, ("skip/binary not detected", t, crit)
+    p, _ = pixel_chi2_p(d)
+    assert p < ALPHA, ("skip/binary not detected per pixel", p)
+    if scene_name == "cornell_3al":  # on cornell_1pl its per-pixel errors of both signs mostly cancel in the mean
+        assert t > crit, ("skip/binary not detected", t, crit)  # (measured t: 8.35 here, 3.04 there; crit 4.03)
     d, _ = _paired(scene_name, {"viscache.vt": 0.3}, off)
     p, _ = pixel_chi2_p(d)
     assert p < ALPHA, ("skip/mean not detected per pixel", p)
