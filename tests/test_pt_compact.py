@@ -22,6 +22,7 @@ from restirjax.scene import load_scene
 
 RES, FRAMES = 16, 4
 ULPS = 16  # FMA contraction differs between the two layouts' fusions (see the module docstring)
+ULPS_CV = 64  # the same, with the radiance CV's term (measured 32)
 
 
 def _run(kv):
@@ -48,6 +49,9 @@ def test_compaction_sizes():
     {},  # vanilla NEE + MIS at every vertex
     {"pt.di_secondary": "ris"},
     {"pt.di_secondary": "pool", "pt.pool_write_depth": 0, "pt.write_levels": 1},  # secondary writers too
+    # the radiance CV (its cells, draws and records travel with the lanes); measured: 131 lanes ended at x_2,
+    # cells identical, the image 32 ulps apart (one more FMA site: the CV term): ULPS_CV
+    {"pt.cv.mode": "rad", "pt.cv.n_min": 1, "pt.cv.kappa": 0.5},
 ])
 def test_T4_compaction_changes_no_path(kv):
     kv = {"pt.bounces": 4, "pt.rr_start": 2, **kv}
@@ -59,7 +63,7 @@ def test_T4_compaction_changes_no_path(kv):
     for x, y in zip(jax.tree.leaves(a_state), jax.tree.leaves(b_state)):
         assert np.array_equal(x, y)
     ulps = np.abs(a_img.view(np.int32).astype(np.int64) - b_img.view(np.int32).astype(np.int64))
-    assert ulps.max() <= ULPS, int(ulps.max())
+    assert ulps.max() <= (ULPS_CV if "pt.cv.mode" in kv else ULPS), int(ulps.max())
     alive = np.asarray(a_stats[-1].pt_vertex)[VERTEX_FIELDS.index("alive")]
     assert alive[1:].min() <= 64 < RES * RES, alive  # the lanes did fit a smaller size: a partition ran
 
