@@ -249,7 +249,7 @@ def init_state(cfg: RenderConfig, scene) -> FrameState:
     if vc_stage.enabled(cfg):
         state = state.replace(viscache=vc_stage.init(cfg, scene), vc_aov=vc_stage.init_aov(cfg))
     if cfg.pt is not None and cfg.pt.cv_mode != "off":
-        state = state.replace(cv=cv_cells.empty(cfg.pt.cv_cells))
+        state = state.replace(cv=cv_cells.empty(cfg.pt.cv_cells or cv_cells.auto_cells(cfg.width, cfg.height)))
     return state
 
 

@@ -153,12 +153,13 @@ def update(cells: Cells, bucket, check, valid, R, pix, m_cap):
         jnp.arange(bs.shape[0], dtype=jnp.int32), mode="drop")
     mean_row = mean_b[last_row[seg_id]]
     m2_b = _segment_totals(start, (luminance(Rs) - luminance(mean_row)) ** 2)
-    dst = jnp.where(last & (bs < cap), bs, cap)  # one row per cell: a unique scatter
-    n_b, mean_b = jnp.zeros((cap,)).at[dst].set(n_b, mode="drop"), jnp.zeros((cap, 3)).at[dst].set(mean_b, mode="drop")
-    m2_b = jnp.zeros((cap,)).at[dst].set(m2_b, mode="drop")
-    n_a = jnp.where(keys == cells.key, cells.n, 0.0)  # a newly claimed bucket starts empty
-    mean_a = jnp.where((keys == cells.key)[:, None], cells.mean, 0.0)
-    m2_a = jnp.where(keys == cells.key, cells.m2, 0.0)
+    # merge at each segment's last row (one row per touched cell: O(records), then one unique scatter per array)
+    dst = jnp.where(last & (bs < cap), bs, cap)
+    bk = jnp.minimum(bs, cap - 1)
+    kept = keys[bk] == cells.key[bk]  # not newly claimed (a claimed bucket was empty: its values are 0 anyway)
+    n_a = jnp.where(kept, cells.n[bk], 0.0)
+    mean_a = jnp.where(kept[:, None], cells.mean[bk], 0.0)
+    m2_a = jnp.where(kept, cells.m2[bk], 0.0)
     n = n_a + n_b
     delta = mean_b - mean_a
     w = safe_div(n_b, n)
@@ -166,11 +167,18 @@ def update(cells: Cells, bucket, check, valid, R, pix, m_cap):
     m2 = m2_a + m2_b + luminance(delta) ** 2 * n_a * w
     cap_n = jnp.asarray(m_cap, jnp.float32)
     scale = jnp.where(n > cap_n, cap_n / jnp.maximum(n, 1.0), 1.0)  # forgetting: keep the variance, cap the count
-    return Cells(key=keys, n=n * scale, mean=mean, m2=m2 * scale), dropped
+    # (claims take empty buckets only, whose n, mean and m2 are 0: a claimed bucket without a record stays empty)
+    return Cells(key=keys, n=cells.n.at[dst].set(n * scale, mode="drop"),
+                 mean=cells.mean.at[dst].set(mean, mode="drop"), m2=cells.m2.at[dst].set(m2 * scale, mode="drop")), dropped
+
+
+def auto_cells(width: int, height: int) -> int:
+    """``pt.cv.cells = 0``: the power of two >= half the pixel count, at least 1024 (2^20 at 1920x1080)."""
+    return max(1024, 1 << int(max(width * height // 2, 1) - 1).bit_length())
 
 
 def nbytes(c: Cells) -> int:
     return sum(int(a.size) * a.dtype.itemsize for a in jax.tree.leaves(c))
 
 
-__all__ = ["Cells", "CVView", "MODES", "Q_RULES", "cell_of", "empty", "nbytes", "survival", "update"]
+__all__ = ["Cells", "CVView", "MODES", "Q_RULES", "auto_cells", "cell_of", "empty", "nbytes", "survival", "update"]

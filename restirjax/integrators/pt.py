@@ -205,9 +205,12 @@ class PTStatic:
                             "integrators/cv.py): off | rad (cell mean + Russian-rouletted residual: unbiased) | "
                             "biased_terminate (the cell mean replaces the rest of the path where the cell is trusted "
                             "and the path spread exceeds the cell: biased, a failed-approach candidate)")
-    cv_cells: int = knob(1 << 20, "pt.cv.cells", "int", 1, 1 << 26, pow2=True, used_by=PT, when=_cv,
+    cv_cells: int = knob(0, "pt.cv.cells", "int", 0, 1 << 26, pow2=True, used_by=PT, when=_cv,
                          when_doc="pt.cv.mode=rad|biased_terminate",
-                         doc="buckets of the radiance cells (24 B each: key, count, mean RGB, m2 of luminance)")
+                         doc="buckets of the radiance cells (24 B each: key, count, mean RGB, m2 of luminance); 0: "
+                             "auto, the power of two >= half the pixel count (2^20 at 1920x1080, the spec's), at least "
+                             "1024 (the per-frame update touches the whole table: a 2^20 table costs 2x a 64² frame "
+                             "on the CPU)")
     cv_q_rule: str = knob("pixel", "pt.cv.q_rule", "choice", choices=cv_mod.Q_RULES, used_by=PT, when=_cv_rad,
                           when_doc="pt.cv.mode=rad",
                           doc="the CV's survival rule: cell (q = clip(kappa rho_c, q_min, 1), rho_c the cell's relative "
@@ -246,8 +249,8 @@ class PTStatic:
         if self.cv_mode not in cv_mod.MODES:
             raise PTConfigError("pt.cv.mode", self.cv_mode, f"one of {list(cv_mod.MODES)}")
         c = self.cv_cells
-        if isinstance(c, bool) or not isinstance(c, int) or not 1 <= c <= 1 << 26 or c & (c - 1):
-            raise PTConfigError("pt.cv.cells", c, f"a power of two in [1, {1 << 26}]")
+        if isinstance(c, bool) or not isinstance(c, int) or not 0 <= c <= 1 << 26 or c & (c - 1):
+            raise PTConfigError("pt.cv.cells", c, f"0 (auto) or a power of two in [1, {1 << 26}]")
         if self.cv_q_rule not in cv_mod.Q_RULES:
             raise PTConfigError("pt.cv.q_rule", self.cv_q_rule, f"one of {list(cv_mod.Q_RULES)}")
         c = self.cv_bayer_n
