@@ -60,6 +60,13 @@ see the previous frame's pool (the frame's inserts land in the next state), so n
 also insert at that many coarser levels (§2's multilevel fill; ``pool.Addressing``).  Slots record their write
 frame, and ``pt.pool_max_age`` (traced; 0 = never) makes secondary reads skip older ones (§3.1 item 6).
 
+Radiance control variate (static ``pt.cv.mode``, ``integrators/cv.py``; pathtracing.md §3.4 CV-L): before x_j,
+j >= ``pt.cv.start``, is shaded, ``rad`` adds beta_j alpha g (1 - B/q) and continues with beta_j B/q (B = 0 ends the
+lane there; stream ``rng.PT_CV_DRAW`` at index j); ``biased_terminate`` adds beta_j g and ends trusted lanes whose
+path spread exceeds the cell.  The cells are the previous frames' (``FrameState.cv``); this frame's Bayer-phase
+lanes record R̂ for the next.  With ``pt.only_bounce`` = k the CV term at x_j counts as bounce j - 1's (the sum over
+k still is the full image); the per-bounce table's ``cv_skips`` counts the lanes it ended.
+
 ReSTIR DI at x_1 (static ``pt.di_primary`` = restir_3d | rtxdi_falcor): that variant's passes (``render.passes``)
 run after the G-buffer with all its knobs; their radiance is L_e + D_1 and the path continues from x_1 with
 vanilla's BSDF sample (its emission is not collected: the ReSTIR estimate has BRDF candidates of its own).  b = 0
