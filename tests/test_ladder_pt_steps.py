@@ -14,6 +14,18 @@ def _plan(cfg):
     return plan, runner.plan_runs(cfg, scenes, plan.run, warn=False)
 
 
+def _planned_counts(make_cfg, tmp_path, step, scene, counts):
+    """The step's runs on one scene at 1 seed and x4, after checking that nothing is skipped and that each variant
+    plans ``counts[label]`` runs."""
+    plan, runs = _plan(make_cfg(f"step={step}", f"scene={scene}", "seeds=1", "spp=[4]", f"results_dir={tmp_path}"))
+    assert plan.skipped == []
+    got = {}
+    for r in runs:
+        got[r.variant] = got.get(r.variant, 0) + 1
+    assert got == counts
+    return runs
+
+
 def test_step20_plans_the_pool_row_and_inert_knobs_once(make_cfg, tmp_path):
     plan, runs = _plan(make_cfg("step=20", "scene=cornell_1al", "seeds=1", "spp=[4]", f"results_dir={tmp_path}"))
     assert plan.skipped == []
@@ -113,12 +125,7 @@ def test_multilevel_steps_plan_their_rows(make_cfg, tmp_path, step, n_runs, labe
 def test_ws_di_and_multibounce_steps_plan(make_cfg, tmp_path, step, counts):
     """Steps 26–32, 34 plan without skipped rows; knobs inert in a row (the budget at vanilla DI, the roulette's at
     pt.rr false) do not multiply it."""
-    plan, runs = _plan(make_cfg(f"step={step}", "scene=cornell_1al", "seeds=1", "spp=[4]", f"results_dir={tmp_path}"))
-    assert plan.skipped == []
-    got = {}
-    for r in runs:
-        got[r.variant] = got.get(r.variant, 0) + 1
-    assert got == counts
+    runs = _planned_counts(make_cfg, tmp_path, step, "cornell_1al", counts)
     if step == 27:
         assert {r.knob_dict()["pool.read_convention"] for r in runs} == {"reader_eval", "conv_a", "conv_b_writer_pdf"}
     if step == 34:
@@ -166,12 +173,7 @@ def test_a_step_whose_rows_are_all_pending_cannot_run(make_cfg, tmp_path, monkey
 def test_cv_and_per_bounce_steps_plan(make_cfg, tmp_path, step, counts):
     """Steps 33, 36–40 plan without skipped rows: cv.* knobs at pt.cv.mode off are inert (cv_off renders once per
     b), and step 33 plans no bounce k of a b < k path tracer."""
-    plan, runs = _plan(make_cfg(f"step={step}", "scene=cornell_3al", "seeds=1", "spp=[4]", f"results_dir={tmp_path}"))
-    assert plan.skipped == []
-    got = {}
-    for r in runs:
-        got[r.variant] = got.get(r.variant, 0) + 1
-    assert got == counts
+    runs = _planned_counts(make_cfg, tmp_path, step, "cornell_3al", counts)
     kd = [r.knob_dict() for r in runs]
     if step == 33:
         assert all(k["pt.only_bounce"] <= k["pt.bounces"] for k in kd)
