@@ -155,11 +155,8 @@ def update(cells: Cells, bucket, check, valid, R, pix, m_cap):
     m2_b = _segment_totals(start, (luminance(Rs) - luminance(mean_row)) ** 2)
     # merge at each segment's last row (one row per touched cell: O(records), then one unique scatter per array)
     dst = jnp.where(last & (bs < cap), bs, cap)
-    bk = jnp.minimum(bs, cap - 1)
-    kept = keys[bk] == cells.key[bk]  # not newly claimed (a claimed bucket was empty: its values are 0 anyway)
-    n_a = jnp.where(kept, cells.n[bk], 0.0)
-    mean_a = jnp.where(kept[:, None], cells.mean[bk], 0.0)
-    m2_a = jnp.where(kept, cells.m2[bk], 0.0)
+    bk = jnp.minimum(bs, cap - 1)  # (claims take empty buckets only, whose n, mean and m2 are 0)
+    n_a, mean_a, m2_a = cells.n[bk], cells.mean[bk], cells.m2[bk]
     n = n_a + n_b
     delta = mean_b - mean_a
     w = safe_div(n_b, n)
@@ -167,7 +164,6 @@ def update(cells: Cells, bucket, check, valid, R, pix, m_cap):
     m2 = m2_a + m2_b + luminance(delta) ** 2 * n_a * w
     cap_n = jnp.asarray(m_cap, jnp.float32)
     scale = jnp.where(n > cap_n, cap_n / jnp.maximum(n, 1.0), 1.0)  # forgetting: keep the variance, cap the count
-    # (claims take empty buckets only, whose n, mean and m2 are 0: a claimed bucket without a record stays empty)
     return Cells(key=keys, n=cells.n.at[dst].set(n * scale, mode="drop"),
                  mean=cells.mean.at[dst].set(mean, mode="drop"), m2=cells.m2.at[dst].set(m2 * scale, mode="drop")), dropped
 
@@ -177,8 +173,4 @@ def auto_cells(width: int, height: int) -> int:
     return max(1024, 1 << int(max(width * height // 2, 1) - 1).bit_length())
 
 
-def nbytes(c: Cells) -> int:
-    return sum(int(a.size) * a.dtype.itemsize for a in jax.tree.leaves(c))
-
-
-__all__ = ["Cells", "CVView", "MODES", "Q_RULES", "auto_cells", "cell_of", "empty", "nbytes", "survival", "update"]
+__all__ = ["Cells", "CVView", "MODES", "Q_RULES", "auto_cells", "cell_of", "empty", "survival", "update"]
