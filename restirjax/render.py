@@ -18,7 +18,7 @@ import numpy as np
 from .accel import Accel, build_accel
 from .integrators import cv as cv_cells
 from .integrators import rtxdi
-from .integrators.gbuffer import gbuffer_pass
+from .integrators.gbuffer import ORBIT_PERIOD, gbuffer_pass
 from .integrators.pt import PTConfigError, PTParams, PTStatic, pt_pass, vertex_zeros
 from .integrators.pt import make_params as make_pt_params
 from .integrators.vanilla import nee_pass
@@ -388,7 +388,7 @@ def pt_bounce_stats(total: FrameStats, cfg: RenderConfig, n_frames: int) -> dict
     return out
 
 
-HOME_PERIOD = 16  # frames between two home positions of the animated camera (gbuffer.ORBIT_PERIOD / 2)
+HOME_PERIOD = int(ORBIT_PERIOD) // 2  # frames between two home positions of the animated camera (sin and sin 2x: 0)
 
 
 def render(scene, cfg: RenderConfig, spp: int, *, seed: int = 0, warmup: int = 0,
