@@ -51,7 +51,7 @@ class VariantCfg:
     """One column of a step: an integrator with its sampler, optional features and knob deltas."""
 
     label: str = MISSING  # the name used in tables and in ``variant=`` filters
-    integrator: str = "vanilla"  # vanilla | rtxdi_falcor | rtxdi_library | restir_2d | restir_3d | pt
+    integrator: str = "vanilla"  # vanilla | rtxdi_falcor | rtxdi_library | restir_2d | restir_3d | pt | bdpt
     sampler: Optional[str] = None  # vanilla's emissive sampler (the ``sampler`` knob; None: power)
     features: List[str] = field(default_factory=list)  # e.g. [viscache]
     params: Dict[str, Any] = field(default_factory=dict)  # dotted knob -> value, for this variant only

@@ -272,8 +272,9 @@ def reference_of(run: RunSpec) -> tuple[str, int, int]:
     """The reference a run is scored against, (integrator, b, only_bounce): direct illumination for the DI
     integrators, the converged ``pt`` image at the run's own b for the path tracer (every error and bias% of a pt
     row uses it), and for a row of ``pt.only_bounce`` = k the converged image of bounce k alone (keyed at b = k:
-    its expectation is the same at every b >= k)."""
-    if run.integrator == "pt":
+    its expectation is the same at every b >= k).  A ``bdpt`` row is scored against the same converged ``pt`` image
+    at its b (pathtracing.md §5: bdpt and pt share the path set of pt.bounces)."""
+    if run.integrator in ("pt", "bdpt"):
         kn = dict(run.knobs)
         only = int(kn.get("pt.only_bounce", -1))
         return ("pt", only, only) if only >= 0 else ("pt", int(kn["pt.bounces"]), -1)

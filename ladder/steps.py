@@ -21,6 +21,7 @@ KNOWN_INTEGRATORS = {
     "restir_2d": "pixel reservoir + screen-space tile pool",
     "restir_3d": "pixel reservoir + world-space cell pool",
     "pt": "multibounce path tracer with a DI variant at each vertex",
+    "bdpt": "bidirectional path tracer (s = 0, NEE, light-vertex connections; pbrt-v4 MIS)",
 }
 KNOWN_SAMPLERS = ("uniform", "power", "light_bvh", "pdf_mipmap")
 KNOWN_FEATURES = ("viscache",)

@@ -101,8 +101,9 @@ def render_main(argv) -> int:
     t0 = time.perf_counter()
     with tqdm(total=ref_spp, desc="reference", unit="spp", leave=False, file=sys.stderr) as bar:
         try:
-            # pt is scored against the converged pt image at its own b (its default: pt.bounces)
-            integ, b = ("pt", int(make_params(seed, cfg).pt.bounces)) if cfg.variant == "pt" else ("vanilla", 0)
+            # pt (and bdpt) are scored against the converged pt image at their own b (default: pt.bounces)
+            integ, b = (("pt", int(make_params(seed, cfg).pt.bounces)) if cfg.variant in ("pt", "bdpt")
+                        else ("vanilla", 0))  # bdpt: pt's reference at its b
             ref, _, ref_path = ensure_reference(scene, width, height, spp=ref_spp, sampler=kv["reference_sampler"],
                                                 results_dir=kv["results"], progress=bar, accel=accel,
                                                 integrator=integ, bounces=b)

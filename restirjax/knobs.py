@@ -9,7 +9,9 @@ Its declaration sits on the field of the renderer's own config type that it sets
 * ``RestirParams`` (traced: a sweep never recompiles): counts, caps, radii, strengths;
 * ``VisCacheStatic`` / ``VisCacheParams`` (``restirjax/viscache/config.py``): the visibility cache;
 * ``PTStatic`` / ``PTParams`` (``restirjax/integrators/pt.py``): the path tracer (``pt.max_bounces`` static,
-  ``pt.bounces`` and the roulette traced; b > pt.max_bounces is a ``KnobError`` naming both).
+  ``pt.bounces`` and the roulette traced; b > pt.max_bounces is a ``KnobError`` naming both);
+* ``BDPTStatic`` / ``BDPTParams`` (``restirjax/integrators/bdpt.py``): bidirectional path tracing
+  (``bdpt.light_tracing`` static, ``bdpt.mis_beta`` traced; bdpt also consumes ``pt.bounces`` / ``pt.max_bounces``).
 
 The declaration (``knob(...)``) holds the name, the type, the range (with power-of-two and cross-knob
 bounds), which integrators consume it (and under which switch, e.g. ``pool.k_pre`` only with
@@ -68,7 +70,7 @@ class Knob:
     doc: str = ""
     rtxdi: str = ""  # the RTXDI / Falcor option it corresponds to (the parameter-parity table's row)
     # filled in by the registry: where the knob lives
-    owner: str = ""  # "render" | "render_params" | "static" | "params" | "vc_static" | "vc_params" | "pt_static" | "pt_params" | "pending"
+    owner: str = ""  # "render" | "render_params" | "static" | "params" | "vc_static" | "vc_params" | "pt_static" | "pt_params" | "bdpt_static" | "bdpt_params" | "pending"
     field: str = ""
     traced: bool = False
 
@@ -184,11 +186,13 @@ def _collect() -> dict[str, Knob]:
     from .restir.config import RestirParams, RestirStatic
     from .viscache.config import VisCacheParams, VisCacheStatic
     from .integrators.pt import PTParams, PTStatic
+    from .integrators.bdpt import BDPTParams, BDPTStatic
 
     reg: dict[str, Knob] = {}
     for owner, cls in (("render", RenderConfig), ("render_params", Params), ("static", RestirStatic), ("params", RestirParams),
                        ("vc_static", VisCacheStatic), ("vc_params", VisCacheParams),
-                       ("pt_static", PTStatic), ("pt_params", PTParams)):
+                       ("pt_static", PTStatic), ("pt_params", PTParams),
+                       ("bdpt_static", BDPTStatic), ("bdpt_params", BDPTParams)):
         for f in dataclasses.fields(cls):
             for k in f.metadata.get("knobs", ()):
                 if k.key in reg:
@@ -213,7 +217,8 @@ def registry() -> dict[str, Knob]:
 
 VC_OWNERS = ("vc_static", "vc_params")
 PT_OWNERS = ("pt_static", "pt_params")
-TRACED_OWNERS = ("params", "vc_params", "pt_params", "render_params")
+BDPT_OWNERS = ("bdpt_static", "bdpt_params")
+TRACED_OWNERS = ("params", "vc_params", "pt_params", "render_params", "bdpt_params")
 
 
 def consumes(k: Knob, integrator: str, st=None, vc=None, pt=None) -> bool:
@@ -230,6 +235,8 @@ def consumes(k: Knob, integrator: str, st=None, vc=None, pt=None) -> bool:
         return vc is not None and (k.when is None or bool(k.when(vc)))
     if k.owner in PT_OWNERS:
         return k.when is None or pt is None or bool(k.when(pt))
+    if k.owner in BDPT_OWNERS:
+        return k.when is None
     return k.when is None or st is None or bool(k.when(st))
 
 
@@ -261,6 +268,7 @@ def configure(integrator: str, knob_values: dict[str, Any], width: int, height: 
     from .restir.config import PRESETS, RestirConfigError, RestirParams
     from .viscache import config as vcc
     from .integrators import pt as ptm
+    from .integrators import bdpt as bdm
 
     if integrator not in VARIANTS:
         raise KnobError(f"{where}integrator", integrator, f"one of {list(VARIANTS)}")
@@ -286,6 +294,8 @@ def configure(integrator: str, knob_values: dict[str, Any], width: int, height: 
     vc_param_kw: dict[str, Any] = {}
     pt_static_kw: dict[str, Any] = {}
     pt_param_kw: dict[str, Any] = {}
+    bdpt_static_kw: dict[str, Any] = {}
+    bdpt_param_kw: dict[str, Any] = {}
     has_vc = "viscache" in tuple(features or ())
     if has_vc and integrator not in vcc.HOSTS:
         raise KnobError(where + "features", list(features), f"the viscache feature with one of {list(vcc.HOSTS)}")
@@ -304,7 +314,8 @@ def configure(integrator: str, knob_values: dict[str, Any], width: int, height: 
         if user is None or user not in k.used_by or (k.owner in VC_OWNERS and not has_vc):
             continue
         {"render": render_kw, "render_params": render_param_kw, "static": static_kw, "params": param_kw, "vc_static": vc_static_kw,
-         "vc_params": vc_param_kw, "pt_static": pt_static_kw, "pt_params": pt_param_kw}[k.owner][k.field] = v
+         "vc_params": vc_param_kw, "pt_static": pt_static_kw, "pt_params": pt_param_kw,
+         "bdpt_static": bdpt_static_kw, "bdpt_params": bdpt_param_kw}[k.owner][k.field] = v
     # capacities follow the traced counts (a count above the preset's capacity raises it)
     if rv is not None:
         for k in reg.values():
@@ -313,9 +324,10 @@ def configure(integrator: str, knob_values: dict[str, Any], width: int, height: 
     try:
         st = type(PRESETS[rv][0])(**static_kw) if rv is not None else None
         vc = vcc.VisCacheStatic(**vc_static_kw) if has_vc else None
-        pts = ptm.PTStatic(**pt_static_kw) if integrator == "pt" else None
-        rc = RenderConfig(restir=st, viscache=vc, pt=pts, **render_kw)
-    except (vcc.VisCacheConfigError, ptm.PTConfigError) as e:
+        pts = ptm.PTStatic(**pt_static_kw) if integrator in ("pt", "bdpt") else None
+        bds = bdm.BDPTStatic(**bdpt_static_kw) if integrator == "bdpt" else None
+        rc = RenderConfig(restir=st, viscache=vc, pt=pts, bdpt=bds, **render_kw)
+    except (vcc.VisCacheConfigError, ptm.PTConfigError, bdm.BDPTConfigError) as e:
         raise KnobError(where + e.key, knob_values.get(e.key, e.value), e.allowed) from None
     except (RestirConfigError, ValueError) as e:
         raise KnobError(where + "config", "", str(e)) from None
@@ -350,8 +362,14 @@ def configure(integrator: str, knob_values: dict[str, Any], width: int, height: 
             ptp = ptm.make_params(pts, **pt_param_kw)
         except ptm.PTConfigError as e:
             raise KnobError(where + e.key, e.value, e.allowed) from None
+    bdp = None
+    if bds is not None:
+        try:
+            bdp = bdm.make_params(**bdpt_param_kw)
+        except bdm.BDPTConfigError as e:
+            raise KnobError(where + e.key, e.value, e.allowed) from None
     try:
-        params = make_params(int(seed), rc, pt=ptp, camera_orbit=float(render_param_kw.get("camera_orbit", 0.0)), **({kk: param_kw[kk] for kk in RestirParams.__dataclass_fields__}
+        params = make_params(int(seed), rc, pt=ptp, bdpt=bdp, camera_orbit=float(render_param_kw.get("camera_orbit", 0.0)), **({kk: param_kw[kk] for kk in RestirParams.__dataclass_fields__}
                                                         if st is not None else {}))
     except ValueError as e:
         raise KnobError(where + "config", "", str(e)) from None
@@ -367,7 +385,8 @@ def effective_values(rc, params) -> dict[str, Any]:
     out = {}
     st = rc.restir
     vc = getattr(rc, "viscache", None)
-    traced = {"params": params.restir, "vc_params": params.viscache, "pt_params": params.pt, "render_params": params}
+    traced = {"params": params.restir, "vc_params": params.viscache, "pt_params": params.pt, "render_params": params,
+              "bdpt_params": params.bdpt}
     for k in registry().values():
         if k.owner == "pending" or not consumes(k, rc.variant, st, vc, getattr(rc, "pt", None)):
             continue
@@ -381,6 +400,8 @@ def effective_values(rc, params) -> dict[str, Any]:
             v = getattr(vc, k.field)
         elif k.owner == "pt_static":
             v = getattr(rc.pt, k.field)
+        elif k.owner == "bdpt_static":
+            v = getattr(rc.bdpt, k.field)
         else:
             a = np.asarray(getattr(traced[k.owner], k.field))
             # float32 leaves read back as the shortest decimal that round-trips (0.2, not 0.2000000029)

@@ -19,6 +19,9 @@ from .accel import Accel, build_accel
 from .integrators import cv as cv_cells
 from .integrators import rtxdi
 from .integrators.gbuffer import ORBIT_PERIOD, gbuffer_pass
+from .integrators.bdpt import BDPTConfigError, BDPTParams, BDPTStatic, bdpt_pass
+from .integrators.bdpt import LIGHT_SAMPLER as BDPT_SAMPLER
+from .integrators.bdpt import make_params as make_bdpt_params
 from .integrators.pt import PTConfigError, PTParams, PTStatic, pt_pass, vertex_zeros
 from .integrators.pt import make_params as make_pt_params
 from .integrators.vanilla import nee_pass
@@ -31,7 +34,8 @@ from .viscache import stage as vc_stage
 from .viscache.config import MAX_VERTICES as VC_MAX_VERTICES
 from .viscache.config import VisCacheParams, VisCacheStatic
 
-VARIANTS = ("vanilla",) + tuple(PRESETS) + ("pt",)
+VARIANTS = ("vanilla",) + tuple(PRESETS) + ("pt", "bdpt")
+PT_FAMILY = ("pt", "bdpt")  # the integrators with a PTStatic / PTParams (bdpt: pt.max_bounces, pt.bounces only)
 FEATURES = ("viscache",)  # ladder variant features the renderer implements
 MAX_RESOLUTION = 8192
 
@@ -58,17 +62,31 @@ class RenderConfig:
     height: int = 64
     restir: RestirStatic | None = None
     viscache: VisCacheStatic | None = None
-    pt: PTStatic | None = None  # the path tracer's static structure (variant pt; None otherwise)
+    pt: PTStatic | None = None  # the path tracer's static structure (variant pt, bdpt; None otherwise)
+    bdpt: BDPTStatic | None = None  # bdpt's static structure (variant bdpt; None otherwise)
 
     def __post_init__(self):
         if self.variant not in VARIANTS:
             raise ConfigError(f"variant={self.variant!r} is not one of {VARIANTS}")
         if self.variant in PRESETS and self.restir is None:
             object.__setattr__(self, "restir", PRESETS[self.variant][0])
-        if self.variant == "pt" and self.pt is None:
+        if self.variant in PT_FAMILY and self.pt is None:
             object.__setattr__(self, "pt", PTStatic())
-        if self.pt is not None and (self.variant != "pt" or not isinstance(self.pt, PTStatic)):
-            raise ConfigError(f"pt={self.pt!r} must be a PTStatic, and only for variant 'pt'")
+        if self.variant == "bdpt" and self.bdpt is None:
+            object.__setattr__(self, "bdpt", BDPTStatic())
+        if self.pt is not None and (self.variant not in PT_FAMILY or not isinstance(self.pt, PTStatic)):
+            raise ConfigError(f"pt={self.pt!r} must be a PTStatic, and only for variant 'pt' or 'bdpt'")
+        if self.bdpt is not None and (self.variant != "bdpt" or not isinstance(self.bdpt, BDPTStatic)):
+            raise ConfigError(f"bdpt={self.bdpt!r} must be a BDPTStatic, and only for variant 'bdpt'")
+        if self.variant == "bdpt":
+            if self.pt != PTStatic(max_bounces=self.pt.max_bounces):
+                raise ConfigError("bdpt consumes only pt.max_bounces of PTStatic; its other fields must keep their "
+                                  "defaults")
+            if self.sampler != BDPT_SAMPLER:
+                raise ConfigError(f"sampler={self.sampler!r} is not allowed for bdpt: its light pmf is always "
+                                  f"{BDPT_SAMPLER!r} (pathtracing.md §5)")
+            if self.restir is not None or (self.viscache is not None and self.viscache.on):
+                raise ConfigError("bdpt takes no restir= and no visibility cache")
         if self.pt is not None:  # pt's ReSTIR structure: its primary DI variant's, or restir_3d's pool
             rv = self.pt.restir_variant
             if rv is None and self.restir is not None:
@@ -132,10 +150,11 @@ class Params:
     restir: RestirParams | None = None
     viscache: VisCacheParams | None = None
     pt: PTParams | None = None
+    bdpt: BDPTParams | None = None
 
 
 def make_params(seed: int = 0, cfg: RenderConfig | None = None, camera_orbit: float = 0.0, viscache=None,
-                pt=None, **restir) -> Params:
+                pt=None, bdpt=None, **restir) -> Params:
     """Traced parameters; for a ReSTIR variant, its preset's knobs with ``restir`` overrides applied.
     ``viscache``: a ``VisCacheParams`` or a dict of its fields (the declared defaults when None and
     ``cfg`` has a cache)."""
@@ -170,9 +189,17 @@ def make_params(seed: int = 0, cfg: RenderConfig | None = None, camera_orbit: fl
         except PTConfigError as e:
             raise ConfigError(str(e)) from None
     elif pt:
-        raise ConfigError("pt knobs given for a variant other than pt")
+        raise ConfigError("pt knobs given for a variant other than pt or bdpt")
+    bp = None
+    if cfg is not None and cfg.bdpt is not None:
+        try:
+            bp = bdpt if isinstance(bdpt, BDPTParams) else make_bdpt_params(**dict(bdpt or {}))
+        except BDPTConfigError as e:
+            raise ConfigError(str(e)) from None
+    elif bdpt:
+        raise ConfigError("bdpt knobs given for a variant other than bdpt")
     return Params(seed=jnp.asarray(seed, dtype=jnp.uint32), camera_orbit=jnp.asarray(camera_orbit, dtype=jnp.float32),
-                  restir=rp, viscache=vp, pt=ptp)
+                  restir=rp, viscache=vp, pt=ptp, bdpt=bp)
 
 
 @pytree_dataclass
@@ -205,7 +232,7 @@ class FrameStats:
     @staticmethod
     def zeros(cfg: "RenderConfig | None" = None) -> "FrameStats":
         """Zero stats (with ``cfg`` of variant pt: with a zero per-bounce table, the structure its frames have)."""
-        pv = vertex_zeros(cfg.pt) if cfg is not None and cfg.pt is not None else None
+        pv = vertex_zeros(cfg.pt) if cfg is not None and cfg.variant == "pt" else None
         return FrameStats(*(jnp.int32(0),) * len(STAT_FIELDS), pt_vertex=pv)
 
 
@@ -226,7 +253,9 @@ def sum_stats(frames) -> FrameStats:
 def passes(cfg: RenderConfig) -> tuple:
     """The frame's stages in order, ``((name, stage), ...)``: the one place each integrator's pass order
     is written (``frame`` runs it; ``bench.restir`` times it stage by stage)."""
-    if cfg.variant == "pt":
+    if cfg.variant == "bdpt":
+        out = (("gbuffer", gbuffer_pass), ("bdpt", bdpt_pass))
+    elif cfg.variant == "pt":
         if cfg.pt.di_primary != "vanilla":  # x_1's DI: the ReSTIR variant's passes, then the path from x_1
             out = (("gbuffer", gbuffer_pass),) + rtxdi.passes(cfg.restir) + (("pt", pt_pass),)
         elif cfg.pt.pool_fill:  # x_1's writers fill the pool the secondary vertices of later frames read

@@ -55,12 +55,14 @@ PT_CELL = 19  # pt.di_secondary = pool: 3 per pixel per vertex j >= 2 (level dit
 PT_DI = 20  # pt.di_secondary = ris | pool: 4 per pixel per (vertex j >= 2, candidate)
 PT_CV = 13  # pt.cv.mode = rad: 1 per pixel per vertex j >= 2 (the control variate's continuation B)
 PT_POOL = 12  # pt.di_secondary = pool: slot choice + selection, 2 x max_k_pool_secondary per pixel per vertex
+BDPT_LIGHT = 22  # bdpt: the light subpaths (one per pixel): y_0 (6 per pixel), then 3 per light vertex y_i
 
 STAGES = {"CAMERA": CAMERA, "NEE": NEE, "BSDF": BSDF, "RESTIR_TILES": RESTIR_TILES, "RESTIR_INITIAL": RESTIR_INITIAL,
           "RESTIR_TEMPORAL": RESTIR_TEMPORAL, "RESTIR_SPATIAL": RESTIR_SPATIAL, "RESTIR_POOL": RESTIR_POOL,
           "RESTIR_PREPASS": RESTIR_PREPASS, "RESTIR_POOL_INSERT": RESTIR_POOL_INSERT,
           "VISCACHE": VISCACHE, "PT_NEE": PT_NEE, "PT_BSDF": PT_BSDF, "PT_RR": PT_RR,
-          "PT_DI": PT_DI, "PT_CELL": PT_CELL, "PT_POOL": PT_POOL, "PT_CV": PT_CV}
+          "PT_DI": PT_DI, "PT_CELL": PT_CELL, "PT_POOL": PT_POOL, "PT_CV": PT_CV,
+          "BDPT_LIGHT": BDPT_LIGHT}
 
 _FOLD_MAX = 2**32  # fold_in data is a uint32
 
@@ -201,6 +203,10 @@ PT_CV_DRAW = declare("pt.cv", PT_CV, 0, PT_MAX_VERTICES,
                      "(N,) per path vertex j >= 2 at index j: the radiance control variate's continuation B < q")
 PT_POOL_READ = declare("pt.pool.read", PT_POOL, 0, PT_MAX_VERTICES,
                        "a key per path vertex j >= 2 at index j: (2, max_k_pool_secondary, N) slot choice, selection")
+
+BDPT_LIGHT_SAMPLE = declare("bdpt.light", BDPT_LIGHT, 0, PT_MAX_VERTICES,
+                            "(N, 6) at index 0: light choice, uv on the light, first direction (2), emitting side; "
+                            "(N, 3) per light vertex y_i, i >= 1, at index i: BSDF direction, lobe choice")
 
 
 # ---- Keys ----------------------------------------------------------------------------------------

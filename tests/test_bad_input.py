@@ -42,7 +42,7 @@ def test_plain_scene_name_accepted():
 
 @pytest.mark.parametrize("arg,key", [
     ("spp=1_0", "spp"), ("spp=0", "spp"), ("spp=2000000", "spp"), ("spp=abc", "spp"), ("flip=abc", "flip"),
-    ("out=x.png", "out"), ("out=.exr", "out"), ("sampler=magic", "sampler"), ("variant=bdpt", "variant"),
+    ("out=x.png", "out"), ("out=.exr", "out"), ("sampler=magic", "sampler"), ("variant=bdpt_lvc", "variant"),
     ("seed=-1", "seed"), ("seed=99999999999", "seed"), ("res=9000", "res"), ("width=0", "width"),
     ("warmup=-3", "warmup"), ("reference_spp=0", "reference_spp"), ("reference_sampler=x", "reference_sampler"),
     ("scene=nowhere", "scene"), ("bogus=1", "bogus"), ("spp", "spp"),

@@ -42,7 +42,8 @@ def _base(variant: str):
 def test_traced_sweep_compiles_each_variant_once():
     scene = load_scene("cornell_3al")
     accel = build_accel(scene)
-    for variant in (v for v in VARIANTS if v != "pt"):  # pt's traced knobs: tests/test_pt.py (T4)
+    for variant in (v for v in VARIANTS if v not in ("pt", "bdpt")):  # pt's / bdpt's traced knobs: test_pt.py (T4),
+        #                                                                 test_bdpt.py
         cfg = _base(variant)
         sc = prepare(scene, cfg)
         st = init_state(cfg, sc)

@@ -158,8 +158,9 @@ class PTConfigError(ValueError):
 class PTStatic:
     """Static path-tracer structure (changing a field recompiles ``frame``)."""
 
-    max_bounces: int = knob(8, "pt.max_bounces", "int", 0, MAX_BOUNCES, used_by=PT,
-                            doc="static capacity of pt.bounces (the while loop's bound; 0: no loop is compiled)")
+    max_bounces: int = knob(8, "pt.max_bounces", "int", 0, MAX_BOUNCES, used_by=PT + ("bdpt",),
+                            doc="static capacity of pt.bounces (the while loop's bound; 0: no loop is compiled); "
+                                "bdpt's too")
     di_secondary: str = knob("vanilla", "pt.di_secondary", "choice", choices=DI_SECONDARY, used_by=PT,
                              doc="DI estimator at x_j, j >= 2: vanilla (NEE + MIS with the BSDF ray, as x_1) | ris "
                                  "(fresh K-candidate RIS from the light sampler, one shadow ray, no MIS: the BSDF ray "
@@ -287,9 +288,10 @@ class PTStatic:
 class PTParams:
     """Traced path-tracer knobs (a sweep over any of them never recompiles)."""
 
-    bounces: jax.Array = knob(4, "pt.bounces", "int", 0, MAX_BOUNCES, used_by=PT,
+    bounces: jax.Array = knob(4, "pt.bounces", "int", 0, MAX_BOUNCES, used_by=PT + ("bdpt",),
                               doc="b: indirect bounces, NEE at x_1 ... x_{b+1} (0: direct light only = vanilla; "
-                                  "pbrt maxdepth = b + 1, Mitsuba max_depth = b + 2); at most pt.max_bounces")
+                                  "pbrt maxdepth = b + 1, Mitsuba max_depth = b + 2); at most pt.max_bounces.  "
+                                  "bdpt: paths of at most b + 2 edges (s + t <= b + 3), pt's path set")
     rr: jax.Array = knob(True, "pt.rr", "bool", used_by=PT, doc="Russian roulette on the continuation")
     rr_start: jax.Array = knob(3, "pt.rr_start", "int", 1, MAX_BOUNCES + 1, used_by=PT,
                                when_params=lambda p: bool(p.rr), when_doc="pt.rr=true",

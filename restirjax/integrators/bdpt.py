@@ -1,0 +1,442 @@
+"""``bdpt``: bidirectional path tracing (pathtracing.md §5), first version.
+
+Estimator.  Per pixel one camera subpath x_0 x_1 ... (x_0 the pinhole, x_1 the G-buffer hit, x_{j+1} from
+the BSDF sample at x_j: ``pt``'s camera path, its streams ``rng.NEE_SAMPLE`` / ``rng.BSDF_SAMPLE`` at x_1 and
+``rng.PT_NEE_SAMPLE`` / ``rng.PT_BSDF_SAMPLE`` at x_{j >= 2}) and one light subpath y_0 y_1 ... (capacity N =
+the pixel count; lane p connects to light path p), light chosen by the context-free ``power`` sampler, stream
+``rng.BDPT_LIGHT_SAMPLE``.  y_0 per the §5 table: a triangle light gives a uniform point (area density
+pmf / A) and a cosine direction about its normal (two-sided: the side chosen with probability 1/2), a point
+light its position (delta) and a uniform-sphere direction; y_{i+1} comes from the BSDF sample at y_i with
+wo = the direction back to y_{i-1} (the BRDF is reciprocal and the normals are geometric: no adjoint
+correction).  Strategies (s light vertices, t camera vertices, s + t <= b + 3, i.e. at most b + 2 edges, the
+same path set as ``pt`` at b = ``pt.bounces``, so E[bdpt] = E[pt] at equal b):
+
+* s = 0: the BSDF ray from x_{t-2} hits an emitter (s + t = 2, directly seen emission, has weight 1);
+* s = 1: next-event estimation at x_{t-1} with the power sampler (``sample_li``: a fresh light point);
+* s >= 2: y_{s-1} connected to x_{t-1} by one shadow ray (G term, the BSDF at both ends).
+
+Each contribution is weighted by w_{s,t} = 1 / (1 + sum_{i != s} (p_i / p_s)^beta) from pbrt-v4's ratio walk
+(``mis_weight``) over the vertices' pdf_fwd / pdf_rev in area measure; the four pdfs a strategy changes (at
+x_{t-1}, x_{t-2}, y_{s-1}, y_{s-2}) are replaced for its walk.  A point light's y_0 is a delta vertex: the
+ratio that would turn it into a camera-hit (s = 0) is dropped (pbrt's ``IsDeltaLight``).  beta =
+``bdpt.mis_beta`` (traced; 1 = balance, pbrt-v4's default; 2 = Veach's power heuristic; selected, not
+``pow``).  Light tracing (t = 1) is not implemented: the static ``bdpt.light_tracing`` refuses true, and the
+t = 1 strategy is left out of every MIS denominator (the camera walk stops at x_2).
+
+Infinite lights (sun, environment).  Light subpaths start only at local lights: a light path whose power-
+sampler draw is the sun or the environment is empty (its lane connects nothing; its pmf stays in the
+densities, so the local lights' y_0 density is the same pmf / A as NEE's).  Paths that end at an infinite
+light are therefore estimated by the camera strategies alone: NEE (s = 1) and, for the environment, the
+BSDF ray that escapes (s = 0), weighted against each other with h_beta in solid angle (the sun: NEE only,
+weight 1), which is ``pt``'s two-technique MIS.  Weights still sum to one over the strategies that sample
+each path, so the estimator stays unbiased; what is missing is the §5 disk-start for the sun / sky
+(a light path from outside the scene), i.e. a variance, not an expectation, difference.
+
+Not implemented: light tracing (t = 1) and its splats, light subpaths from the sun / environment disk,
+``bdpt.light_paths`` != 1 (one light path per pixel, static capacity N), the light-vertex cells of step 50
+(``bdpt.lvc``, ``bdpt.k_lvc``), the visibility cache on connections, Russian roulette (neither subpath is
+rouletted: the camera path lives to x_{b+2} as ``pt`` with ``pt.rr = false``; the light path to y_b), lane
+compaction and the per-bounce counter table (``FrameStats.pt_vertex`` is None for bdpt).
+
+Knobs: ``pt.bounces`` (b, traced) and ``pt.max_bounces`` (its static capacity) are shared with ``pt``, so a
+ladder step sweeps b over both integrators and every bdpt row is scored against ``pt``'s reference at its b;
+``bdpt.mis_beta`` (traced) and ``bdpt.light_tracing`` (static) are bdpt's own.  The light pmf is always the
+power sampler's (the ``sampler`` knob is not consumed).
+
+Counters: ``vis_queries`` = NEE queries (live camera vertices x_1 ... x_{b+1}) + connection attempts (both
+ends alive); ``shadow_rays`` = the NEE and connection shadow rays traced (early-out where the unshadowed
+contribution is 0); ``bsdf_rays`` = the camera path's BSDF rays + the light subpaths' rays; so ``rays`` =
+N (camera) + shadow + bsdf (``render.frame_stats``).  Everything runs in one jit: the light walk is a
+``fori_loop`` over y_1 ... y_b, the camera walk a ``while_loop`` over x_1 ... x_{b+1} with an inner
+``fori_loop`` over the connections, all on fixed (N, ·) arrays with masks; b traced up to ``pt.max_bounces``.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from .. import rayquery, rng
+from ..bsdf import bsdf_eval, bsdf_pdf, bsdf_sample
+from ..knobs import knob, traced_fields
+from ..lights.lights import emitted, env_pdf, env_radiance, sample_li
+from ..lights.samplers import light_pmf, sample_light
+from ..pipeline import Counters
+from ..sampling import (INV_4PI, INV_PI, dot, luminance, safe_div, sample_cosine_hemisphere, sample_triangle,
+                        sample_uniform_sphere, to_world)
+from ..types import pytree_dataclass
+from .gbuffer import GBuffer
+from .pt import PTParams, PTStatic, _next_vertex
+from .vanilla import vanilla_uniforms
+
+BDPT = ("bdpt",)
+LIGHT_SAMPLER = "power"  # §5: the light subpaths' and NEE's light pmf (context-free, as pbrt-v4's BDPT)
+MIS_BETAS = (1, 2)
+
+
+class BDPTConfigError(ValueError):
+    """A bad bdpt setting; names the key, the value and what is allowed."""
+
+    def __init__(self, key: str, value, allowed: str):
+        self.key, self.value, self.allowed = key, value, allowed
+        super().__init__(f"{key}={value!r} is not allowed: {allowed}")
+
+
+@dataclasses.dataclass(frozen=True)
+class BDPTStatic:
+    """Static bdpt structure (changing a field recompiles ``frame``)."""
+
+    light_tracing: bool = knob(False, "bdpt.light_tracing", "bool", used_by=BDPT,
+                               doc="the t = 1 strategy (light vertices splatted to the camera); not implemented: "
+                                   "only false is accepted, and t = 1 is left out of every MIS denominator")
+
+    def __post_init__(self):
+        if not isinstance(self.light_tracing, bool):
+            raise BDPTConfigError("bdpt.light_tracing", self.light_tracing, "true or false")
+        if self.light_tracing:
+            raise BDPTConfigError("bdpt.light_tracing", True, "false (light tracing, t = 1, is not implemented "
+                                  "in this bdpt version)")
+
+
+@pytree_dataclass
+class BDPTParams:
+    """Traced bdpt knobs (a sweep never recompiles)."""
+
+    mis_beta: jax.Array = knob(1, "bdpt.mis_beta", "int", 1, 2, used_by=BDPT,
+                               doc="MIS exponent of the strategies' weights: 1 = balance heuristic (pbrt-v4), "
+                                   "2 = power heuristic (Veach); also the exponent of the NEE / escaped-ray MIS of "
+                                   "infinite lights")
+
+
+PARAM_DTYPES = {"mis_beta": jnp.int32}
+
+
+def check_params(values: dict) -> dict:
+    """Plain, range-checked values of ``BDPTParams`` (defaults for fields not given); the error names the key."""
+    fields = traced_fields(BDPTParams, values, BDPTConfigError, "bdpt")
+    out = {}
+    for name, f in fields.items():
+        k = f.metadata["knobs"][0]
+        v = values.get(name, f.default)
+        try:
+            out[name] = k.check(v)
+        except ValueError:
+            raise BDPTConfigError(k.key, v, k.allowed()) from None
+    return out
+
+
+def make_params(**values) -> BDPTParams:
+    return BDPTParams(**{k: jnp.asarray(v, dtype=PARAM_DTYPES[k]) for k, v in check_params(values).items()})
+
+
+# ---------------------------------------------------------------------------------------------------
+# MIS: pbrt-v4's ratio walk
+
+
+def _remap0(x):
+    return jnp.where(x != 0, x, 1.0)
+
+
+def _ratio_sum(fwd, rev, lo, hi, beta2):
+    """sum_{i=lo}^{hi} prod_{k=i}^{hi} (rev_k / fwd_k)^beta per lane (fwd, rev (N, M); lo, hi per lane or
+    scalar; empty where hi < lo).  Zeros remapped to 1 (pbrt's remap0)."""
+    m = fwd.shape[1]
+    k = jnp.arange(m)[None, :]
+    hi = jnp.asarray(hi)[..., None] if jnp.ndim(hi) else hi
+    lo = jnp.asarray(lo)[..., None] if jnp.ndim(lo) else lo
+    q = _remap0(rev) / _remap0(fwd)
+    q = jnp.where(beta2, q * q, q)
+    q = jnp.where(k <= hi, jnp.minimum(q, 1e30), 1.0)
+    P = jnp.flip(jnp.cumprod(jnp.flip(q, axis=1), axis=1), axis=1)  # P[i] = prod_{k=i}^{hi} q_k
+    return jnp.sum(jnp.where((k >= lo) & (k <= hi), P, 0.0), axis=1)
+
+
+def mis_weight(cf, cr, t, lf, lr, s, delta_light, beta2):
+    """w_{s,t} of pbrt-v4's ``MISWeight`` (light tracing off).  ``cf``/``cr`` (N, T): pdf_fwd / pdf_rev (area
+    measure) of camera vertex x_k in column k, with the strategy's x_{t-1}, x_{t-2} entries replaced;
+    ``lf``/``lr`` (N, S): the same for light vertex y_i (column i), with y_{s-1}, y_{s-2} replaced.  The camera
+    ratios run over x_{t-1} ... x_2 (x_1's ratio would be t = 1, light tracing: excluded), the light ratios over
+    y_{s-1} ... y_0 (y_0's, the s = 0 strategy, dropped for a delta light).  ``beta2``: power heuristic
+    (else balance).  s + t = 2 has weight 1 (no ratio applies)."""
+    sum_c = _ratio_sum(cf, cr, 2, t - 1, beta2)
+    sum_l = _ratio_sum(lf, lr, jnp.where(delta_light, 1, 0), s - 1, beta2)
+    return jnp.where(s + t == 2, 1.0, 1.0 / (1.0 + sum_c + sum_l))
+
+
+def _heur(p, q, beta2):
+    """h_beta(p, q) (p, q solid-angle densities of two techniques)."""
+    return jnp.where(beta2, safe_div(p * p, p * p + q * q), safe_div(p, p + q))
+
+
+def _put(arr, k, val):
+    """arr (N, M) with column k (traced) set to val (N,)."""
+    return jnp.where(jnp.arange(arr.shape[1])[None, :] == k, val[:, None], arr)
+
+
+def _emit_dir_pdf(scene, li, w):
+    """Solid-angle density of the light subpath's first direction ``w`` leaving emissive triangle ``li``
+    (cosine about its normal; two-sided: either side with 1/2)."""
+    f = scene.features
+    lic = jnp.clip(li, 0, max(f.n_emissive - 1, 0))
+    c = dot(scene.tri_normal[scene.light_tri[lic]], w)
+    two = scene.light_two_sided[lic] > 0
+    return jnp.where(two, 0.5 * jnp.abs(c) * INV_PI, jnp.maximum(c, 0.0) * INV_PI)
+
+
+def _tri_light_area(scene, li):
+    f = scene.features
+    return scene.tri_area[scene.light_tri[jnp.clip(li, 0, max(f.n_emissive - 1, 0))]]
+
+
+# ---------------------------------------------------------------------------------------------------
+# The light subpath
+
+
+def light_subpaths(scene, accel, n_px: int, b, max_bounces: int, seed, frame):
+    """N light subpaths y_0 ... y_b (stacked (S, N, ...) records, S = max_bounces + 1, vertex i in row i):
+    x, n (geometric, facing the previous vertex; y_0: the emitting side's normal, a point light: the first
+    direction), wo (unit, back to y_{i-1}), mat, beta (the throughput arriving at y_i; y_0: L_e or I over its
+    densities), fwd / rev (pdf_fwd, pdf_rev in area measure; rev of y_i set once y_{i+2} is sampled), alive.
+    Returns (records dict, delta_light (N,) bool, rays traced)."""
+    f = scene.features
+    S = max_bounces + 1
+    u0 = rng.uniform(rng.BDPT_LIGHT_SAMPLE, seed, frame, (n_px, 6), 0)
+    zero3 = jnp.zeros((n_px, 3), jnp.float32)
+    idx, pmf = sample_light(LIGHT_SAMPLER, scene, zero3, zero3, u0[:, 0])
+    x0, n0, w0, beta1, pdf_dir = zero3, zero3.at[:, 2].set(1.0), zero3.at[:, 2].set(1.0), zero3, jnp.zeros(n_px)
+    fwd0 = jnp.zeros(n_px)
+    alive0 = jnp.zeros(n_px, bool)
+    is_point = jnp.zeros(n_px, bool)
+    if f.n_emissive > 0:
+        is_tri = (idx < f.n_emissive) & (pmf > 0)
+        li = jnp.clip(idx, 0, f.n_emissive - 1)
+        tri = scene.light_tri[li]
+        v = scene.tri_verts[tri]
+        b1, b2 = sample_triangle(u0[:, 1:3])
+        p = v[:, 0] + b1[:, None] * (v[:, 1] - v[:, 0]) + b2[:, None] * (v[:, 2] - v[:, 0])
+        nl = scene.tri_normal[tri]
+        two = scene.light_two_sided[li] > 0
+        n_emit = jnp.where((two & (u0[:, 5] < 0.5))[:, None], -nl, nl)
+        w = to_world(sample_cosine_hemisphere(u0[:, 3:5]), n_emit)
+        pd = _emit_dir_pdf(scene, li, w)
+        A = scene.tri_area[tri]
+        bt = scene.light_radiance[li] * (A * safe_div(jnp.abs(dot(nl, w)), pmf * pd))[:, None]
+        x0, n0, w0 = (jnp.where(is_tri[:, None], a, c) for a, c in ((p, x0), (n_emit, n0), (w, w0)))
+        beta1 = jnp.where(is_tri[:, None], bt, beta1)
+        pdf_dir = jnp.where(is_tri, pd, pdf_dir)
+        fwd0 = jnp.where(is_tri, safe_div(pmf, A), fwd0)
+        alive0 = alive0 | (is_tri & (pd > 0))
+    if f.n_points > 0:
+        is_point = (idx >= f.n_emissive) & (idx < f.n_local) & (pmf > 0)
+        pi_ = jnp.clip(idx - f.n_emissive, 0, f.n_points - 1)
+        w = sample_uniform_sphere(u0[:, 3:5])
+        bt = scene.point_intensity[pi_] * safe_div(1.0, pmf * INV_4PI)[:, None]
+        x0 = jnp.where(is_point[:, None], scene.point_pos[pi_], x0)
+        n0 = jnp.where(is_point[:, None], w, n0)
+        w0 = jnp.where(is_point[:, None], w, w0)
+        beta1 = jnp.where(is_point[:, None], bt, beta1)
+        pdf_dir = jnp.where(is_point, INV_4PI, pdf_dir)
+        fwd0 = jnp.where(is_point, pmf, fwd0)
+        alive0 = alive0 | is_point
+    # the sun / environment start no light subpath (see the module docstring): those lanes stay empty
+
+    def row(a):
+        return jnp.zeros((S,) + a.shape, a.dtype).at[0].set(a)
+    rec = {"x": row(x0), "n": row(n0), "wo": row(zero3), "mat": row(jnp.zeros(n_px, jnp.int32)),
+           "beta": row(zero3), "fwd": row(fwd0), "rev": jnp.zeros((S, n_px)), "alive": row(alive0)}
+    g0 = GBuffer(hit=alive0, x=x0, n=n0, tri=jnp.full(n_px, -1), mat=jnp.zeros(n_px, jnp.int32), wo=zero3,
+                 depth=jnp.zeros(n_px), Le=zero3)
+    if max_bounces == 0:
+        return rec, is_point, jnp.int32(0)
+    traced = alive0 & (b >= 1)
+    h, rays = rayquery.closest(accel, scene, x0, n0, w0, traced)
+    alive1 = traced & (h.tri >= 0) & jnp.any(beta1 > 0, axis=-1)
+    g1 = _next_vertex(scene, g0, w0, h, alive1)
+    d = g1.x - x0
+    r2 = dot(d, d)
+    fwd1 = pdf_dir * safe_div(jnp.abs(dot(g1.n, w0)), r2)
+
+    def put(rec, i, g, beta, fwd, alive):
+        return {**rec, "x": rec["x"].at[i].set(g.x), "n": rec["n"].at[i].set(g.n), "wo": rec["wo"].at[i].set(g.wo),
+                "mat": rec["mat"].at[i].set(g.mat), "beta": rec["beta"].at[i].set(jnp.where(alive[:, None], beta, 0.0)),
+                "fwd": rec["fwd"].at[i].set(jnp.where(alive, fwd, 0.0)), "alive": rec["alive"].at[i].set(alive)}
+    rec = put(rec, 1, g1, beta1, fwd1, alive1)
+
+    def body(i, c):
+        rec, rays = c
+        g = GBuffer(hit=rec["alive"][i], x=rec["x"][i], n=rec["n"][i], tri=jnp.full(n_px, -1), mat=rec["mat"][i],
+                    wo=rec["wo"][i], depth=jnp.zeros(n_px), Le=zero3)
+        u = rng.uniform(rng.BDPT_LIGHT_SAMPLE, seed, frame, (n_px, 3), i, bound=S)
+        wi, p_w = bsdf_sample(scene, g.mat, g.n, g.wo, u)
+        cos = dot(g.n, wi)
+        ok = g.hit & (p_w > 0) & (cos > 0)
+        weight = bsdf_eval(scene, g.mat, g.n, g.wo, wi) * safe_div(cos, p_w)[:, None]
+        hh, n_r = rayquery.closest(accel, scene, g.x, g.n, wi, ok)
+        beta_n = rec["beta"][i] * weight
+        alive = ok & (hh.tri >= 0) & jnp.any(beta_n > 0, axis=-1)
+        gn = _next_vertex(scene, g, wi, hh, alive)
+        dd = gn.x - g.x
+        fwd = p_w * safe_div(jnp.abs(dot(gn.n, wi)), dot(dd, dd))
+        # pdf_rev of y_{i-1}: the camera side's BSDF sample at y_i (coming from y_{i+1}) landing on y_{i-1}
+        prev_x, prev_n = rec["x"][i - 1], rec["n"][i - 1]
+        dp = g.x - prev_x
+        rev = bsdf_pdf(scene, g.mat, g.n, wi, g.wo) * safe_div(jnp.abs(dot(prev_n, g.wo)), dot(dp, dp))
+        rec = put(rec, i + 1, gn, beta_n, fwd, alive)
+        rec = {**rec, "rev": rec["rev"].at[i - 1].set(jnp.where(ok & alive, rev, 0.0))}
+        return rec, rays + n_r
+
+    rec, rays = jax.lax.fori_loop(1, jnp.minimum(b, max_bounces), body, (rec, rays))
+    return rec, is_point, rays
+
+
+# ---------------------------------------------------------------------------------------------------
+# The camera subpath and the strategies
+
+
+def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTParams, seed, frame):
+    """Radiance (N, 3) of the bdpt estimator from the G-buffer ``g`` and the frame's ``Counters``."""
+    f = scene.features
+    n_px = g.hit.shape[0]
+    zero3 = jnp.zeros((n_px, 3), jnp.float32)
+    if f.n_lights == 0:
+        return g.Le, Counters.zeros().set(vis_queries=jnp.sum(g.hit))
+    B = st.max_bounces
+    b = jnp.clip(jnp.asarray(p.bounces, jnp.int32), 0, B)
+    beta2 = jnp.asarray(bp.mis_beta, jnp.int32) == 2
+    T = B + 3  # camera vertices x_0 ... x_{B+2}
+    emitters = f.n_emissive > 0 or f.has_env  # what a BSDF ray can hit
+    bound = B + 2  # pt's vertex streams: indices j in [1, B + 1]
+
+    lrec, delta_light, light_rays = light_subpaths(scene, accel, n_px, b, B, seed, frame)
+    lf_all, lr_all = lrec["fwd"].T, lrec["rev"].T  # (N, S)
+    S = B + 1
+
+    def nee(j, g, beta, cf, cr, cgeo, u_l):
+        """s = 1 at x_j (t = j + 1): a light from the power sampler, a point on it, one shadow ray."""
+        idx, pmf = sample_light(LIGHT_SAMPLER, scene, g.x, g.n, u_l[:, 0])
+        ls = sample_li(scene, idx, g.x, u_l[:, 1:])
+        cos_x = dot(g.n, ls.wi)
+        fs = bsdf_eval(scene, g.mat, g.n, g.wo, ls.wi)
+        p_light = pmf * ls.pdf
+        unshadowed = ls.L * fs * safe_div(jnp.maximum(cos_x, 0.0), p_light)[:, None]
+        live = g.hit & ls.valid & (cos_x > 0) & (p_light > 0) & (luminance(unshadowed) > 0)
+        vis, rays = rayquery.shadow(accel, scene, g.x, g.n, ls.wi, ls.dist, live)
+        w = jnp.ones(n_px)
+        r2 = ls.dist * ls.dist
+        local = idx < f.n_local
+        if f.n_local > 0:
+            is_tri = idx < f.n_emissive
+            cos_l = jnp.abs(dot(scene.tri_normal[scene.light_tri[jnp.clip(idx, 0, max(f.n_emissive - 1, 0))]],
+                                ls.wi)) if f.n_emissive > 0 else jnp.ones(n_px)
+            e_pdf = jnp.where(is_tri, _emit_dir_pdf(scene, idx, -ls.wi), INV_4PI) if f.n_emissive > 0 \
+                else jnp.full(n_px, INV_4PI)
+            cr1 = _put(_put(cr, j, e_pdf * safe_div(jnp.abs(cos_x), r2)), j - 1,
+                       bsdf_pdf(scene, g.mat, g.n, ls.wi, g.wo) * cgeo)
+            A = _tri_light_area(scene, idx) if f.n_emissive > 0 else jnp.ones(n_px)
+            lf1 = jnp.where(is_tri, safe_div(pmf, A), pmf)[:, None]
+            lr1 = (bsdf_pdf(scene, g.mat, g.n, g.wo, ls.wi) * safe_div(cos_l, r2))[:, None]
+            w_loc = mis_weight(cf, cr1, j + 1, lf1, lr1, 1, ls.delta | ~is_tri, beta2)
+            w = jnp.where(local, w_loc, w)
+        if f.has_env:
+            is_env = idx == f.env_index
+            w = jnp.where(is_env, _heur(p_light, bsdf_pdf(scene, g.mat, g.n, g.wo, ls.wi), beta2), w)
+        c = jnp.where((live & vis)[:, None], beta * unshadowed * w[:, None], 0.0)
+        return c, jnp.sum(g.hit).astype(jnp.int32), rays
+
+    def connect(j, g, beta, cf, cr, cgeo):
+        """s >= 2 at x_j (t = j + 1): y_{s-1} of the lane's light path, s = 2 ... b + 2 - j, one shadow ray each."""
+        def body(s, c):
+            acc, q, rays = c
+            i = s - 1
+            yx, yn, ywo = lrec["x"][i], lrec["n"][i], lrec["wo"][i]
+            ymat, ybeta, yalive = lrec["mat"][i], lrec["beta"][i], lrec["alive"][i]
+            d = yx - g.x
+            r2 = dot(d, d)
+            w = d * safe_div(1.0, jnp.sqrt(r2))[:, None]
+            cos_x, cos_y = dot(g.n, w), dot(yn, -w)
+            fx = bsdf_eval(scene, g.mat, g.n, g.wo, w)
+            fy = bsdf_eval(scene, ymat, yn, ywo, -w)
+            G = safe_div(jnp.abs(cos_x) * jnp.abs(cos_y), r2)
+            C = beta * fx * fy * ybeta * G[:, None]
+            attempt = g.hit & yalive & (r2 > 0)
+            live = attempt & (luminance(C) > 0)
+            vis, n_r = rayquery.shadow(accel, scene, g.x, g.n, w, jnp.sqrt(r2), live)
+            # the four pdfs this strategy changes
+            cr_s = _put(_put(cr, j, bsdf_pdf(scene, ymat, yn, ywo, -w) * safe_div(jnp.abs(cos_x), r2)), j - 1,
+                        bsdf_pdf(scene, g.mat, g.n, w, g.wo) * cgeo)
+            ygeo = safe_div(jnp.abs(dot(lrec["n"][i - 1], ywo)),
+                            dot(yx - lrec["x"][i - 1], yx - lrec["x"][i - 1]))  # |cos_{s-2}| / r^2 at y_{s-2}
+            lr_s = _put(_put(lr_all, i, bsdf_pdf(scene, g.mat, g.n, g.wo, w) * safe_div(jnp.abs(cos_y), r2)), i - 1,
+                        bsdf_pdf(scene, ymat, yn, -w, ywo) * ygeo)
+            wgt = mis_weight(cf, cr_s, j + 1, lf_all, lr_s, s, delta_light, beta2)
+            acc = acc + jnp.where((live & vis)[:, None], C * wgt[:, None], 0.0)
+            return acc, q + jnp.sum(attempt).astype(jnp.int32), rays + n_r
+        return jax.lax.fori_loop(2, b + 3 - j, body, (zero3, jnp.int32(0), jnp.int32(0)))
+
+    def vertex(c):
+        j, g, beta, cf, cr, cgeo, L, cnt = c
+        if_j1 = j == 1
+        u_l1, u_b1 = vanilla_uniforms(scene, seed, frame, n_px, need_bsdf=True)
+        u_lj = rng.uniform(rng.PT_NEE_SAMPLE, seed, frame, (n_px, 3), j, bound=bound)
+        u_bj = rng.uniform(rng.PT_BSDF_SAMPLE, seed, frame, (n_px, 3), j, bound=bound)
+        u_l = jnp.where(if_j1, u_l1, u_lj)
+        u_b = jnp.where(if_j1, u_b1, u_bj)
+        L_nee, q_nee, sh_nee = nee(j, g, beta, cf, cr, cgeo, u_l)
+        L_con, q_con, sh_con = connect(j, g, beta, cf, cr, cgeo)
+        # the BSDF ray x_j -> x_{j+1} (pt's continuation; traced also at j = b + 1 for the emission it finds)
+        wi, p_b = bsdf_sample(scene, g.mat, g.n, g.wo, u_b)
+        cos_b = dot(g.n, wi)
+        ok = g.hit & (p_b > 0) & (cos_b > 0) & ((j <= b) | emitters)  # at x_{b+1}: only for emission (pt's rule)
+        weight = bsdf_eval(scene, g.mat, g.n, g.wo, wi) * safe_div(cos_b, p_b)[:, None]
+        h, n_bsdf = rayquery.closest(accel, scene, g.x, g.n, wi, ok)
+        beta_n = beta * weight
+        hit = ok & (h.tri >= 0)
+        gn = _next_vertex(scene, g, wi, h, hit)
+        dd = gn.x - g.x
+        t2 = dot(dd, dd)
+        cf = _put(cf, j + 1, jnp.where(hit, p_b * safe_div(jnp.abs(dot(gn.n, wi)), t2), 0.0))
+        cr = _put(cr, j - 1, bsdf_pdf(scene, g.mat, g.n, wi, g.wo) * cgeo)
+        cgeo_n = safe_div(jnp.abs(cos_b), t2)  # |cos_j| / t^2: a solid-angle pdf at x_{j+1} toward x_j -> area at x_j
+        # s = 0: the emission x_{j+1} sends back to x_j (t = j + 2)
+        L_emit = zero3
+        if f.n_emissive > 0:
+            tri = jnp.clip(gn.tri, 0, f.n_tris - 1)
+            cos_l = -dot(scene.tri_normal[tri], wi)
+            Le = emitted(scene, jnp.where(hit, h.tri, -1), cos_l)
+            li = scene.tri_light[tri]
+            is_l = hit & (li >= 0)
+            pmf = light_pmf(LIGHT_SAMPLER, scene, g.x, g.n, li)
+            cr0 = _put(_put(cr, j + 1, safe_div(pmf, _tri_light_area(scene, li))), j,
+                       _emit_dir_pdf(scene, li, -wi) * cgeo_n)
+            w0 = mis_weight(cf, cr0, j + 2, lf_all[:, :1], lr_all[:, :1], 0, delta_light, beta2)
+            L_emit = jnp.where(is_l[:, None], beta_n * Le * w0[:, None], 0.0)
+        if f.has_env:
+            miss = ok & (h.tri < 0)
+            p_l = light_pmf(LIGHT_SAMPLER, scene, g.x, g.n, jnp.full(n_px, f.env_index)) * env_pdf(scene, wi)
+            L_emit = L_emit + jnp.where(miss[:, None], beta_n * env_radiance(scene, wi) *
+                                        _heur(p_b, p_l, beta2)[:, None], 0.0)
+        alive = hit & (j <= b) & jnp.any(beta_n > 0, axis=-1)
+        gn = gn.replace(hit=alive)
+        cnt = cnt.add(vis_queries=q_nee + q_con, shadow_rays=sh_nee + sh_con, bsdf_rays=n_bsdf)
+        L = L + jax.lax.optimization_barrier(L_nee + L_con + L_emit)
+        return j + 1, gn, jnp.where(alive[:, None], beta_n, 0.0), cf, cr, cgeo_n, L, cnt
+
+    def cond(c):
+        return (c[0] <= b + 1) & jnp.any(c[1].hit)
+
+    cf0 = jnp.zeros((n_px, T), jnp.float32)
+    cnt0 = Counters.zeros().set(bsdf_rays=light_rays)
+    c0 = (jnp.int32(1), g, jnp.ones((n_px, 3), jnp.float32), cf0, cf0, jnp.zeros(n_px), g.Le, cnt0)
+    _, _, _, _, _, _, L, cnt = jax.lax.while_loop(cond, vertex, c0)
+    return L, cnt
+
+
+def bdpt_pass(cfg, fin, v):
+    """Stage: bdpt from the G-buffer (the radiance and its ray counts)."""
+    L, c = trace_bdpt(fin.scene, fin.accel, v.g, cfg.pt, fin.params.pt, fin.params.bdpt, fin.params.seed, fin.frame)
+    return v.replace(L=L, counters=v.counters + c)
+
+
+__all__ = ["BDPT", "BDPTConfigError", "BDPTParams", "BDPTStatic", "LIGHT_SAMPLER", "bdpt_pass", "check_params",
+           "light_subpaths", "make_params", "mis_weight", "trace_bdpt"]

@@ -1,0 +1,373 @@
+"""Bidirectional path tracing ``bdpt`` (pathtracing.md §5, §7): T1 closed-cube furnace, T12 bdpt = pt in
+expectation per pixel (independent seeds) and the MIS weights of one path summing to one, T13 determinism, a
+positive control that the T12 z-test does reject a wrong estimator, and the bdpt knobs' error messages.
+
+Statistical tests (each states its false-alarm rate): every z-test below is two-sided; a test function's
+comparisons are Sidak-corrected to the family-wise rate ``ALPHA`` = 0.01 (tests/conftest.py).  Per-pixel
+tests compare the mean of F one-spp frames of bdpt (seed A) with pt's (seed B, ``pt.rr`` off: the reference
+convention) with z = (m_a - m_b) / sqrt(s_a^2 / F + s_b^2 / F): the two images share no random numbers (the
+seeds differ, and bdpt's light paths draw a stream pt never draws).  The positive controls are power tests:
+they must reject (their false failure is a miss, not a false alarm, and is not counted in ALPHA).
+"""
+from __future__ import annotations
+
+import functools
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from restirjax import knobs as K
+from restirjax import render
+from restirjax.accel import build_accel
+from restirjax.integrators import bdpt as BD
+from restirjax.integrators.pt import PTStatic
+from restirjax.scene import load_scene
+
+from conftest import ALPHA
+from test_pt import FRAMES, _z_crit, frame_means, furnace, truth, with_albedo
+
+RES = 8  # T12's image: 8 x 8 = 64 pixels x 3 channels per case
+MAXB = 3  # the static capacity pt.max_bounces of every T12 build (b = 0, 1, 3 traced on one program)
+
+
+# ---------------------------------------------------------------------------------------------------
+# MIS: the ratio walk against the direct formula, weights summing to one
+
+
+def _direct_weights(pL, pC, beta, delta):
+    """w_s = p_s^beta / sum_i p_i^beta for a path of k edges, vertices v_0 (on the light) ... v_k (= x_0):
+    p_s = prod_{i<s} pL[i] prod_{s<=i<k} pC[i] (x_0's own density is common to every strategy), strategies
+    s = 0 ... k - 1 (t = k + 1 - s >= 2: no light tracing), s = 0 impossible for a delta light."""
+    k = pL.shape[-1] - 1  # pL, pC: (N, k + 1), column k (= x_0) unused
+    ps = np.stack([np.prod(pL[:, :s], axis=1) * np.prod(pC[:, s:k], axis=1) for s in range(k)], axis=1)
+    ok = np.array([not (delta and s == 0) for s in range(k)])
+    q = np.where(ok, ps ** beta, 0.0)
+    return q / q.sum(axis=1, keepdims=True), ok
+
+
+def _ratio_walk_weights(pL, pC, beta, delta):
+    """The same weights through ``bdpt.mis_weight`` in the integrator's layout: camera vertex x_m = v_{k-m}
+    (cf[m] = pC[k-m], cr[m] = pL[k-m]), light vertex y_i = v_i (lf[i] = pL[i], lr[i] = pC[i])."""
+    n, kp1 = pL.shape
+    k = kp1 - 1
+    T, S = k + 3, k + 1  # spare columns: entries past x_{t-1} / y_{s-1} must be ignored
+    out = []
+    for s in range(k):
+        t = k + 1 - s
+        cf = np.full((n, T), 7.0)  # garbage outside the strategy's vertices
+        cr = np.full((n, T), 0.3)
+        for m in range(t):
+            cf[:, m], cr[:, m] = pC[:, k - m], pL[:, k - m]
+        lf = np.full((n, S), 5.0)
+        lr = np.full((n, S), 0.2)
+        for i in range(s):
+            lf[:, i], lr[:, i] = pL[:, i], pC[:, i]
+        w = BD.mis_weight(jnp.asarray(cf, jnp.float32), jnp.asarray(cr, jnp.float32), jnp.int32(t),
+                          jnp.asarray(lf, jnp.float32), jnp.asarray(lr, jnp.float32), jnp.int32(s),
+                          jnp.full((n,), delta), jnp.asarray(beta == 2))
+        out.append(np.asarray(w, np.float64))
+    return np.stack(out, axis=1)
+
+
+@pytest.mark.parametrize("beta,delta", list(itertools.product((1, 2), (False, True))))
+def test_T12_mis_weights_sum_to_one_on_random_paths(beta, delta):
+    """Random paths of 1 ... 8 edges with pdfs log-uniform over 6 decades: the ratio walk's weights equal the
+    direct p_s^beta / sum p_i^beta to 1e-5 (float32 products of up to 8 ratios) and sum to 1 +- 1e-5 over the
+    strategies of each path (t = 1 left out); a delta light's s = 0 weight is 0; k = 1 (s + t = 2) is 1."""
+    rng = np.random.default_rng(100 * beta + delta)
+    for k in range(1, 9):
+        if delta and k == 1:
+            continue  # a directly seen point light does not exist
+        pL = 10.0 ** rng.uniform(-3, 3, (512, k + 1))
+        pC = 10.0 ** rng.uniform(-3, 3, (512, k + 1))
+        w = _ratio_walk_weights(pL, pC, beta, delta)
+        want, ok = _direct_weights(pL, pC, beta, delta)
+        w = np.where(ok, w, 0.0)  # a strategy that cannot sample the path contributes nothing
+        np.testing.assert_allclose(w.sum(axis=1), 1.0, atol=1e-5, err_msg=f"k={k}")
+        np.testing.assert_allclose(w, want, atol=1e-5, err_msg=f"k={k}")
+        if k == 1:
+            assert np.all(w == 1.0)
+
+
+# ---------------------------------------------------------------------------------------------------
+# T1: the furnace (test_pt's closed emissive cube)
+
+
+@functools.lru_cache(maxsize=None)
+def _furnace_setup():
+    cfg = render.RenderConfig(variant="bdpt", width=16, height=16, pt=PTStatic(4))
+    sc = render.prepare(furnace(name="bdpt_furnace"), cfg)
+    return cfg, sc, build_accel(sc)
+
+
+FURNACE_GRID = [(rho, b, beta, False) for rho, b, beta in itertools.product((0.5, 0.9, 1.0), (0, 1, 3), (1, 2))] + \
+    [(rho, b, beta, True) for rho, b, beta in ((0.5, 1, 1), (0.9, 3, 1), (0.9, 3, 2), (1.0, 1, 2))]
+
+
+@pytest.mark.stat(1)
+def test_T1_furnace():
+    """rho in {0.5, 0.9, 1} x b in {0, 1, 3} x mis_beta in {1, 2}, and 4 cases with two-sided emitters (the
+    light subpath's side choice: half of them leave the cube): the image mean of 256 frames (16 x 16) against
+    L_e (1 - rho^{b+2}) / (1 - rho) (rho = 1: b + 2); z from the per-frame spread, Sidak over the 22 cases at
+    ALPHA (|z| < 3.50; the spec's fixed |z| < 5 is looser).  Counters: shadow rays <= visibility
+    queries, and at least one BSDF ray per pixel per vertex x_1 ... x_{b+1} (rays - N - shadow)."""
+    cfg, sc, accel = _furnace_setup()
+    res = []
+    for i, (rho, b, beta, two) in enumerate(FURNACE_GRID):
+        p = render.make_params(2000 + i, cfg, pt={"bounces": b}, bdpt={"mis_beta": beta})
+        s = with_albedo(sc, rho)
+        if two:  # two-sided emitters: inside the cube nothing changes, but half the light paths leave it
+            s = s.replace(light_two_sided=jnp.ones_like(s.light_two_sided))
+        (m, _lo, _hi, nf), tot = frame_means(cfg, s, accel, p, jnp.uint32(0))
+        assert int(np.sum(nf)) == 0
+        n = FRAMES * 16 * 16
+        # every lane's camera path lives to x_{b+1} in the closed cube: >= one BSDF ray per live vertex
+        assert int(tot.rays) - n - int(tot.shadow_rays) >= n * (b + 1)
+        assert 0 < int(tot.shadow_rays) <= int(tot.vis_queries)
+        m = np.asarray(m, np.float64)
+        t = truth(rho, b)
+        res.append(((rho, b, beta, two), m.mean(), t, (m.mean() - t) / (m.std(ddof=1) / np.sqrt(len(m)))))
+    zc = _z_crit(len(res))
+    bad = [r for r in res if not abs(r[3]) < zc]
+    print("bdpt furnace |z| max %.2f" % max(abs(r[3]) for r in res), [(c, round(z, 2)) for c, _, _, z in res])
+    assert not bad, (f"|z| >= {zc:.2f}", bad)
+
+
+def test_T2_black_albedo_is_exact():
+    """rho = 0: every pixel of every frame is L_e = 1 exactly (no scattering: every strategy with s >= 1 or
+    t >= 3 carries an albedo factor 0)."""
+    cfg, sc, accel = _furnace_setup()
+    p = render.make_params(7, cfg, pt={"bounces": 3})
+    (_m, lo, hi, _nf), _tot = frame_means(cfg, with_albedo(sc, 0.0), accel, p, jnp.uint32(0))
+    assert np.all(np.asarray(lo) == 1.0) and np.all(np.asarray(hi) == 1.0)
+
+
+# ---------------------------------------------------------------------------------------------------
+# T12: bdpt = pt in expectation, per pixel
+
+
+@functools.lru_cache(maxsize=None)
+def _setup(variant: str, scene: str, max_bounces: int = MAXB):
+    cfg = render.RenderConfig(variant=variant, width=RES, height=RES, pt=PTStatic(max_bounces))
+    sc = render.prepare(load_scene(scene), cfg)
+    return cfg, sc, build_accel(sc)
+
+
+@functools.lru_cache(maxsize=None)
+def _moments(variant: str, scene: str, b: int, frames: int, seed: int, beta: int = 1):
+    """Per-pixel mean and unbiased variance (H, W, 3) of ``frames`` one-spp frames."""
+    cfg, sc, accel = _setup(variant, scene)
+    kw = {"pt": {"bounces": b, "rr": False}} if variant == "pt" else {"pt": {"bounces": b}, "bdpt": {"mis_beta": beta}}
+    p = render.make_params(seed, cfg, **kw)
+    _st, S, S2, tot = render.accumulate(cfg, sc, accel, render.init_state(cfg, sc), p, jnp.uint32(0), frames)
+    assert int(tot.nonfinite) == 0
+    S, S2 = np.asarray(S, np.float64), np.asarray(S2, np.float64)
+    m = S / frames
+    return m, np.maximum(S2 / frames - m * m, 0.0) * frames / (frames - 1)
+
+
+def _pixel_z(a, b, frames):
+    (ma, va), (mb, vb) = a, b
+    se = np.sqrt(va / frames + vb / frames)
+    return np.where(se > 0, (ma - mb) / np.where(se > 0, se, 1.0), np.where(ma == mb, 0.0, np.inf))
+
+
+def _t12(scene, bs, frames, beta=1):
+    """[(b, max |z|, z)] of bdpt (seed 101 + b, + 10 for the power heuristic) vs pt (seed 202 + b) per pixel and
+    channel."""
+    out = []
+    for b in bs:
+        z = _pixel_z(_moments("bdpt", scene, b, frames, 101 + b + 10 * (beta - 1), beta),
+                     _moments("pt", scene, b, frames, 202 + b), frames)
+        out.append((b, float(np.max(np.abs(z))), z))
+    return out
+
+
+def _check_t12(res, n_cases_family):
+    zc = _z_crit(n_cases_family)
+    print("T12 max |z| per b:", [(b, round(m, 2)) for b, m, _ in res], f"crit {zc:.2f}")
+    bad = [(b, m) for b, m, _ in res if not m < zc]
+    assert not bad, (f"|z| >= {zc:.2f}", bad)
+
+
+T12_FRAMES = 2048  # 8 x 8 x 2048: the frame spreads are heavy-tailed (small lights, 1/r^2); 1024 was too few
+
+
+@pytest.mark.stat(1)
+def test_T12_bdpt_equals_pt_per_pixel_cornell_1al():
+    """cornell_1al at b = 0, 1, 3 (balance heuristic): 3 x 64 pixels x 3 channels, Sidak over the 576
+    comparisons at ALPHA (|z| < 4.30)."""
+    res = _t12("cornell_1al", (0, 1, 3), T12_FRAMES)
+    _check_t12(res, 3 * RES * RES * 3)
+
+
+SLOW_FRAMES = 8192  # cornell_1pl's point light near the ceiling makes the tails heavier (4096: max |z| 4.3 once)
+
+
+@pytest.mark.slow
+@pytest.mark.stat(1)
+@pytest.mark.parametrize("scene", ["cornell_3al", "cornell_1pl", "cornell_glossy"])
+def test_T12_bdpt_equals_pt_per_pixel_slow(scene):
+    """cornell_3al, cornell_1pl (a delta light: s = 0 impossible, the y_0 ratio dropped) and cornell_glossy (GGX:
+    pdf(wo -> wi) != pdf(wi -> wo), so the reverse pdfs' direction matters) at b = 0, 1, 3 with
+    the balance heuristic and b = 1, 3 with the power heuristic (its own bdpt seeds): 5 x 192 comparisons per
+    scene, Sidak at ALPHA (|z| < 4.41)."""
+    res = _t12(scene, (0, 1, 3), SLOW_FRAMES, beta=1) + _t12(scene, (1, 3), SLOW_FRAMES, beta=2)
+    _check_t12(res, 5 * RES * RES * 3)
+
+
+@pytest.mark.slow
+@pytest.mark.stat(1)
+def test_T12_every_light_type_slow():
+    """test_rng's scene with an emissive quad, a point light, the sun and a sky (the infinite lights by NEE and the
+    escaped BSDF ray, see bdpt's docstring) at b = 2: bdpt vs pt per pixel, 192 comparisons, Sidak at ALPHA
+    (|z| < 4.04)."""
+    from test_rng import _scene
+
+    out = []
+    for variant, seed in (("bdpt", 31), ("pt", 32)):
+        cfg = render.RenderConfig(variant=variant, width=RES, height=RES, pt=PTStatic(MAXB))
+        sc = render.prepare(_scene(), cfg)
+        accel = build_accel(sc)
+        kw = {"pt": {"bounces": 2, "rr": False}} if variant == "pt" else {"pt": {"bounces": 2}}
+        _st, S, S2, tot = render.accumulate(cfg, sc, accel, render.init_state(cfg, sc),
+                                            render.make_params(seed, cfg, **kw), jnp.uint32(0), SLOW_FRAMES)
+        assert int(tot.nonfinite) == 0
+        S, S2 = np.asarray(S, np.float64), np.asarray(S2, np.float64)
+        m = S / SLOW_FRAMES
+        out.append((m, np.maximum(S2 / SLOW_FRAMES - m * m, 0.0) * SLOW_FRAMES / (SLOW_FRAMES - 1)))
+    z = _pixel_z(out[0], out[1], SLOW_FRAMES)
+    _check_t12([(2, float(np.max(np.abs(z))), z)], RES * RES * 3)
+
+
+def test_T12_positive_control_wrong_b_is_rejected():
+    """Power test (must reject): bdpt at b = 1 against pt at b = 0 (one bounce of light too many) with the
+    same frames and the same test as T12.  A z-test that cannot see one bounce of indirect light in a Cornell box
+    would be vacuous."""
+    a = _moments("bdpt", "cornell_1al", 1, T12_FRAMES, 101 + 1)
+    b = _moments("pt", "cornell_1al", 0, T12_FRAMES, 202 + 0)
+    z = _pixel_z(a, b, T12_FRAMES)
+    zc = _z_crit(3 * RES * RES * 3)
+    print(f"wrong-b control: max |z| {np.max(np.abs(z)):.1f}, {100 * np.mean(np.abs(z) > zc):.0f} % of the "
+          f"comparisons beyond {zc:.2f}")
+    assert np.mean(np.abs(z) > zc) > 0.25, (float(np.max(np.abs(z))), float(np.mean(np.abs(z) > zc)))
+
+
+def test_T12_positive_control_unnormalised_connection_weight_is_rejected(monkeypatch):
+    """Power test (must reject): the s >= 2 connections with MIS weight 1 instead of w_{s,t} (the strategies
+    of one path then sum to more than one) give a visibly brighter image at b = 1; the T12 z-test against pt
+    must reject it.  Built with a capacity (pt.max_bounces = 2) no other test compiles, so the patched
+    program stays out of the other tests' jit caches."""
+    real = BD.mis_weight
+
+    def broken(cf, cr, t, lf, lr, s, delta_light, beta2):
+        w = real(cf, cr, t, lf, lr, s, delta_light, beta2)
+        return jnp.where(jnp.asarray(s) >= 2, 1.0, w)
+
+    monkeypatch.setattr(BD, "mis_weight", broken)
+    cfg, sc, accel = _setup("bdpt", "cornell_1al", max_bounces=2)
+    p = render.make_params(101, cfg, pt={"bounces": 1})
+    try:
+        _st, S, S2, _tot = render.accumulate(cfg, sc, accel, render.init_state(cfg, sc), p, jnp.uint32(0),
+                                             T12_FRAMES)
+    finally:
+        render.accumulate.clear_cache()  # the patched program must not serve a later call
+    S, S2 = np.asarray(S, np.float64), np.asarray(S2, np.float64)
+    m = S / T12_FRAMES
+    a = (m, np.maximum(S2 / T12_FRAMES - m * m, 0.0) * T12_FRAMES / (T12_FRAMES - 1))
+    z = _pixel_z(a, _moments("pt", "cornell_1al", 1, T12_FRAMES, 202 + 1), T12_FRAMES)
+    zc = _z_crit(3 * RES * RES * 3)
+    print(f"unnormalised-weight control: max |z| {np.max(np.abs(z)):.1f}, mean z {np.mean(z):.2f}, image "
+          f"{100 * (a[0].mean() / _moments('pt', 'cornell_1al', 1, T12_FRAMES, 202 + 1)[0].mean() - 1):+.1f} %")
+    assert np.max(np.abs(z)) > zc and np.mean(z) > 1.0, (float(np.max(np.abs(z))), float(np.mean(z)))
+
+
+# ---------------------------------------------------------------------------------------------------
+# T13: determinism; every light type runs
+
+
+def test_T13_same_seed_same_bits():
+    cfg, sc, accel = _setup("bdpt", "cornell_1al")
+    st = render.init_state(cfg, sc)
+    p = render.make_params(5, cfg, pt={"bounces": 3}, bdpt={"mis_beta": 2})
+    a = render.frame(cfg, sc, accel, st, p, jnp.uint32(9))
+    b = render.frame(cfg, sc, accel, st, p, jnp.uint32(9))
+    assert np.array_equal(np.asarray(a[1]), np.asarray(b[1]))
+    assert jax.tree.all(jax.tree.map(lambda x, y: bool(np.array_equal(x, y)), a[2], b[2]))
+    c = render.frame(cfg, sc, accel, st, render.make_params(6, cfg, pt={"bounces": 3}), jnp.uint32(9))
+    assert not np.array_equal(np.asarray(a[1]), np.asarray(c[1]))
+
+
+def test_T4_traced_knobs_never_recompile():
+    """pt.bounces (0 ... max_bounces), bdpt.mis_beta, the seed and the frame index are traced: one compiled frame."""
+    cfg, sc, accel = _setup("bdpt", "cornell_1al")
+    st = render.init_state(cfg, sc)
+    render.frame(cfg, sc, accel, st, render.make_params(0, cfg, pt={"bounces": 0}), jnp.uint32(0))
+    n0 = render.frame._cache_size()
+    for i, (b, beta) in enumerate(itertools.product(range(MAXB + 1), (1, 2))):
+        render.frame(cfg, sc, accel, st, render.make_params(i, cfg, pt={"bounces": b}, bdpt={"mis_beta": beta}),
+                     jnp.uint32(3 + i))
+    assert render.frame._cache_size() == n0
+
+
+def test_every_light_type_runs_finite_and_counts_rays():
+    """A scene with an emissive quad, a point light, the sun and a sky: bdpt renders finite values (the sun /
+    sky by the camera strategies, see bdpt's docstring); rays = N + shadow + bsdf with the light paths' rays in
+    bsdf (more than pt's BSDF rays at equal b)."""
+    from test_rng import _scene
+
+    out = {}
+    for variant in ("bdpt", "pt"):
+        cfg = render.RenderConfig(variant=variant, width=RES, height=RES, pt=PTStatic(2))
+        sc = render.prepare(_scene(), cfg)
+        accel = build_accel(sc)
+        kw = {"pt": {"bounces": 2, "rr": False}} if variant == "pt" else {"pt": {"bounces": 2}}
+        _st, L, s = render.frame(cfg, sc, accel, render.init_state(cfg, sc), render.make_params(3, cfg, **kw),
+                                 jnp.uint32(0))
+        assert int(s.nonfinite) == 0 and np.all(np.isfinite(np.asarray(L)))
+        out[variant] = int(s.rays) - RES * RES - int(s.shadow_rays)
+    assert out["bdpt"] > out["pt"] > 0
+
+
+# ---------------------------------------------------------------------------------------------------
+# Knobs and bad configurations
+
+
+def test_bdpt_knobs_round_trip():
+    c = K.configure("bdpt", {"pt.bounces": 2, "pt.max_bounces": 3, "bdpt.mis_beta": 2}, 8, 8)
+    assert c.cfg.variant == "bdpt" and c.cfg.pt.max_bounces == 3 and c.cfg.bdpt == BD.BDPTStatic()
+    assert c.effective == {"pt.bounces": 2, "pt.max_bounces": 3, "bdpt.mis_beta": 2, "bdpt.light_tracing": False,
+                           "camera_orbit": 0.0}
+    assert int(c.params.bdpt.mis_beta) == 2 and int(c.params.pt.bounces) == 2
+    assert "bdpt" in render.VARIANTS
+
+
+@pytest.mark.parametrize("kv,key", [
+    ({"bdpt.mis_beta": 3}, "bdpt.mis_beta"), ({"bdpt.mis_beta": 1.5}, "bdpt.mis_beta"),
+    ({"bdpt.light_tracing": True}, "bdpt.light_tracing"), ({"bdpt.light_tracing": "yes"}, "bdpt.light_tracing"),
+    ({"pt.bounces": 9}, "pt.bounces"), ({"pt.max_bounces": 2, "pt.bounces": 3}, "pt.bounces"),
+    ({"pt.rr": True}, "pt.rr"), ({"sampler": "uniform"}, "sampler"), ({"pt.di_secondary": "ris"}, "pt.di_secondary"),
+    ({"bdpt.nope": 1}, "bdpt.nope"),
+])
+def test_bad_bdpt_config_names_the_key(kv, key):
+    with pytest.raises(K.KnobError) as ei:
+        K.configure("bdpt", kv, 8, 8)
+    assert ei.value.key == key or key in str(ei.value), str(ei.value)
+
+
+def test_bad_bdpt_objects_name_the_key():
+    with pytest.raises(BD.BDPTConfigError, match="bdpt.light_tracing"):
+        BD.BDPTStatic(light_tracing=True)
+    with pytest.raises(render.ConfigError, match="sampler"):
+        render.RenderConfig(variant="bdpt", sampler="uniform")
+    with pytest.raises(render.ConfigError, match="bdpt.mis_beta"):
+        render.make_params(0, render.RenderConfig(variant="bdpt"), bdpt={"mis_beta": 0})
+    with pytest.raises(render.ConfigError, match="bdpt"):
+        render.make_params(0, render.RenderConfig(variant="pt"), bdpt={"mis_beta": 2})
+    with pytest.raises(render.ConfigError, match="pt.max_bounces"):
+        render.RenderConfig(variant="bdpt", pt=PTStatic(di_secondary="ris"))
+    with pytest.raises(K.KnobError, match="vanilla does not consume"):
+        K.configure("vanilla", {"bdpt.mis_beta": 2}, 8, 8)
