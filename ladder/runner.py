@@ -517,7 +517,7 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
             "compile_s": res.compile_s,
             **{k: float(res.stats[k]) for k in ("shaded", "shadow_rays", "vis_queries", "rays",
                                                  "rays_traced_pct", "shadow_rays_per_px", "rays_per_px",
-                                                 "pool_collisions")},
+                                                 "pool_collisions", "cv_records", "cv_drops", "cv_drop_pct")},
             **{k: float(res.stats.get(k, float("nan"))) for k in VC_ROW_STATS + ("state_mb", "pool_mb", "cv_mb")},
             **pt_bounce_row(res.stats),
             "vc_margin": res.vc_margin, "image_hash": res.image_hash, "stats_hash": res.stats_hash,

@@ -45,6 +45,8 @@ class Counters:
     vis_queries: jax.Array  # visibility queries the estimator would issue with no early-out / cache
     bsdf_rays: jax.Array  # BSDF (closest-hit) rays traced besides the camera rays
     pool_collisions: jax.Array  # restir_3d pool writers dropped because another cell owns their bucket
+    cv_records: jax.Array  # pt.cv.mode != off: R̂ records offered to the radiance cells' update
+    cv_drops: jax.Array  # of those, dropped: their bucket is owned by another cell
     # the visibility cache (viscache.md §1.8; all 0 without it)
     vc_queries: jax.Array  # cache-eligible live queries
     vc_traced: jax.Array  # of those, traced

@@ -213,6 +213,8 @@ class FrameStats:
     rays: jax.Array  # all rays: camera + shadow + BSDF
     nonfinite: jax.Array  # NaN/Inf pixel values in this frame's radiance
     pool_collisions: jax.Array  # restir_3d pool writers dropped because another cell owns their bucket
+    cv_records: jax.Array  # pt's radiance CV: records offered to the cells' update (0 with pt.cv.mode off)
+    cv_drops: jax.Array  # of those, dropped because another cell owns their bucket
     # the visibility cache's counters (pipeline.Counters; 0 without a cache)
     vc_queries: jax.Array
     vc_traced: jax.Array
@@ -294,7 +296,8 @@ def frame_stats(cfg: RenderConfig, c: Counters, L, pt_vertex=None) -> FrameStats
     return FrameStats(shaded=c.shaded, shadow_rays=c.shadow_rays, vis_queries=c.vis_queries,
                       rays=(cfg.n_pixels + c.shadow_rays + c.bsdf_rays).astype(jnp.int32),
                       nonfinite=jnp.sum(jnp.any(~jnp.isfinite(L), axis=-1)).astype(jnp.int32),
-                      pool_collisions=c.pool_collisions, **{k: getattr(c, k) for k in VC_FIELDS},
+                      pool_collisions=c.pool_collisions, cv_records=c.cv_records, cv_drops=c.cv_drops,
+                      **{k: getattr(c, k) for k in VC_FIELDS},
                       pt_vertex=pt_vertex)
 
 
@@ -375,6 +378,7 @@ def stats_summary(total: FrameStats, cfg: RenderConfig, n_frames: int) -> dict[s
         "vc_collision_pct": 100.0 * t["vc_collisions"] / (t["vc_obs"] + t["vc_collisions"])
         if t["vc_obs"] + t["vc_collisions"] else 0.0,
         "vc_live_keys_mean": t["vc_live_keys"] / max(n_frames, 1),
+        "cv_drop_pct": 100.0 * t["cv_drops"] / t["cv_records"] if t["cv_records"] else 0.0,
         "vc_obs_per_key": t["vc_obs"] / t["vc_live_keys"] if t["vc_live_keys"] else 0.0,
         **pt_bounce_stats(total, cfg, n_frames),
     }

@@ -54,7 +54,11 @@ def test_q_min_one_is_no_cv_bit_for_bit():
     a = frames(configure(PT), 6)
     b = frames(configure({**PT, "pt.cv.mode": "rad", "pt.cv.q_min": 1.0, "pt.cv.n_min": 1}), 6)
     assert bits_equal(a[0], b[0])
-    assert a[1] == b[1]
+    cvf = ("cv_records", "cv_drops")  # the cells' own counters: 0 without the CV
+    assert [{k: v for k, v in s.items() if k not in cvf} for s in a[1]] == \
+        [{k: v for k, v in s.items() if k not in cvf} for s in b[1]]
+    assert all(s["cv_records"] == 0 for s in a[1]) and sum(s["cv_records"] for s in b[1]) > 0
+    assert all(0 <= s["cv_drops"] <= s["cv_records"] for s in b[1])
     assert all(np.array_equal(x, y) for x, y in zip(a[2], b[2]))
     assert int(np.sum(np.asarray(b[3].cv.key) != 0)) > 0
     assert float(np.max(np.asarray(b[3].cv.n))) >= 2

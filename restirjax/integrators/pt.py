@@ -934,7 +934,8 @@ def pt_pass(cfg, fin, v):
         cells = cvv.cells
         if out[6] is not None:
             rb, rc, ok, R, pix = out[6]
-            cells, _dropped = cv_mod.update(cells, jnp.maximum(rb, 0), rc, ok, R, pix, fin.params.pt.cv_m_cap)
+            cells, dropped = cv_mod.update(cells, jnp.maximum(rb, 0), rc, ok, R, pix, fin.params.pt.cv_m_cap)
+            c = c.add(cv_records=jnp.sum(ok), cv_drops=dropped)
         v = v.replace(next=v.next.replace(cv=cells))
     if ans is not None:
         v = vc_stage.take(cfg, v, ans, aov=True)  # x_1's records and the diagnostics AOVs
