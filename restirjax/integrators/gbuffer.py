@@ -10,6 +10,18 @@ from ..sampling import dot, normalize
 from ..types import pytree_dataclass
 
 
+def materialise(x):
+    """``x`` (a pytree) through one ``lax.optimization_barrier`` on the CPU; ``x`` itself elsewhere.
+
+    XLA:CPU fuses a cheap producer into each of its consumers and so recomputes it in every one: the
+    camera rays, the light sample and the rng uniforms of a frame were recomputed in several fusions
+    (issue 13; vanilla cornell_1al 256² on the 2-core CPU box ~2x faster with the barriers:
+    bench/RESULTS.md, "CPU: restirjax vs Mitsuba 3", session 9).  Every caller is code that vanilla
+    and pt's x_1 share (``primary``, ``vanilla_uniforms``, ``shade_vertex``), so pt at b = 0 still equals
+    vanilla bit for bit.  Not on GPUs: untested there, and the GPU code stays as it was."""
+    return jax.lax.optimization_barrier(x) if jax.default_backend() == "cpu" else x
+
+
 @pytree_dataclass
 class GBuffer:
     """Primary-hit surface per pixel, flattened to N = H * W lanes (row-major, row 0 at the top)."""
@@ -71,6 +83,7 @@ def primary(scene, accel, screen, seed, frame, cam=None) -> GBuffer:
     """Trace one jittered camera ray per pixel (box pixel filter) and build the G-buffer."""
     n_px = screen.n
     o, d = camera_rays(scene, screen, rng.uniform(rng.CAMERA_JITTER, seed, frame, (n_px, 2)), cam)
+    o, d = materialise((o, d))  # computed once, not in each consumer's fusion (CPU)
     h, _ = rayquery.camera(accel, o, d)  # n_px rays (FrameStats.rays counts them per pixel)
     hit = h.tri >= 0
     tri = jnp.clip(h.tri, 0, scene.features.n_tris - 1)

@@ -24,7 +24,7 @@ from ..lights.samplers import light_pmf, sample_light
 from ..pipeline import Counters
 from ..sampling import dot, luminance, power_heuristic, safe_div
 from ..viscache import stage as vc_stage
-from .gbuffer import GBuffer
+from .gbuffer import GBuffer, materialise
 
 
 def masked_eval(fn, mask, cap: int, *args):
@@ -82,7 +82,8 @@ def shade_vertex(scene, accel, g: GBuffer, sampler: str, u_l, u_b, qr=None, vert
     a*b + c into FMAs inside a fusion, so a fusion that crossed the routine's end could change its last
     bits); callers read the surfaces back from ``VertexTerms.g``.  That is what makes ``pt`` at b = 0
     equal to vanilla.  (A barrier on the inputs too would keep the G-buffer out of the shading's fusions
-    and change vanilla's last bits.)"""
+    and change vanilla's last bits.)  The light sample (``idx``, ``pmf``, ``ls``) is materialised on the
+    CPU (``gbuffer.materialise``): XLA:CPU recomputed it in each of its consumers' fusions."""
     f = scene.features
     n_px = g.hit.shape[0]
     zero3 = jnp.zeros((n_px, 3), jnp.float32)
@@ -91,6 +92,7 @@ def shade_vertex(scene, accel, g: GBuffer, sampler: str, u_l, u_b, qr=None, vert
     # ---- Light sample: pick a light, a point on it, trace one shadow ray ----
     idx, pmf = sample_light(sampler, scene, g.x, g.n, u_l[:, 0])
     ls = sample_li(scene, idx, g.x, u_l[:, 1:])
+    idx, pmf, ls = materialise((idx, pmf, ls))  # once, not in each consumer's fusion (CPU)
     cos_x = dot(g.n, ls.wi)
     fs = bsdf_eval(scene, g.mat, g.n, g.wo, ls.wi)
     p_light = pmf * ls.pdf
@@ -175,7 +177,7 @@ def vanilla_uniforms(scene, seed, frame, n_px: int, need_bsdf: bool = False):
     u_l = rng.uniform(rng.NEE_SAMPLE, seed, frame, (n_px, 3))
     u_b = (rng.uniform(rng.BSDF_SAMPLE, seed, frame, (n_px, 3))
            if (need_bsdf or f.n_emissive > 0 or f.has_env) else None)
-    return u_l, u_b
+    return materialise((u_l, u_b))  # once, not in each consumer's fusion (CPU)
 
 
 def nee_pass(cfg, fin, v):
