@@ -67,7 +67,7 @@ from ..sampling import (INV_4PI, INV_PI, dot, luminance, safe_div, sample_cosine
                         sample_uniform_sphere, to_world)
 from ..types import pytree_dataclass
 from .gbuffer import GBuffer
-from .pt import PTParams, PTStatic, _next_vertex
+from .pt import PTConfigError, PTParams, PTStatic, _next_vertex
 from .vanilla import vanilla_uniforms
 
 BDPT = ("bdpt",)
@@ -75,12 +75,8 @@ LIGHT_SAMPLER = "power"  # §5: the light subpaths' and NEE's light pmf (context
 MIS_BETAS = (1, 2)
 
 
-class BDPTConfigError(ValueError):
-    """A bad bdpt setting; names the key, the value and what is allowed."""
-
-    def __init__(self, key: str, value, allowed: str):
-        self.key, self.value, self.allowed = key, value, allowed
-        super().__init__(f"{key}={value!r} is not allowed: {allowed}")
+class BDPTConfigError(PTConfigError):
+    """A bad bdpt setting; names the key, the value and what is allowed (``PTConfigError``'s message)."""
 
 
 @dataclasses.dataclass(frozen=True)
