@@ -1,7 +1,7 @@
 """Frame-time benchmark of one integrator (vanilla, an RTXDI preset, or the path tracer at several b).
 
     python -m bench.frame [--scenes cornell_1al,sponza] [--res 256x256] [--frames 16] [--warmup 4]
-                          [--sampler power] [--variant vanilla | pt | bdpt --bounces 1,4 [--compact]
+                          [--sampler power] [--variant vanilla | pt | bdpt | restir_pt --bounces 1,4 [--compact]
                           [--knobs 'pt.di_secondary=pool;pt.cv.mode=rad'] [--features viscache] [--label name]]
                           [--backend auto] [--out bench_frame.md]
 
@@ -31,7 +31,7 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=16)
     ap.add_argument("--warmup", type=int, default=4)
     ap.add_argument("--sampler", default="power")
-    ap.add_argument("--variant", default="vanilla", help="vanilla, rtxdi_falcor, rtxdi_library, pt, bdpt")
+    ap.add_argument("--variant", default="vanilla", help="vanilla, rtxdi_falcor, rtxdi_library, pt, bdpt, restir_pt")
     ap.add_argument("--bounces", default="1,4", help="pt / bdpt only: the b values (one compile: b is traced)")
     ap.add_argument("--compact", action="store_true", help="pt only: lane compaction (pt.compact)")
     ap.add_argument("--knobs", default="", help="pt only: extra knobs 'key=value;key=value' (values parsed as YAML)")
@@ -48,8 +48,8 @@ def main(argv=None) -> int:
     from restirjax.scene import load_scene
 
     w, h = resolution(a.res)
-    pt = a.variant in ("pt", "bdpt")
-    bdpt = a.variant == "bdpt"
+    pt = a.variant in ("pt", "bdpt", "restir_pt")
+    bdpt = a.variant in ("bdpt", "restir_pt")  # no per-vertex table; bdpt: no sampler knob
     bounces = [int(b) for b in a.bounces.split(",")] if pt else [None]
     lines = start_table([device_line(), ""], ["scene", "variant", "b", "sampler", "backend", "res", "build s",
                                               "compile s", "ms/frame", "ms/bounce", "Mrays/s", "rays/px",
@@ -63,7 +63,7 @@ def main(argv=None) -> int:
         for b in bounces:
             if pt:
                 kv = {"pt.bounces": b, "pt.max_bounces": max(bounces)}
-                if not bdpt:  # bdpt's light pmf is always the power sampler's (no sampler knob)
+                if a.variant != "bdpt":  # bdpt's light pmf is always the power sampler's (no sampler knob)
                     kv["sampler"] = a.sampler
                 if a.compact:
                     kv["pt.compact"] = True
@@ -77,6 +77,8 @@ def main(argv=None) -> int:
             mrays = rays_per_frame / (r.ms_per_frame * 1e-3) / 1e6
             smp = a.sampler if a.variant in ("vanilla", "pt") else cfg.samplers_needed[0]
             per = pt_vertex_rays(r.stats, b) if pt and not bdpt else "—"  # bdpt has no per-vertex table
+            if a.variant == "restir_pt":  # restir_pt has none either: its shift failure rate instead
+                per = f"shift fail {r.stats['rpt_shift_fail_pct']:.1f} % of {r.stats['rpt_shifts'] / a.frames / (w * h):.2f}/px"
             per_bounce = r.ms_per_frame / (b + 1) if pt else r.ms_per_frame
             row = (f"| {scene.label} | {a.label or a.variant} | {b if pt else '—'} | {smp} | {accel.kind} | {w}x{h} | "
                    f"{build_s:.2f} | {r.compile_s:.2f} | {r.ms_per_frame:.2f} | {per_bounce:.2f} | {mrays:.2f} | "

@@ -273,8 +273,9 @@ def reference_of(run: RunSpec) -> tuple[str, int, int]:
     integrators, the converged ``pt`` image at the run's own b for the path tracer (every error and bias% of a pt
     row uses it), and for a row of ``pt.only_bounce`` = k the converged image of bounce k alone (keyed at b = k:
     its expectation is the same at every b >= k).  A ``bdpt`` row is scored against the same converged ``pt`` image
-    at its b (pathtracing.md §5: bdpt and pt share the path set of pt.bounces)."""
-    if run.integrator in ("pt", "bdpt"):
+    at its b (pathtracing.md §5: bdpt and pt share the path set of pt.bounces), and so is a ``restir_pt`` row (§4.1:
+    E[F(Y) W] is pt's indirect sum)."""
+    if run.integrator in ("pt", "bdpt", "restir_pt"):
         kn = dict(run.knobs)
         only = int(kn.get("pt.only_bounce", -1))
         return ("pt", only, only) if only >= 0 else ("pt", int(kn["pt.bounces"]), -1)
@@ -519,7 +520,9 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
                                                  "rays_traced_pct", "shadow_rays_per_px", "rays_per_px",
                                                  "pool_collisions")},
             **{k: float(res.stats.get(k, float("nan"))) for k in VC_ROW_STATS + ("state_mb", "pool_mb", "cv_mb",
-                                                                                "cv_records", "cv_drops", "cv_drop_pct")},
+                                                                                "cv_records", "cv_drops", "cv_drop_pct",
+                                                                                "rpt_shifts", "rpt_shift_fails",
+                                                                                "rpt_shift_fail_pct")},
             **pt_bounce_row(res.stats),
             "vc_margin": res.vc_margin, "image_hash": res.image_hash, "stats_hash": res.stats_hash,
             "nonfinite": nonfinite, "status": status, "config_hash": h, **env,

@@ -22,6 +22,7 @@ KNOWN_INTEGRATORS = {
     "restir_3d": "pixel reservoir + world-space cell pool",
     "pt": "multibounce path tracer with a DI variant at each vertex",
     "bdpt": "bidirectional path tracer (s = 0, NEE, light-vertex connections; pbrt-v4 MIS)",
+    "restir_pt": "ReSTIR PT: GRIS path reuse at x_1 (reconnection / replay / hybrid shifts, temporal + spatial)",
 }
 KNOWN_SAMPLERS = ("uniform", "power", "light_bvh", "pdf_mipmap")
 KNOWN_FEATURES = ("viscache",)

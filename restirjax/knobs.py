@@ -11,7 +11,9 @@ Its declaration sits on the field of the renderer's own config type that it sets
 * ``PTStatic`` / ``PTParams`` (``restirjax/integrators/pt.py``): the path tracer (``pt.max_bounces`` static,
   ``pt.bounces`` and the roulette traced; b > pt.max_bounces is a ``KnobError`` naming both);
 * ``BDPTStatic`` / ``BDPTParams`` (``restirjax/integrators/bdpt.py``): bidirectional path tracing
-  (``bdpt.light_tracing`` static, ``bdpt.mis_beta`` traced; bdpt also consumes ``pt.bounces`` / ``pt.max_bounces``).
+  (``bdpt.light_tracing`` static, ``bdpt.mis_beta`` traced; bdpt also consumes ``pt.bounces`` / ``pt.max_bounces``);
+* ``RestirPTStatic`` / ``RestirPTParams`` (``restirjax/integrators/restir_pt.py``): ReSTIR PT (``restir_pt.shift``
+  and the reuse switches static, neighbours / radius / m_cap / rc_* traced; also ``pt.bounces`` / ``pt.max_bounces``).
 
 The declaration (``knob(...)``) holds the name, the type, the range (with power-of-two and cross-knob
 bounds), which integrators consume it (and under which switch, e.g. ``pool.k_pre`` only with
@@ -70,7 +72,7 @@ class Knob:
     doc: str = ""
     rtxdi: str = ""  # the RTXDI / Falcor option it corresponds to (the parameter-parity table's row)
     # filled in by the registry: where the knob lives
-    owner: str = ""  # "render" | "render_params" | "static" | "params" | "vc_static" | "vc_params" | "pt_static" | "pt_params" | "bdpt_static" | "bdpt_params" | "pending"
+    owner: str = ""  # "render" | "render_params" | "static" | "params" | "vc_static" | "vc_params" | "pt_static" | "pt_params" | "bdpt_static" | "bdpt_params" | "rpt_static" | "rpt_params" | "pending"
     field: str = ""
     traced: bool = False
 
@@ -187,12 +189,14 @@ def _collect() -> dict[str, Knob]:
     from .viscache.config import VisCacheParams, VisCacheStatic
     from .integrators.pt import PTParams, PTStatic
     from .integrators.bdpt import BDPTParams, BDPTStatic
+    from .integrators.restir_pt import RestirPTParams, RestirPTStatic
 
     reg: dict[str, Knob] = {}
     for owner, cls in (("render", RenderConfig), ("render_params", Params), ("static", RestirStatic), ("params", RestirParams),
                        ("vc_static", VisCacheStatic), ("vc_params", VisCacheParams),
                        ("pt_static", PTStatic), ("pt_params", PTParams),
-                       ("bdpt_static", BDPTStatic), ("bdpt_params", BDPTParams)):
+                       ("bdpt_static", BDPTStatic), ("bdpt_params", BDPTParams),
+                       ("rpt_static", RestirPTStatic), ("rpt_params", RestirPTParams)):
         for f in dataclasses.fields(cls):
             for k in f.metadata.get("knobs", ()):
                 if k.key in reg:
@@ -218,10 +222,11 @@ def registry() -> dict[str, Knob]:
 VC_OWNERS = ("vc_static", "vc_params")
 PT_OWNERS = ("pt_static", "pt_params")
 BDPT_OWNERS = ("bdpt_static", "bdpt_params")
-TRACED_OWNERS = ("params", "vc_params", "pt_params", "render_params", "bdpt_params")
+RPT_OWNERS = ("rpt_static", "rpt_params")
+TRACED_OWNERS = ("params", "vc_params", "pt_params", "render_params", "bdpt_params", "rpt_params")
 
 
-def consumes(k: Knob, integrator: str, st=None, vc=None, pt=None) -> bool:
+def consumes(k: Knob, integrator: str, st=None, vc=None, pt=None, rpt=None) -> bool:
     """Whether ``integrator`` (with resolved static config ``st``; ``vc``: its ``VisCacheStatic``, None
     without the ``viscache`` feature; ``pt``: its ``PTStatic``) consumes knob ``k``."""
     if integrator == "pt" and k.owner in ("static", "params"):  # pt's ReSTIR part (PTStatic.restir_variant)
@@ -237,6 +242,8 @@ def consumes(k: Knob, integrator: str, st=None, vc=None, pt=None) -> bool:
         return k.when is None or pt is None or bool(k.when(pt))
     if k.owner in BDPT_OWNERS:
         return k.when is None
+    if k.owner in RPT_OWNERS:  # ``rpt``: the RestirPTStatic (switches such as restir_pt.spatial)
+        return k.when is None or rpt is None or bool(k.when(rpt))
     return k.when is None or st is None or bool(k.when(st))
 
 
@@ -269,6 +276,7 @@ def configure(integrator: str, knob_values: dict[str, Any], width: int, height: 
     from .viscache import config as vcc
     from .integrators import pt as ptm
     from .integrators import bdpt as bdm
+    from .integrators import restir_pt as rpm
 
     if integrator not in VARIANTS:
         raise KnobError(f"{where}integrator", integrator, f"one of {list(VARIANTS)}")
@@ -296,6 +304,8 @@ def configure(integrator: str, knob_values: dict[str, Any], width: int, height: 
     pt_param_kw: dict[str, Any] = {}
     bdpt_static_kw: dict[str, Any] = {}
     bdpt_param_kw: dict[str, Any] = {}
+    rpt_static_kw: dict[str, Any] = {}
+    rpt_param_kw: dict[str, Any] = {}
     has_vc = "viscache" in tuple(features or ())
     if has_vc and integrator not in vcc.HOSTS:
         raise KnobError(where + "features", list(features), f"the viscache feature with one of {list(vcc.HOSTS)}")
@@ -315,7 +325,8 @@ def configure(integrator: str, knob_values: dict[str, Any], width: int, height: 
             continue
         {"render": render_kw, "render_params": render_param_kw, "static": static_kw, "params": param_kw, "vc_static": vc_static_kw,
          "vc_params": vc_param_kw, "pt_static": pt_static_kw, "pt_params": pt_param_kw,
-         "bdpt_static": bdpt_static_kw, "bdpt_params": bdpt_param_kw}[k.owner][k.field] = v
+         "bdpt_static": bdpt_static_kw, "bdpt_params": bdpt_param_kw, "rpt_static": rpt_static_kw,
+         "rpt_params": rpt_param_kw}[k.owner][k.field] = v
     # capacities follow the traced counts (a count above the preset's capacity raises it)
     if rv is not None:
         for k in reg.values():
@@ -324,10 +335,11 @@ def configure(integrator: str, knob_values: dict[str, Any], width: int, height: 
     try:
         st = type(PRESETS[rv][0])(**static_kw) if rv is not None else None
         vc = vcc.VisCacheStatic(**vc_static_kw) if has_vc else None
-        pts = ptm.PTStatic(**pt_static_kw) if integrator in ("pt", "bdpt") else None
+        pts = ptm.PTStatic(**pt_static_kw) if integrator in ("pt", "bdpt", "restir_pt") else None
         bds = bdm.BDPTStatic(**bdpt_static_kw) if integrator == "bdpt" else None
-        rc = RenderConfig(restir=st, viscache=vc, pt=pts, bdpt=bds, **render_kw)
-    except (vcc.VisCacheConfigError, ptm.PTConfigError, bdm.BDPTConfigError) as e:
+        rps = rpm.RestirPTStatic(**rpt_static_kw) if integrator == "restir_pt" else None
+        rc = RenderConfig(restir=st, viscache=vc, pt=pts, bdpt=bds, rpt=rps, **render_kw)
+    except (vcc.VisCacheConfigError, ptm.PTConfigError) as e:
         raise KnobError(where + e.key, knob_values.get(e.key, e.value), e.allowed) from None
     except (RestirConfigError, ValueError) as e:
         raise KnobError(where + "config", "", str(e)) from None
@@ -335,7 +347,7 @@ def configure(integrator: str, knob_values: dict[str, Any], width: int, height: 
     unused = []
     for key in knob_values:
         k = reg[key]
-        if not consumes(k, integrator, st, vc, pts):
+        if not consumes(k, integrator, st, vc, pts, rps):
             if strict:
                 if k.owner in VC_OWNERS and integrator in k.used_by and vc is None:
                     why = f"{integrator} consumes it only with features: [viscache]"
@@ -350,7 +362,7 @@ def configure(integrator: str, knob_values: dict[str, Any], width: int, height: 
                 raise KnobError(where + key, knob_values[key], f"{why}; it is consumed by {k.consumers()}")
             unused.append(key)
     for k in reg.values():
-        if k.hi_field and consumes(k, integrator, st, vc, pts):
+        if k.hi_field and consumes(k, integrator, st, vc, pts, rps):
             src = param_kw if k.owner == "params" else static_kw
             bound = getattr(st, k.hi_field)
             if src.get(k.field) is not None and src[k.field] > bound:
@@ -368,8 +380,14 @@ def configure(integrator: str, knob_values: dict[str, Any], width: int, height: 
             bdp = bdm.make_params(**bdpt_param_kw)
         except bdm.BDPTConfigError as e:
             raise KnobError(where + e.key, e.value, e.allowed) from None
+    rpp = None
+    if rps is not None:
+        try:
+            rpp = rpm.make_params(rps, **rpt_param_kw)
+        except rpm.RestirPTConfigError as e:
+            raise KnobError(where + e.key, e.value, e.allowed) from None
     try:
-        params = make_params(int(seed), rc, pt=ptp, bdpt=bdp, camera_orbit=float(render_param_kw.get("camera_orbit", 0.0)), **({kk: param_kw[kk] for kk in RestirParams.__dataclass_fields__}
+        params = make_params(int(seed), rc, pt=ptp, bdpt=bdp, rpt=rpp, camera_orbit=float(render_param_kw.get("camera_orbit", 0.0)), **({kk: param_kw[kk] for kk in RestirParams.__dataclass_fields__}
                                                         if st is not None else {}))
     except ValueError as e:
         raise KnobError(where + "config", "", str(e)) from None
@@ -386,9 +404,9 @@ def effective_values(rc, params) -> dict[str, Any]:
     st = rc.restir
     vc = getattr(rc, "viscache", None)
     traced = {"params": params.restir, "vc_params": params.viscache, "pt_params": params.pt, "render_params": params,
-              "bdpt_params": params.bdpt}
+              "bdpt_params": params.bdpt, "rpt_params": params.rpt}
     for k in registry().values():
-        if k.owner == "pending" or not consumes(k, rc.variant, st, vc, getattr(rc, "pt", None)):
+        if k.owner == "pending" or not consumes(k, rc.variant, st, vc, getattr(rc, "pt", None), getattr(rc, "rpt", None)):
             continue
         if k.when_params is not None and not bool(k.when_params(traced[k.owner])):
             continue  # inert under the traced values it was given (e.g. rr_start at pt.rr off)
@@ -402,6 +420,8 @@ def effective_values(rc, params) -> dict[str, Any]:
             v = getattr(rc.pt, k.field)
         elif k.owner == "bdpt_static":
             v = getattr(rc.bdpt, k.field)
+        elif k.owner == "rpt_static":
+            v = getattr(rc.rpt, k.field)
         else:
             a = np.asarray(getattr(traced[k.owner], k.field))
             # float32 leaves read back as the shortest decimal that round-trips (0.2, not 0.2000000029)

@@ -47,6 +47,8 @@ class Counters:
     pool_collisions: jax.Array  # restir_3d pool writers dropped because another cell owns their bucket
     cv_records: jax.Array  # pt.cv.mode != off: R̂ records offered to the radiance cells' update
     cv_drops: jax.Array  # of those, dropped: their bucket is owned by another cell
+    rpt_shifts: jax.Array  # restir_pt: shifts attempted on a valid base sample and an offset with a primary hit
+    rpt_shift_fails: jax.Array  # of those, failed (F' = 0: invalid, not invertible, occluded or no contribution)
     # the visibility cache (viscache.md §1.8; all 0 without it)
     vc_queries: jax.Array  # cache-eligible live queries
     vc_traced: jax.Array  # of those, traced
@@ -93,6 +95,7 @@ class FrameState:
     viscache: Any = None
     vc_aov: Any = None
     cv: Any = None  # pt's radiance cells (``integrators/cv.py``; pt.cv.mode != off)
+    rpt: Any = None  # restir_pt: (path reservoirs, primary hits) of the previous frame (``integrators/restir_pt.py``)
 
 
 @pytree_dataclass

@@ -23,6 +23,8 @@ from .integrators.bdpt import BDPTConfigError, BDPTParams, BDPTStatic, bdpt_pass
 from .integrators.bdpt import LIGHT_SAMPLER as BDPT_SAMPLER
 from .integrators.bdpt import make_params as make_bdpt_params
 from .integrators.pt import PTConfigError, PTParams, PTStatic, pt_pass, vertex_zeros
+from .integrators import restir_pt as rpt_mod
+from .integrators.restir_pt import RestirPTConfigError, RestirPTParams, RestirPTStatic, restir_pt_pass
 from .integrators.pt import make_params as make_pt_params
 from .integrators.vanilla import nee_pass
 from .knobs import knob
@@ -34,8 +36,9 @@ from .viscache import stage as vc_stage
 from .viscache.config import MAX_VERTICES as VC_MAX_VERTICES
 from .viscache.config import VisCacheParams, VisCacheStatic
 
-VARIANTS = ("vanilla",) + tuple(PRESETS) + ("pt", "bdpt")
-PT_FAMILY = ("pt", "bdpt")  # the integrators with a PTStatic / PTParams (bdpt: pt.max_bounces, pt.bounces only)
+VARIANTS = ("vanilla",) + tuple(PRESETS) + ("pt", "bdpt", "restir_pt")
+PT_FAMILY = ("pt", "bdpt", "restir_pt")  # the integrators with a PTStatic / PTParams (bdpt, restir_pt: pt.max_bounces,
+# pt.bounces only)
 FEATURES = ("viscache",)  # ladder variant features the renderer implements
 MAX_RESOLUTION = 8192
 
@@ -56,14 +59,16 @@ class RenderConfig:
     """
 
     variant: str = "vanilla"
-    sampler: str = knob("power", "sampler", "choice", choices=SAMPLERS, used_by=("vanilla", "pt"),
-                        doc="the light sampler of vanilla's and pt's NEE (every path vertex)")
+    sampler: str = knob("power", "sampler", "choice", choices=SAMPLERS, used_by=("vanilla", "pt", "restir_pt"),
+                        doc="the light sampler of vanilla's, pt's and restir_pt's NEE (every path vertex; restir_pt: "
+                            "uniform or power)")
     width: int = 64
     height: int = 64
     restir: RestirStatic | None = None
     viscache: VisCacheStatic | None = None
     pt: PTStatic | None = None  # the path tracer's static structure (variant pt, bdpt; None otherwise)
     bdpt: BDPTStatic | None = None  # bdpt's static structure (variant bdpt; None otherwise)
+    rpt: RestirPTStatic | None = None  # restir_pt's static structure (variant restir_pt; None otherwise)
 
     def __post_init__(self):
         if self.variant not in VARIANTS:
@@ -74,10 +79,24 @@ class RenderConfig:
             object.__setattr__(self, "pt", PTStatic())
         if self.variant == "bdpt" and self.bdpt is None:
             object.__setattr__(self, "bdpt", BDPTStatic())
+        if self.variant == "restir_pt" and self.rpt is None:
+            object.__setattr__(self, "rpt", RestirPTStatic())
         if self.pt is not None and (self.variant not in PT_FAMILY or not isinstance(self.pt, PTStatic)):
-            raise ConfigError(f"pt={self.pt!r} must be a PTStatic, and only for variant 'pt' or 'bdpt'")
+            raise ConfigError(f"pt={self.pt!r} must be a PTStatic, and only for variant {' or '.join(PT_FAMILY)}")
         if self.bdpt is not None and (self.variant != "bdpt" or not isinstance(self.bdpt, BDPTStatic)):
             raise ConfigError(f"bdpt={self.bdpt!r} must be a BDPTStatic, and only for variant 'bdpt'")
+        if self.rpt is not None and (self.variant != "restir_pt" or not isinstance(self.rpt, RestirPTStatic)):
+            raise ConfigError(f"rpt={self.rpt!r} must be a RestirPTStatic, and only for variant 'restir_pt'")
+        if self.variant == "restir_pt":
+            if self.pt != PTStatic(max_bounces=self.pt.max_bounces):
+                raise ConfigError("restir_pt consumes only pt.max_bounces of PTStatic; its other fields must keep "
+                                  "their defaults")
+            if self.sampler not in rpt_mod.SAMPLERS:
+                raise ConfigError(f"sampler={self.sampler!r} is not allowed for restir_pt: one of "
+                                  f"{list(rpt_mod.SAMPLERS)} (a context-free light pmf: a shift keeps the last edge's "
+                                  f"light density)")
+            if self.restir is not None or (self.viscache is not None and self.viscache.on):
+                raise ConfigError("restir_pt takes no restir= and no visibility cache")
         if self.variant == "bdpt":
             if self.pt != PTStatic(max_bounces=self.pt.max_bounces):
                 raise ConfigError("bdpt consumes only pt.max_bounces of PTStatic; its other fields must keep their "
@@ -151,10 +170,11 @@ class Params:
     viscache: VisCacheParams | None = None
     pt: PTParams | None = None
     bdpt: BDPTParams | None = None
+    rpt: RestirPTParams | None = None
 
 
 def make_params(seed: int = 0, cfg: RenderConfig | None = None, camera_orbit: float = 0.0, viscache=None,
-                pt=None, bdpt=None, **restir) -> Params:
+                pt=None, bdpt=None, rpt=None, **restir) -> Params:
     """Traced parameters; for a ReSTIR variant, its preset's knobs with ``restir`` overrides applied.
     ``viscache``: a ``VisCacheParams`` or a dict of its fields (the declared defaults when None and
     ``cfg`` has a cache)."""
@@ -198,8 +218,16 @@ def make_params(seed: int = 0, cfg: RenderConfig | None = None, camera_orbit: fl
             raise ConfigError(str(e)) from None
     elif bdpt:
         raise ConfigError("bdpt knobs given for a variant other than bdpt")
+    rpp = None
+    if cfg is not None and cfg.rpt is not None:
+        try:
+            rpp = rpt if isinstance(rpt, RestirPTParams) else rpt_mod.make_params(cfg.rpt, **dict(rpt or {}))
+        except RestirPTConfigError as e:
+            raise ConfigError(str(e)) from None
+    elif rpt:
+        raise ConfigError("restir_pt knobs given for a variant other than restir_pt")
     return Params(seed=jnp.asarray(seed, dtype=jnp.uint32), camera_orbit=jnp.asarray(camera_orbit, dtype=jnp.float32),
-                  restir=rp, viscache=vp, pt=ptp, bdpt=bp)
+                  restir=rp, viscache=vp, pt=ptp, bdpt=bp, rpt=rpp)
 
 
 @pytree_dataclass
@@ -215,6 +243,8 @@ class FrameStats:
     pool_collisions: jax.Array  # restir_3d pool writers dropped because another cell owns their bucket
     cv_records: jax.Array  # pt's radiance CV: records offered to the cells' update (0 with pt.cv.mode off)
     cv_drops: jax.Array  # of those, dropped because another cell owns their bucket
+    rpt_shifts: jax.Array  # restir_pt: shifts attempted (valid base sample, offset with a primary hit)
+    rpt_shift_fails: jax.Array  # of those, failed (F' = 0)
     # the visibility cache's counters (pipeline.Counters; 0 without a cache)
     vc_queries: jax.Array
     vc_traced: jax.Array
@@ -257,6 +287,8 @@ def passes(cfg: RenderConfig) -> tuple:
     is written (``frame`` runs it; ``bench.restir`` times it stage by stage)."""
     if cfg.variant == "bdpt":
         out = (("gbuffer", gbuffer_pass), ("bdpt", bdpt_pass))
+    elif cfg.variant == "restir_pt":
+        out = (("gbuffer", gbuffer_pass), ("restir_pt", restir_pt_pass))
     elif cfg.variant == "pt":
         if cfg.pt.di_primary != "vanilla":  # x_1's DI: the ReSTIR variant's passes, then the path from x_1
             out = (("gbuffer", gbuffer_pass),) + rtxdi.passes(cfg.restir) + (("pt", pt_pass),)
@@ -281,6 +313,8 @@ def init_state(cfg: RenderConfig, scene) -> FrameState:
         state = state.replace(viscache=vc_stage.init(cfg, scene), vc_aov=vc_stage.init_aov(cfg))
     if cfg.pt is not None and cfg.pt.cv_mode != "off":
         state = state.replace(cv=cv_cells.empty(cfg.pt.cv_cells or cv_cells.auto_cells(cfg.width, cfg.height)))
+    if cfg.variant == "restir_pt":
+        state = state.replace(rpt=rpt_mod.init_state(cfg.n_pixels), has_prev=jnp.asarray(False))
     return state
 
 
@@ -297,6 +331,7 @@ def frame_stats(cfg: RenderConfig, c: Counters, L, pt_vertex=None) -> FrameStats
                       rays=(cfg.n_pixels + c.shadow_rays + c.bsdf_rays).astype(jnp.int32),
                       nonfinite=jnp.sum(jnp.any(~jnp.isfinite(L), axis=-1)).astype(jnp.int32),
                       pool_collisions=c.pool_collisions, cv_records=c.cv_records, cv_drops=c.cv_drops,
+                      rpt_shifts=c.rpt_shifts, rpt_shift_fails=c.rpt_shift_fails,
                       **{k: getattr(c, k) for k in VC_FIELDS},
                       pt_vertex=pt_vertex)
 
@@ -379,6 +414,7 @@ def stats_summary(total: FrameStats, cfg: RenderConfig, n_frames: int) -> dict[s
         if t["vc_obs"] + t["vc_collisions"] else 0.0,
         "vc_live_keys_mean": t["vc_live_keys"] / max(n_frames, 1),
         "cv_drop_pct": 100.0 * t["cv_drops"] / t["cv_records"] if t["cv_records"] else 0.0,
+        "rpt_shift_fail_pct": 100.0 * t["rpt_shift_fails"] / t["rpt_shifts"] if t["rpt_shifts"] else 0.0,
         "vc_obs_per_key": t["vc_obs"] / t["vc_live_keys"] if t["vc_live_keys"] else 0.0,
         **pt_bounce_stats(total, cfg, n_frames),
     }

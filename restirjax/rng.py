@@ -56,13 +56,15 @@ PT_DI = 20  # pt.di_secondary = ris | pool: 4 per pixel per (vertex j >= 2, cand
 PT_CV = 13  # pt.cv.mode = rad: 1 per pixel per vertex j >= 2 (the control variate's continuation B)
 PT_POOL = 12  # pt.di_secondary = pool: slot choice + selection, 2 x max_k_pool_secondary per pixel per vertex
 BDPT_LIGHT = 22  # bdpt: the light subpaths (one per pixel): y_0 (6 per pixel), then 3 per light vertex y_i
+RESTIR_PT = 21  # restir_pt: candidate selection, temporal / spatial selections, neighbour offsets
+RPT_PATHS = 14  # restir_pt: a path's numbers, per lane from (src_frame, src_pix, vertex j, kind) (frame key 0)
 
 STAGES = {"CAMERA": CAMERA, "NEE": NEE, "BSDF": BSDF, "RESTIR_TILES": RESTIR_TILES, "RESTIR_INITIAL": RESTIR_INITIAL,
           "RESTIR_TEMPORAL": RESTIR_TEMPORAL, "RESTIR_SPATIAL": RESTIR_SPATIAL, "RESTIR_POOL": RESTIR_POOL,
           "RESTIR_PREPASS": RESTIR_PREPASS, "RESTIR_POOL_INSERT": RESTIR_POOL_INSERT,
           "VISCACHE": VISCACHE, "PT_NEE": PT_NEE, "PT_BSDF": PT_BSDF, "PT_RR": PT_RR,
           "PT_DI": PT_DI, "PT_CELL": PT_CELL, "PT_POOL": PT_POOL, "PT_CV": PT_CV,
-          "BDPT_LIGHT": BDPT_LIGHT}
+          "BDPT_LIGHT": BDPT_LIGHT, "RESTIR_PT": RESTIR_PT, "RPT_PATHS": RPT_PATHS}
 
 _FOLD_MAX = 2**32  # fold_in data is a uint32
 
@@ -207,6 +209,17 @@ PT_POOL_READ = declare("pt.pool.read", PT_POOL, 0, PT_MAX_VERTICES,
 BDPT_LIGHT_SAMPLE = declare("bdpt.light", BDPT_LIGHT, 0, PT_MAX_VERTICES,
                             "(N, 6) at index 0: light choice, uv on the light, first direction (2), emitting side; "
                             "(N, 3) per light vertex y_i, i >= 1, at index i: BSDF direction, lobe choice")
+
+RPT_PATH = declare("restir_pt.path", RPT_PATHS, None,
+                   draws="one key at frame 0, folded per lane with (src_frame, src_pix, 2 j + kind): (3,) uniforms of "
+                         "path vertex j (kind 0: BSDF sample, 1: NEE sample); a path sampled at any pixel and frame can "
+                         "be replayed")
+RPT_SELECT = declare("restir_pt.select", RESTIR_PT, 0, PT_MAX_VERTICES,
+                     "(N, 2) per path vertex j >= 2 at index j: selection of its NEE and BSDF-emission candidates")
+RPT_TEMPORAL = declare("restir_pt.temporal", RESTIR_PT, 100, 1, "(N, 2): temporal selections (current, previous)")
+RPT_NEIGHBOURS = declare("restir_pt.neighbours", RESTIR_PT, 101, 1,
+                         "(max_neighbours, N, 2): spatial neighbour offsets (radius, angle)")
+RPT_SPATIAL = declare("restir_pt.spatial", RESTIR_PT, 102, 1, "(max_neighbours + 1, N): spatial selections")
 
 
 # ---- Keys ----------------------------------------------------------------------------------------

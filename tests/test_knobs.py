@@ -12,7 +12,7 @@ from restirjax.scene import load_scene
 
 # A step whose variants consume each knob (pending knobs: any step, their range is checked first).
 STEP_OF = {"vanilla": "00", "rtxdi_falcor": "02", "rtxdi_library": "02", "restir_2d": "03", "restir_3d": "09",
-           "pt": "17", "bdpt": "49"}
+           "pt": "17", "bdpt": "49", "restir_pt": "41"}
 
 
 def _bad_values(k: K.Knob):

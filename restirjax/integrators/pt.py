@@ -158,9 +158,9 @@ class PTConfigError(ValueError):
 class PTStatic:
     """Static path-tracer structure (changing a field recompiles ``frame``)."""
 
-    max_bounces: int = knob(8, "pt.max_bounces", "int", 0, MAX_BOUNCES, used_by=PT + ("bdpt",),
+    max_bounces: int = knob(8, "pt.max_bounces", "int", 0, MAX_BOUNCES, used_by=PT + ("bdpt", "restir_pt"),
                             doc="static capacity of pt.bounces (the while loop's bound; 0: no loop is compiled); "
-                                "bdpt's too")
+                                "bdpt's and restir_pt's too")
     di_secondary: str = knob("vanilla", "pt.di_secondary", "choice", choices=DI_SECONDARY, used_by=PT,
                              doc="DI estimator at x_j, j >= 2: vanilla (NEE + MIS with the BSDF ray, as x_1) | ris "
                                  "(fresh K-candidate RIS from the light sampler, one shadow ray, no MIS: the BSDF ray "
@@ -288,7 +288,7 @@ class PTStatic:
 class PTParams:
     """Traced path-tracer knobs (a sweep over any of them never recompiles)."""
 
-    bounces: jax.Array = knob(4, "pt.bounces", "int", 0, MAX_BOUNCES, used_by=PT + ("bdpt",),
+    bounces: jax.Array = knob(4, "pt.bounces", "int", 0, MAX_BOUNCES, used_by=PT + ("bdpt", "restir_pt"),
                               doc="b: indirect bounces, NEE at x_1 ... x_{b+1} (0: direct light only = vanilla; "
                                   "pbrt maxdepth = b + 1, Mitsuba max_depth = b + 2); at most pt.max_bounces.  "
                                   "bdpt: paths of at most b + 2 edges (s + t <= b + 3), pt's path set")
