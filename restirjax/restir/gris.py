@@ -19,9 +19,8 @@ What is here (and tested in tests/test_gris.py):
   targets p̂_{←i}(y) = p̂_i(T_i^{-1}(y)) |J_{T_i^{-1}}(y)| (the caller evaluates those through the inverse shifts);
   ``effective_sum`` is the partition-of-unity sum over the techniques that can produce y.
 
-Not here yet: the integrator wiring (``restir_pt``: candidate generation from ``pt``'s paths, random replay through
-pt's random-number streams regenerated from (src_pix, src_frame, j), the temporal and spatial passes, the
-world-space and suffix pools, counters).
+The integrator that uses them is ``integrators/restir_pt.py`` (candidates, random replay, the hybrid walk, temporal
+and spatial passes, counters); the world-space and suffix pools are not implemented.
 
 Conventions (pathtracing.md §0, §4.2).  Vertex j of a path is x_j (x_0 the camera, x_1 the primary hit);
 ``len`` is the index of the last vertex (a light sample for NEE, the emitter hit for BSDF emission), so an
