@@ -331,6 +331,24 @@ def lanes(pix, n_pixels: int):
         _LANES.pop()
 
 
+def lane_uniform(stream: Stream, seed, frames, pixels, index, n: int) -> jax.Array:
+    """(N, n) uniforms keyed per lane by (frame, pixel, index) instead of drawn as one per-frame table: lane i's row
+    is a function of (seed, ``frames[i]``, ``pixels[i]``, ``index[i]``) alone (``index`` may be a scalar), so a
+    lane can regenerate the numbers another pixel drew in an earlier frame (restir_pt's random replay).  The stream
+    must be direct; its key is taken at frame 0 and the frame is folded per lane."""
+    if not stream.direct:
+        raise StreamError(f"rng stream {stream.name}: lane_uniform needs a direct stream")
+    k0 = key(stream, seed, 0)
+    frames = jnp.asarray(frames).astype(jnp.uint32)
+    pixels = jnp.asarray(pixels).astype(jnp.uint32)
+    idx = jnp.broadcast_to(jnp.asarray(index).astype(jnp.uint32), pixels.shape)
+
+    def one(f, p, i):
+        return jax.random.uniform(jax.random.fold_in(jax.random.fold_in(jax.random.fold_in(k0, f), p), i), (n,),
+                                  dtype=jnp.float32)
+    return jax.vmap(one)(frames, pixels, idx)
+
+
 def uniform_key(k, shape, lane_axis: int = 0) -> jax.Array:
     """``jax.random.uniform(k, shape)`` in [0, 1), float32; inside ``lanes`` the table is the pixels' (axis
     ``lane_axis`` of ``shape`` runs over the lanes)."""
@@ -346,6 +364,6 @@ def uniform_key(k, shape, lane_axis: int = 0) -> jax.Array:
 
 
 __all__ = ["CANDIDATE_CAPACITY", "CANDIDATE_STREAMS", "CandidateStreams", "STREAMS", "Stream", "StreamError",
-           "StreamLog", "check_disjoint", "declare", "key", "lanes", "overlaps", "record_streams", "stage_key", "uniform",
+           "StreamLog", "check_disjoint", "declare", "key", "lane_uniform", "lanes", "overlaps", "record_streams", "stage_key", "uniform",
            "uniform_key"] + \
     [n for n, v in list(globals().items()) if isinstance(v, Stream)] + list(STAGES)

@@ -69,12 +69,15 @@ def test_registry_declarations_are_complete():
     fields = {f for f in RestirParams.__dataclass_fields__}
     for k in reg.values():
         assert k.owner in ("render", "render_params", "static", "params", "vc_static", "vc_params", "pt_static",
-                           "pt_params", "bdpt_static", "bdpt_params", "pending"), k
+                           "pt_params", "bdpt_static", "bdpt_params", "rpt_static", "rpt_params", "pending"), k
         if k.owner == "render_params":  # the render's own traced leaves (camera_orbit)
             from restirjax.render import Params
             assert k.traced and k.field in Params.__dataclass_fields__
         if k.owner == "vc_params":
             assert k.traced and k.field in VisCacheParams.__dataclass_fields__
+        if k.owner == "rpt_params":
+            from restirjax.integrators.restir_pt import RestirPTParams
+            assert k.traced and k.field in RestirPTParams.__dataclass_fields__
         if k.owner != "pending":
             assert k.used_by, k.key
         if k.kind == "choice":

@@ -200,13 +200,7 @@ def make_params(st: RestirPTStatic | None = None, **values) -> RestirPTParams:
 
 def path_u(seed, src_frame, src_pix, j, kind):
     """(N, 3) uniforms of vertex x_j (``kind`` BSDF_U or NEE_U) of the paths sampled at (src_frame, src_pix)."""
-    k0 = rng.key(rng.RPT_PATH, seed, 0)
-    jj = jnp.broadcast_to(jnp.asarray(j, jnp.uint32) * 2 + kind, src_pix.shape)
-
-    def one(f, p, i):
-        return jax.random.uniform(jax.random.fold_in(jax.random.fold_in(jax.random.fold_in(k0, f), p), i), (3,),
-                                  dtype=jnp.float32)
-    return jax.vmap(one)(src_frame.astype(jnp.uint32), src_pix.astype(jnp.uint32), jj)
+    return rng.lane_uniform(rng.RPT_PATH, seed, src_frame, src_pix, jnp.asarray(j, jnp.uint32) * 2 + kind, 3)
 
 
 def _light_type(f, idx):
