@@ -78,7 +78,7 @@ def main(argv=None) -> int:
             smp = a.sampler if a.variant in ("vanilla", "pt") else cfg.samplers_needed[0]
             per = pt_vertex_rays(r.stats, b) if pt and not bdpt else "—"  # bdpt has no per-vertex table
             if a.variant == "restir_pt":  # restir_pt has none either: its shift failure rate instead
-                per = f"shift fail {r.stats['rpt_shift_fail_pct']:.1f} % of {r.stats['rpt_shifts'] / a.frames / (w * h):.2f}/px"
+                per = f"shift fail {r.stats['rpt_shift_fail_pct']:.1f} % of {r.stats['rpt_shifts'] / a.frames / (w * h):.2f}/px, rc {r.stats['rpt_rc_pct']:.0f} %"
             per_bounce = r.ms_per_frame / (b + 1) if pt else r.ms_per_frame
             row = (f"| {scene.label} | {a.label or a.variant} | {b if pt else '—'} | {smp} | {accel.kind} | {w}x{h} | "
                    f"{build_s:.2f} | {r.compile_s:.2f} | {r.ms_per_frame:.2f} | {per_bounce:.2f} | {mrays:.2f} | "

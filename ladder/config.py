@@ -198,7 +198,7 @@ TABLE_KINDS = ("metrics", "delta", "ratio", "timing", "equal_time", "pareto", "p
 TABLE_METRICS = ("err_pct", "art5", "rmse", "relmse", "psnr", "flip", "bias_pct", "ms_per_frame", "rays_traced_pct",
                  "shadow_rays_per_px", "rays_per_px", "mrays_per_s", "vc_traced_pct", "vc_collision_pct",
                  "vc_live_keys_mean", "vc_obs_per_key", "vc_halvings", "vc_flips", "pool_collisions", "pool_mb",
-                 "state_mb", "cv_mb", "cv_drop_pct", "rpt_shift_fail_pct", "energy_pct", "trunc_err_pct", "trunc_relmse", "trunc_bias_pct")
+                 "state_mb", "cv_mb", "cv_drop_pct", "rpt_shift_fail_pct", "rpt_rc_pct", "energy_pct", "trunc_err_pct", "trunc_relmse", "trunc_bias_pct")
 # pt's per-vertex columns are metrics too: ``<rate>_b<k>`` (runner.PT_BOUNCE_RATES, vertex x_{k+1})
 PT_VERTEX_METRIC = re.compile(r"^(rays_per_px|shadow_rays_per_px|alive_pct|pool_hit_pct|cv_skip_pct)_b(\d|[1-5]\d|6[0-4])$")
 

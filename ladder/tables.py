@@ -29,7 +29,7 @@ LABELS = {
     "vc_traced_pct": "vc traced%", "vc_collision_pct": "vc coll%", "vc_live_keys_mean": "live keys",
     "vc_obs_per_key": "obs/key/frame", "vc_halvings": "halvings", "vc_flips": "flips", "vc_margin": "margin m",
     "pool_collisions": "pool coll", "pool_mb": "pool MiB", "state_mb": "state MiB", "cv_mb": "cv MiB", "cv_drop_pct": "cv drop%",
-    "rpt_shift_fail_pct": "shift fail%", "rpt_shifts": "shifts",
+    "rpt_shift_fail_pct": "shift fail%", "rpt_rc_pct": "rc%", "rpt_shifts": "shifts",
     "energy_pct": "energy%", "trunc_err_pct": "err% vs ref(B)", "trunc_relmse": "relmse vs ref(B)",
     "trunc_bias_pct": "bias% vs ref(B)",
 }
@@ -38,7 +38,7 @@ DECIMALS = {
     "rays_traced_pct": 2, "shadow_rays_per_px": 3, "rays_per_px": 3, "mrays_per_s": 2,
     "vc_traced_pct": 2, "vc_collision_pct": 2, "vc_live_keys_mean": 0, "vc_obs_per_key": 2, "vc_halvings": 0,
     "vc_flips": 0, "vc_margin": 4, "ms_iqr": 2, "compile_s": 1, "total_ms": 1, "budget_ms": 0, "pool_collisions": 0,
-    "pool_mb": 2, "state_mb": 2, "cv_mb": 2, "cv_drop_pct": 2, "rpt_shift_fail_pct": 2, "rpt_shifts": 0, "energy_pct": 2, "trunc_err_pct": 2, "trunc_relmse": 4,
+    "pool_mb": 2, "state_mb": 2, "cv_mb": 2, "cv_drop_pct": 2, "rpt_shift_fail_pct": 2, "rpt_rc_pct": 2, "rpt_shifts": 0, "energy_pct": 2, "trunc_err_pct": 2, "trunc_relmse": 4,
     "trunc_bias_pct": 2,
 }
 PERCENT_METRICS = ("err_pct", "art5", "rays_traced_pct", "vc_traced_pct")  # Δ in percentage points

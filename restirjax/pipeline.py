@@ -49,6 +49,7 @@ class Counters:
     cv_drops: jax.Array  # of those, dropped: their bucket is owned by another cell
     rpt_shifts: jax.Array  # restir_pt: shifts attempted on a valid base sample and an offset with a primary hit
     rpt_shift_fails: jax.Array  # of those, failed (F' = 0: invalid, not invertible, occluded or no contribution)
+    rpt_rc_shifts: jax.Array  # of the attempted, those whose base path has a reconnection vertex (k_rc >= 2)
     # the visibility cache (viscache.md §1.8; all 0 without it)
     vc_queries: jax.Array  # cache-eligible live queries
     vc_traced: jax.Array  # of those, traced

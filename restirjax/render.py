@@ -245,6 +245,7 @@ class FrameStats:
     cv_drops: jax.Array  # of those, dropped because another cell owns their bucket
     rpt_shifts: jax.Array  # restir_pt: shifts attempted (valid base sample, offset with a primary hit)
     rpt_shift_fails: jax.Array  # of those, failed (F' = 0)
+    rpt_rc_shifts: jax.Array  # of the attempted, by reconnection (base k_rc >= 2; the rest replay the whole path)
     # the visibility cache's counters (pipeline.Counters; 0 without a cache)
     vc_queries: jax.Array
     vc_traced: jax.Array
@@ -331,7 +332,7 @@ def frame_stats(cfg: RenderConfig, c: Counters, L, pt_vertex=None) -> FrameStats
                       rays=(cfg.n_pixels + c.shadow_rays + c.bsdf_rays).astype(jnp.int32),
                       nonfinite=jnp.sum(jnp.any(~jnp.isfinite(L), axis=-1)).astype(jnp.int32),
                       pool_collisions=c.pool_collisions, cv_records=c.cv_records, cv_drops=c.cv_drops,
-                      rpt_shifts=c.rpt_shifts, rpt_shift_fails=c.rpt_shift_fails,
+                      rpt_shifts=c.rpt_shifts, rpt_shift_fails=c.rpt_shift_fails, rpt_rc_shifts=c.rpt_rc_shifts,
                       **{k: getattr(c, k) for k in VC_FIELDS},
                       pt_vertex=pt_vertex)
 
@@ -415,6 +416,7 @@ def stats_summary(total: FrameStats, cfg: RenderConfig, n_frames: int) -> dict[s
         "vc_live_keys_mean": t["vc_live_keys"] / max(n_frames, 1),
         "cv_drop_pct": 100.0 * t["cv_drops"] / t["cv_records"] if t["cv_records"] else 0.0,
         "rpt_shift_fail_pct": 100.0 * t["rpt_shift_fails"] / t["rpt_shifts"] if t["rpt_shifts"] else 0.0,
+        "rpt_rc_pct": 100.0 * t["rpt_rc_shifts"] / t["rpt_shifts"] if t["rpt_shifts"] else 0.0,
         "vc_obs_per_key": t["vc_obs"] / t["vc_live_keys"] if t["vc_live_keys"] else 0.0,
         **pt_bounce_stats(total, cfg, n_frames),
     }

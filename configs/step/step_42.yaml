@@ -17,7 +17,7 @@ step:
   tables:
     kinds: [metrics, delta, ratio, timing]
     delta_metrics: [relmse, err_pct, bias_pct]
-    ratio_metrics: [rpt_shift_fail_pct, rays_per_px]
+    ratio_metrics: [rpt_shift_fail_pct, rpt_rc_pct, rays_per_px]
   carries_in: [sampler]
   carries_out: [restir_pt.shift]
   carry_rules:

@@ -32,7 +32,8 @@ Shifts (§4.3, static ``restir_pt.shift``), base path x̄ of pixel i -> offset �
 A shift fails (m = 0, F' = 0) where the replayed prefix misses, J is 0 / NaN / inf, or the new edge is occluded;
 every replayed ray, reconnection ray and replayed NEE ray is traced and counted (``bsdf_rays``, ``shadow_rays``),
 and ``rpt_shifts`` / ``rpt_shift_fails`` count the shifts attempted on a valid base sample and those that gave
-F' = 0.
+F' = 0; ``rpt_rc_shifts`` those whose base path has a reconnection vertex (k_rc >= 2; the rest are pure replays): the
+k_rc histogram folded to reconnect / replay.
 
 Reuse (§4.4).  Temporal (static ``restir_pt.temporal``): the same pixel's reservoir of the previous frame, whose
 domain is the previous frame's primary hit (kept in the state with the reservoirs; no reprojection: a shift between
@@ -415,7 +416,7 @@ def shift(scene, accel, y1: GBuffer, r: gris.PathReservoir, sampler, st: RestirP
           max_bounces, seed):
     """Shift each lane's base sample ``r`` (a path of another domain) onto the offset primary hit ``y1``.
     Returns (the offset sample as a PathReservoir sample (empty where the shift failed), F' (N, 3, 0 on failure),
-    |J| (0 on failure), Counters (rays, rpt_shifts, rpt_shift_fails))."""
+    |J| (0 on failure), Counters (rays, rpt_shifts, rpt_shift_fails, rpt_rc_shifts))."""
     n = y1.hit.shape[0]
     base_ok = r.valid & y1.hit
     k = r.k_rc.astype(jnp.int32)
@@ -478,7 +479,8 @@ def shift(scene, accel, y1: GBuffer, r: gris.PathReservoir, sampler, st: RestirP
     cnt = Counters.zeros().set(bsdf_rays=rays + rb, shadow_rays=sr + shn,
                                vis_queries=jnp.sum(rc_ok).astype(jnp.int32) + qn,
                                rpt_shifts=jnp.sum(base_ok).astype(jnp.int32),
-                               rpt_shift_fails=jnp.sum(base_ok & ~good).astype(jnp.int32))
+                               rpt_shift_fails=jnp.sum(base_ok & ~good).astype(jnp.int32),
+                               rpt_rc_shifts=jnp.sum(base_ok & (k >= 2)).astype(jnp.int32))
     return out, F, J, cnt
 
 
