@@ -554,7 +554,8 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
             "skipped": plan.skipped, "notes": notes + [f"{len(df)} runs, {rendered} rendered here, {skipped} reused "
                                                       f"from earlier records; {runs[0].width}×{runs[0].height}, "
                                                       f"warm-up {cfg.warmup}, reference {cfg.reference.spp} spp; "
-                                                      f"device {env['device']}; commit {env['git_commit'][:10]}."]}
+                                                      f"device {env['device']}; commit {env['git_commit'][:10]}"
+                                                      f"{' with uncommitted changes' if env['git_dirty'] else ''}."]}
     if "parity" in meta["kinds"]:
         meta["parity"] = parity_meta(runs, st.baseline)
     ident = st.tables.get("identical_to", "") or ""
