@@ -220,6 +220,9 @@ RPT_TEMPORAL = declare("restir_pt.temporal", RESTIR_PT, 100, 1, "(N, 2): tempora
 RPT_NEIGHBOURS = declare("restir_pt.neighbours", RESTIR_PT, 101, 1,
                          "(max_neighbours, N, 2): spatial neighbour offsets (radius, angle)")
 RPT_SPATIAL = declare("restir_pt.spatial", RESTIR_PT, 102, 1, "(max_neighbours + 1, N): spatial selections")
+RPT_CELL = declare("restir_pt.cell", RESTIR_PT, 103, 1,
+                   "(max_neighbours + 1, N, 3): world-space neighbours: slot choice of neighbour i at [i, :, 0], the "
+                   "pixel's cell jitter at [max_neighbours]")
 
 
 # ---- Keys ----------------------------------------------------------------------------------------

@@ -255,6 +255,7 @@ def test_T11_reuse_unbiased_cornell_3al_both():
     ("cornell_3al", "temporal", None), ("cornell_3al", "spatial", None),
     ("cornell_glossy", "temporal", None), ("cornell_glossy", "spatial", None), ("cornell_glossy", "both", None),
     ("cornell_3al", "both", {"restir_pt.shift": "reconnection"}), ("cornell_glossy", "both", {"restir_pt.shift": "replay"}),
+    ("cornell_glossy", "spatial", {"restir_pt.neighbour_source": "cell", "restir_pt.k_world": 6}),
     ("cornell_3al", "both", {"restir_pt.spatial_mis": "talbot"}), ("cornell_3al", "both", {"restir_pt.temporal_mis": "pairwise"}),
     ("cornell_3al", "temporal", {"restir_pt.m_cap": 1.0}), ("cornell_3al", "temporal", {"restir_pt.m_cap": 1e6}),
 ])
@@ -262,6 +263,38 @@ def test_T11_reuse_unbiased_slow(name, which, knobs):
     """As the test above for the other passes, scenes, shifts, MIS kinds and the m_cap extremes."""
     tmax, crit, _tot = _reuse_vs_pt(name, which, knobs)
     assert tmax < crit, (tmax, crit)
+
+
+def test_T11_reuse_unbiased_world_space_neighbours():
+    """Spatial reuse with world-space neighbours (``neighbour_source = cell``, k_world 4, pairwise) vs pt, as above
+    (cornell_3al, b = 2, 24 chains x 32 frames, Sidak over 192 channel-pixels at ALPHA)."""
+    tmax, crit, tot = _reuse_vs_pt("cornell_3al", "spatial", {"restir_pt.neighbour_source": "cell"})
+    assert tmax < crit, (tmax, crit)
+    assert int(tot.rpt_shifts) > 0
+
+
+def test_cell_neighbours_share_the_jittered_cell():
+    """World-space neighbours are other pixels whose primary hit lies within the jittered cell (centre distance
+    <= 1.5 cell diagonals) with the same normal octant; some pixels find one; the same seed and frame give the same
+    neighbours (16^2 cornell_3al, cells of 4 px)."""
+    c = K.configure("restir_pt", {"pt.max_bounces": B, "restir_pt.neighbour_source": "cell", "restir_pt.cell_px": 4.0},
+                    16, 16, 0)
+    sc, acc = _scene("cornell_3al", "restir_pt")
+    cam = camera_at(sc, 0, 0.0)
+    g = primary(sc, acc, c.cfg.screen, jnp.uint32(0), jnp.uint32(0), cam)
+    rp = c.params.rpt
+    q, act = RP.cell_neighbours(c.cfg, sc, cam, g, rp, jnp.uint32(0), jnp.uint32(0), 6)
+    q2, act2 = RP.cell_neighbours(c.cfg, sc, cam, g, rp, jnp.uint32(0), jnp.uint32(0), 6)
+    assert np.array_equal(np.asarray(q), np.asarray(q2)) and np.array_equal(np.asarray(act), np.asarray(act2))
+    q, act = np.asarray(q), np.asarray(act)
+    x, nrm, depth = np.asarray(g.x), np.asarray(g.n), np.asarray(g.depth)
+    pix = np.broadcast_to(np.arange(q.shape[1]), q.shape)
+    assert act.sum() > 0 and not np.any(act[4:])  # k_world = 4 of the 6 slots
+    assert not np.any(act & (q == pix))
+    size = 4.0 * 2.0 * depth * float(cam.tan_half_fov) / 16 * np.sqrt(2.0)  # the level rounds to within sqrt(2)
+    d = np.linalg.norm(x[q] - x[None], axis=-1)
+    assert np.all(d[act] <= (1.5 * np.sqrt(3.0) * np.broadcast_to(size, q.shape))[act])
+    assert np.all(((nrm[q] >= 0) == (nrm[None] >= 0)).all(-1)[act])  # the key's normal-octant tag
 
 
 def test_T11_constant_mis_is_biased_positive_control():
@@ -305,7 +338,8 @@ def test_T4_traced_knobs_never_recompile():
 
 @pytest.mark.parametrize("kv,key", [
     ({"restir_pt.shift": "teleport"}, "restir_pt.shift"),
-    ({"restir_pt.neighbour_source": "cell"}, "restir_pt.neighbour_source"),
+    ({"restir_pt.neighbour_source": "sphere"}, "restir_pt.neighbour_source"),
+    ({"restir_pt.neighbour_source": "cell", "restir_pt.k_world": 9}, "restir_pt.k_world"),
     ({"restir_pt.suffix_reuse": True}, "restir_pt.suffix_reuse"),
     ({"restir_pt.neighbours": 9}, "restir_pt.neighbours"),
     ({"restir_pt.m_cap": 0.5}, "restir_pt.m_cap"),
@@ -326,5 +360,7 @@ def test_restir_pt_knobs_round_trip_and_inert_switch_knobs():
     assert "restir_pt.rc_roughness" not in c.effective  # consumed only by the hybrid shift
     with pytest.raises(K.KnobError, match="restir_pt.spatial=true"):
         K.configure("restir_pt", {"restir_pt.spatial": False, "restir_pt.radius": 5.0}, 8, 8)
+    with pytest.raises(K.KnobError, match="neighbour_source=cell"):  # k_world is inert with screen neighbours
+        K.configure("restir_pt", {"restir_pt.k_world": 2}, 8, 8)
     with pytest.raises(K.KnobError, match="vanilla does not consume"):
         K.configure("vanilla", {"restir_pt.shift": "replay"}, 8, 8)

@@ -165,6 +165,11 @@ def _max_configs():
                                                pt=PTStatic(di_secondary="pool", level_dither=True))))
     # pt's radiance control variate (its continuation draw at every secondary vertex)
     out.append(("pt+cv", render.RenderConfig(variant="pt", width=RES, height=RES, pt=PTStatic(cv_mode="rad"))))
+    # restir_pt's world-space neighbours (their slot choice and cell jitter)
+    from restirjax.integrators.restir_pt import RestirPTStatic
+
+    cfg = next(c for n, c in out if n == "restir_pt")
+    out.append(("restir_pt+cell", dataclasses.replace(cfg, rpt=RestirPTStatic(neighbour_source="cell"))))
     return out
 
 

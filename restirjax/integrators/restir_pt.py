@@ -42,13 +42,15 @@ the two primary hits is valid for any camera, reprojection would only make it li
 the inverse shift of the canonical sample into the previous domain evaluated; pairwise; constant 1/M: biased).
 Spatial (static ``restir_pt.spatial``): ``restir_pt.neighbours`` pixels uniform in a disc of ``restir_pt.radius`` px
 (stream ``rng.RPT_NEIGHBOURS``), kept where their primary hit passes the normal (cos >= 0.5) and depth (10 %)
-tests (a function of the G-buffer only, so value-independent), one round over the temporal outputs, MIS
+tests (a function of the G-buffer only, so value-independent), or (``restir_pt.neighbour_source = cell``)
+``restir_pt.k_world`` pixels whose primary hit lies in the pixel's jittered world-space grid cell (``cell_neighbours``:
+this frame's pixels are the pool; cells of ~``restir_pt.cell_px`` pixels), one round over the temporal outputs, MIS
 ``restir_pt.spatial_mis``: pairwise (2K shifts), talbot (K^2 + K shifts: every candidate shifted into every
 neighbour's domain) or constant (biased).  The spatial output is the next frame's previous reservoir.
 
-Not implemented (static switches that refuse their other values, naming the key): world-space neighbours
-(``restir_pt.neighbour_source = cell``), suffix reuse (``restir_pt.suffix_reuse = true``), DI at x_1 by a ReSTIR
-variant (x_1's DI is vanilla's), RIS or pool NEE inside paths, vertex-conditioned light samplers, the per-bounce
+Not implemented: suffix reuse (``restir_pt.suffix_reuse = true`` is refused, naming the key), a persistent
+world-space path-reservoir pool (§4.4's 32 slots a cell with Bayer-phase writers; ``cell`` neighbours are this
+frame's pixels), DI at x_1 by a ReSTIR variant (x_1's DI is vanilla's), RIS or pool NEE inside paths, vertex-conditioned light samplers, the per-bounce
 counter table.
 
 Knobs: ``pt.bounces`` (traced) and ``pt.max_bounces`` (static) are shared with ``pt`` (rows are scored against pt's
@@ -68,7 +70,7 @@ from ..knobs import knob, traced_fields
 from ..lights.lights import emitted, env_pdf, env_radiance, sample_li, triangle_light_pdf
 from ..lights.samplers import light_pmf, sample_light
 from ..pipeline import Counters
-from ..restir import gris
+from ..restir import gris, hashgrid
 from ..sampling import dot, luminance, safe_div
 from ..types import pytree_dataclass
 from .gbuffer import GBuffer
@@ -115,8 +117,9 @@ class RestirPTStatic:
                                doc="static capacity of restir_pt.neighbours (the spatial loop's bound)")
     neighbour_source: str = knob("screen", "restir_pt.neighbour_source", "choice", choices=NEIGHBOUR_SOURCES,
                                  used_by=RPT, when=lambda st: st.spatial, when_doc="restir_pt.spatial=true",
-                                 doc="where spatial neighbours come from: screen (a disc around the pixel) | cell "
-                                     "(the grid's path-reservoir pool: not implemented, refused)")
+                                 doc="where spatial neighbours come from: screen (restir_pt.neighbours in a disc "
+                                     "around the pixel) | cell (restir_pt.k_world pixels whose primary hit lies in "
+                                     "the pixel's jittered world-space grid cell)")
     suffix_reuse: bool = knob(False, "restir_pt.suffix_reuse", "bool", used_by=RPT,
                               doc="conditional suffix reuse at x_2 (not implemented: only false is accepted)")
 
@@ -133,9 +136,6 @@ class RestirPTStatic:
         m = self.max_neighbours
         if isinstance(m, bool) or not isinstance(m, int) or not 1 <= m <= MAX_NEIGHBOURS:
             raise E("restir_pt.max_neighbours", m, f"an integer in [1, {MAX_NEIGHBOURS}]")
-        if self.neighbour_source != "screen":
-            raise E("restir_pt.neighbour_source", self.neighbour_source,
-                    "screen (world-space neighbours from the grid are not implemented in this version)")
         if self.suffix_reuse:
             raise E("restir_pt.suffix_reuse", True, "false (suffix reuse is not implemented in this version)")
 
@@ -145,11 +145,22 @@ class RestirPTParams:
     """Traced restir_pt knobs (a sweep never recompiles)."""
 
     neighbours: jax.Array = knob(3, "restir_pt.neighbours", "int", 1, MAX_NEIGHBOURS, used_by=RPT,
-                                 when=lambda st: st.spatial, when_doc="restir_pt.spatial=true",
+                                 when=lambda st: st.spatial and st.neighbour_source == "screen",
+                                 when_doc="restir_pt.spatial=true and restir_pt.neighbour_source=screen",
                                  doc="spatial neighbours K (at most restir_pt.max_neighbours)")
     radius: jax.Array = knob(20.0, "restir_pt.radius", "float", 1.0, 4096.0, used_by=RPT,
-                             when=lambda st: st.spatial, when_doc="restir_pt.spatial=true",
+                             when=lambda st: st.spatial and st.neighbour_source == "screen",
+                             when_doc="restir_pt.spatial=true and restir_pt.neighbour_source=screen",
                              doc="spatial neighbour disc radius in pixels")
+    k_world: jax.Array = knob(4, "restir_pt.k_world", "int", 1, MAX_NEIGHBOURS, used_by=RPT,
+                              when=lambda st: st.spatial and st.neighbour_source == "cell",
+                              when_doc="restir_pt.spatial=true and restir_pt.neighbour_source=cell",
+                              doc="world-space neighbours per pixel (at most restir_pt.max_neighbours)")
+    cell_px: jax.Array = knob(8.0, "restir_pt.cell_px", "float", 0.5, 4096.0, used_by=RPT,
+                              when=lambda st: st.spatial and st.neighbour_source == "cell",
+                              when_doc="restir_pt.spatial=true and restir_pt.neighbour_source=cell",
+                              doc="world-space neighbour cell size in pixels at the pixel's depth (the grid level "
+                                  "nearest to it)")
     m_cap: jax.Array = knob(20.0, "restir_pt.m_cap", "float", 1.0, 1e6, used_by=RPT,
                             when=lambda st: st.temporal, when_doc="restir_pt.temporal=true",
                             doc="temporal history cap: M_prev <- min(M_prev, m_cap M_c)")
@@ -165,7 +176,7 @@ class RestirPTParams:
                                   doc="d_rc = rc_distance x scene scale: the shortest reconnectable edge")
 
 
-PARAM_DTYPES = {"neighbours": jnp.int32, "radius": jnp.float32, "m_cap": jnp.float32, "rc_roughness": jnp.float32,
+PARAM_DTYPES = {"neighbours": jnp.int32, "k_world": jnp.int32, "cell_px": jnp.float32, "radius": jnp.float32, "m_cap": jnp.float32, "rc_roughness": jnp.float32,
                 "rc_spec_max": jnp.float32, "rc_distance": jnp.float32}
 
 
@@ -181,12 +192,14 @@ def check_params(st: RestirPTStatic, values: dict) -> dict:
             out[name] = k.check(v)
         except ValueError:
             raise RestirPTConfigError(k.key, v, k.allowed()) from None
-    if "neighbours" not in values:
-        out["neighbours"] = min(out["neighbours"], st.max_neighbours)
-    if out["neighbours"] > st.max_neighbours:
-        raise RestirPTConfigError("restir_pt.neighbours", out["neighbours"],
-                                  f"an integer in [1, restir_pt.max_neighbours={st.max_neighbours}] (raise "
-                                  f"restir_pt.max_neighbours, a static knob)")
+    used = "k_world" if st.neighbour_source == "cell" else "neighbours"
+    for name in ("neighbours", "k_world"):
+        if name not in values or name != used:  # the other source's count is inert (configure reports it unused)
+            out[name] = min(out[name], st.max_neighbours)
+        if out[name] > st.max_neighbours:
+            raise RestirPTConfigError(f"restir_pt.{name}", out[name],
+                                      f"an integer in [1, restir_pt.max_neighbours={st.max_neighbours}] (raise "
+                                      f"restir_pt.max_neighbours, a static knob)")
     return out
 
 
@@ -549,16 +562,64 @@ def neighbours(cfg, g, rp, seed, frame, max_k):
     qy = jnp.clip(jnp.round(py + rad * jnp.sin(ang)), 0, H - 1).astype(jnp.int32)
     q = qy * W + qx
     on = jnp.arange(max_k)[:, None] < jnp.asarray(rp.neighbours, jnp.int32)
-    sim = g.hit[q] & g.hit[None] & (jnp.sum(g.n[q] * g.n[None], -1) >= NORMAL_COS) & \
+    return q, on & _similar(g, q)
+
+
+def _similar(g, q):
+    """(K, N) neighbours q whose primary hit passes the normal and depth tests against the pixel's."""
+    return g.hit[q] & g.hit[None] & (jnp.sum(g.n[q] * g.n[None], -1) >= NORMAL_COS) & \
         (jnp.abs(g.depth[q] - g.depth[None]) <= DEPTH_REL * g.depth[None])
-    return q, on & sim
 
 
-def spatial(cfg, scene, accel, g, cur, sampler, st, rp, max_bounces, seed, frame):
-    """One spatial round (§4.4) over the temporal outputs ``cur`` (every pixel's); returns (reservoir, Counters)."""
+def cell_neighbours(cfg, scene, cam, g, rp, seed, frame, max_k):
+    """(max_k, N) world-space neighbours and their mask (§4.4 ``neighbour_source = cell``): every pixel's primary hit
+    is filed under its grid cell (hashgrid key at the level whose cell is nearest ``restir_pt.cell_px`` pixels at
+    its depth, normal-octant tagged); a pixel jitters its own point by up to half a cell, and takes
+    ``restir_pt.k_world`` pixels uniformly (with replacement) among those filed under the jittered point's cell,
+    itself excluded, kept where they pass the screen neighbours' normal / depth tests.  This frame's pixels are the
+    pool (every pixel a writer, no slot cap, not kept across frames): a function of the G-buffer and
+    ``rng.RPT_CELL`` only, so value-independent (§4.5 (7)), and a neighbour's domain is its own primary hit."""
+    n = g.hit.shape[0]
+    pix = jnp.arange(n, dtype=jnp.int32)
+    base = hashgrid.base_size(scene)
+    depth = jnp.where(g.hit, g.depth, 1.0)
+    lv = hashgrid.level_of(hashgrid.pixel_size(cam, depth, cfg.height) * jnp.asarray(rp.cell_px, jnp.float32), base)
+    tag = hashgrid.normal_tag(g.n)
+    miss = jnp.uint32(0x80000000)  # no hit's key has the top bit
+
+    def key_at(x):
+        h1, _h2 = hashgrid.hash_key(hashgrid.cell_coords(x, lv, base), lv, tag)
+        return jnp.where(g.hit, h1 & jnp.uint32(0x7FFFFFFF), miss)
+
+    u = rng.uniform(rng.RPT_CELL, seed, frame, (max_k + 1, n, 3))
+    size = base * jnp.exp2(lv.astype(jnp.float32))
+    own = key_at(g.x)
+    want = key_at(g.x + (u[max_k] - 0.5) * size[:, None])
+    order = jnp.argsort(own)
+    sk = own[order]
+    lo = jnp.searchsorted(sk, want, side="left").astype(jnp.int32)
+    cnt = jnp.searchsorted(sk, want, side="right").astype(jnp.int32) - lo
+    j = lo[None] + jnp.minimum(jnp.floor(u[:max_k, :, 0] * cnt[None]).astype(jnp.int32), jnp.maximum(cnt - 1, 0)[None])
+    q = order[jnp.clip(j, 0, n - 1)]
+    on = jnp.arange(max_k)[:, None] < jnp.asarray(rp.k_world, jnp.int32)
+    return q, on & (cnt[None] > 0) & (want != miss)[None] & (q != pix[None]) & _similar(g, q)
+
+
+def spatial(cfg, scene, accel, g, cur, sampler, st, rp, max_bounces, seed, frame, cam=None):
+    """One spatial round (§4.4) over the temporal outputs ``cur`` (every pixel's), its neighbours from the screen or
+    the grid (``restir_pt.neighbour_source``; ``cam``: the frame's camera, for the grid's level); returns
+    (reservoir, Counters)."""
     n = g.hit.shape[0]
     K_max = st.max_neighbours
-    q, act = neighbours(cfg, g, rp, seed, frame, K_max)
+    if st.neighbour_source == "cell":
+        q, act = cell_neighbours(cfg, scene, cam, g, rp, seed, frame, K_max)
+        k_on = rp.k_world
+    else:
+        q, act = neighbours(cfg, g, rp, seed, frame, K_max)
+        k_on = rp.neighbours
+    # the loops run over the K in use (traced), not the static capacity: slots >= K are masked off and would
+    # only cost full-width shifts
+    k_on = jnp.clip(jnp.asarray(k_on, jnp.int32), 0, K_max)
     K = jnp.sum(act, axis=0).astype(jnp.float32)
     M_c, pc_yc = cur.M, cur.p_hat
     u = rng.uniform(rng.RPT_SPATIAL, seed, frame, (K_max + 1, n))
@@ -606,7 +667,7 @@ def spatial(cfg, scene, accel, g, cur, sampler, st, rp, max_bounces, seed, frame
                 s_acc, cc = acc
                 p_k, ck = from_c(kk, y_i, act[kk] & a_i & (kk != i))
                 return s_acc + jnp.where(kk != i, jnp.where(act[kk], cur.M[q[kk]], 0.0) * p_k, 0.0), cc + ck
-            s_oth, c3 = jax.lax.fori_loop(0, K_max, other, (jnp.zeros((n,), jnp.float32), Counters.zeros()))
+            s_oth, c3 = jax.lax.fori_loop(0, k_on, other, (jnp.zeros((n,), jnp.float32), Counters.zeros()))
             cnt = cnt + c3
             m_i = jnp.where(a_i, safe_div(M_i * pi_yi, M_c * pc_yi + M_i * pi_yi + s_oth), 0.0)
         w = gris.resampling_weight(m_i, pc_yi, R_i.W, J_i)
@@ -614,7 +675,7 @@ def spatial(cfg, scene, accel, g, cur, sampler, st, rp, max_bounces, seed, frame
         return out, csum, tal_c, cnt
 
     z = jnp.zeros((n,), jnp.float32)
-    out, csum, tal_c, cnt = jax.lax.fori_loop(0, K_max, body, (gris.empty(n), z, z, Counters.zeros()))
+    out, csum, tal_c, cnt = jax.lax.fori_loop(0, k_on, body, (gris.empty(n), z, z, Counters.zeros()))
     if mis == "constant":
         m_c = safe_div(M_c, M_all)
     elif mis == "pairwise":
@@ -655,7 +716,7 @@ def restir_pt_pass(cfg, fin, v):
         r, c = temporal(scene, accel, g, g_prev, r, prev, has_prev, cfg.sampler, st, rp, B, seed, frame)
         cnt = cnt + c
     if st.spatial and B >= 1:
-        r, c = spatial(cfg, scene, accel, g, r, cfg.sampler, st, rp, B, seed, frame)
+        r, c = spatial(cfg, scene, accel, g, r, cfg.sampler, st, rp, B, seed, frame, cam=v.cam)
         cnt = cnt + c
     L = DI + jnp.where(g.hit[:, None], r.F * r.W[:, None], 0.0)
     r = r.replace(age=jnp.minimum(r.age.astype(jnp.int32) + 1, 255).astype(jnp.uint8), w_sum=jnp.zeros_like(r.W))
@@ -664,5 +725,5 @@ def restir_pt_pass(cfg, fin, v):
 
 
 __all__ = ["MAX_NEIGHBOURS", "NEIGHBOUR_SOURCES", "RPT", "RestirPTConfigError", "RestirPTParams", "RestirPTStatic",
-           "SAMPLERS", "SHIFTS", "SPATIAL_MIS", "TEMPORAL_MIS", "canonical", "check_params", "init_state",
+           "SAMPLERS", "SHIFTS", "SPATIAL_MIS", "TEMPORAL_MIS", "canonical", "cell_neighbours", "check_params", "init_state",
            "make_params", "path_u", "restir_pt_pass", "shift", "spatial", "temporal"]
