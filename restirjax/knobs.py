@@ -158,6 +158,21 @@ def traced_fields(cls, values: dict, error, family: str) -> dict:
     return fields
 
 
+def checked_values(cls, values: dict, error, family: str, defaults: dict | None = None) -> dict:
+    """Plain values of every field of the traced params class ``cls``: ``values[name]``, else ``defaults[name]``,
+    else the field's declared default, each range-checked against its declaration (``error(key, value, allowed)``
+    names the key); unknown keys are refused as in ``traced_fields``."""
+    out = {}
+    for name, f in traced_fields(cls, values, error, family).items():
+        k = f.metadata["knobs"][0]
+        v = values[name] if name in values else (defaults or {}).get(name, f.default)
+        try:
+            out[name] = k.check(v)
+        except ValueError:
+            raise error(k.key, v, k.allowed()) from None
+    return out
+
+
 def preset_values(cls, integrator: str) -> dict[str, Any]:
     """Every field of ``cls`` at the preset ``integrator``'s value (the field default where it has none)."""
     out = {}

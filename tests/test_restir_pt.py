@@ -138,6 +138,7 @@ def test_T11_identity_and_round_trip(name, shift):
         assert np.any(k == 0) and np.any(k > 2)
 
 
+@pytest.mark.slow  # ~80 s on 2 cores: two compiles
 def test_T11_hybrid_with_nothing_rough_is_replay():
     """rc_roughness > 1 and rc_spec_max < 0: no vertex is rough, so hybrid has no rc vertex and shifts by pure replay:
     every frame's counters (rays, shifts, failures: every decision) equal shift = replay's exactly, and its image to
@@ -309,6 +310,7 @@ def test_T11_constant_mis_is_biased_positive_control():
 # T13 determinism, counters, T4 no recompiles, bad config
 
 
+@pytest.mark.slow  # ~80 s on 2 cores: two compiles
 def test_T13_same_seed_same_bits_and_ray_identity():
     sc, acc = _scene("cornell_glossy", "restir_pt")
     c = K.configure("restir_pt", {"pt.max_bounces": B, "pt.bounces": B}, RES, RES, 5)

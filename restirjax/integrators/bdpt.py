@@ -59,7 +59,7 @@ import jax.numpy as jnp
 
 from .. import rayquery, rng
 from ..bsdf import bsdf_eval, bsdf_pdf, bsdf_sample
-from ..knobs import knob, traced_fields
+from ..knobs import checked_values, knob
 from ..lights.lights import emitted, env_pdf, env_radiance, sample_li
 from ..lights.samplers import light_pmf, sample_light
 from ..pipeline import Counters
@@ -110,16 +110,7 @@ PARAM_DTYPES = {"mis_beta": jnp.int32}
 
 def check_params(values: dict) -> dict:
     """Plain, range-checked values of ``BDPTParams`` (defaults for fields not given); the error names the key."""
-    fields = traced_fields(BDPTParams, values, BDPTConfigError, "bdpt")
-    out = {}
-    for name, f in fields.items():
-        k = f.metadata["knobs"][0]
-        v = values.get(name, f.default)
-        try:
-            out[name] = k.check(v)
-        except ValueError:
-            raise BDPTConfigError(k.key, v, k.allowed()) from None
-    return out
+    return checked_values(BDPTParams, values, BDPTConfigError, "bdpt")
 
 
 def make_params(**values) -> BDPTParams:

@@ -103,7 +103,7 @@ import jax.numpy as jnp
 from .. import rayquery, rng
 from ..bsdf import bsdf_eval, bsdf_pdf, bsdf_sample
 from ..geometry import offset_origin
-from ..knobs import knob, traced_fields
+from ..knobs import checked_values, knob
 from ..lights.lights import emitted, env_pdf, env_radiance, triangle_light_pdf
 from ..lights.samplers import light_pmf, sample_light
 from ..pipeline import Counters
@@ -397,17 +397,9 @@ def check_params(st: PTStatic, values: dict) -> dict:
     """The plain values of ``PTParams`` (declared defaults for fields not given; the default b is capped
     at ``st.max_bounces``), range-checked against their declarations and ``st`` (b <= pt.max_bounces);
     ``PTConfigError`` names the key."""
-    fields = traced_fields(PTParams, values, PTConfigError, "pt")
-    out = {}
-    for name, f in fields.items():
-        k = f.metadata["knobs"][0]
-        v = values.get(name, f.default)
-        if name == "bounces" and name not in values:
-            v = min(f.default, st.max_bounces)  # the default, within a smaller capacity
-        try:
-            out[name] = k.check(v)
-        except ValueError:
-            raise PTConfigError(k.key, v, k.allowed()) from None
+    b0 = next(f.default for f in dataclasses.fields(PTParams) if f.name == "bounces")
+    out = checked_values(PTParams, values, PTConfigError, "pt",
+                         {"bounces": min(b0, st.max_bounces)})  # the default b, within a smaller capacity
     if out["bounces"] > st.max_bounces:
         raise PTConfigError("pt.bounces", out["bounces"],
                             f"an integer in [0, pt.max_bounces={st.max_bounces}] (raise pt.max_bounces, a static knob)")

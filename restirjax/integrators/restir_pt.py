@@ -66,7 +66,7 @@ import jax.numpy as jnp
 from .. import rayquery, rng
 from ..bsdf import bsdf_eval, bsdf_pdf, bsdf_sample
 from ..geometry import offset_origin
-from ..knobs import knob, traced_fields
+from ..knobs import checked_values, knob
 from ..lights.lights import emitted, env_pdf, env_radiance, sample_li, triangle_light_pdf
 from ..lights.samplers import light_pmf, sample_light
 from ..pipeline import Counters
@@ -183,15 +183,7 @@ PARAM_DTYPES = {"neighbours": jnp.int32, "k_world": jnp.int32, "cell_px": jnp.fl
 def check_params(st: RestirPTStatic, values: dict) -> dict:
     """Plain, range-checked values of ``RestirPTParams`` (defaults for fields not given; neighbours capped at
     ``st.max_neighbours`` when not given); the error names the key."""
-    fields = traced_fields(RestirPTParams, values, RestirPTConfigError, "restir_pt")
-    out = {}
-    for name, f in fields.items():
-        k = f.metadata["knobs"][0]
-        v = values.get(name, f.default)
-        try:
-            out[name] = k.check(v)
-        except ValueError:
-            raise RestirPTConfigError(k.key, v, k.allowed()) from None
+    out = checked_values(RestirPTParams, values, RestirPTConfigError, "restir_pt")
     used = "k_world" if st.neighbour_source == "cell" else "neighbours"
     for name in ("neighbours", "k_world"):
         if name not in values or name != used:  # the other source's count is inert (configure reports it unused)
