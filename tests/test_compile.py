@@ -42,8 +42,8 @@ def _base(variant: str):
 def test_traced_sweep_compiles_each_variant_once():
     scene = load_scene("cornell_3al")
     accel = build_accel(scene)
-    for variant in (v for v in VARIANTS if v not in ("pt", "bdpt")):  # pt's / bdpt's traced knobs: test_pt.py (T4),
-        #                                                                 test_bdpt.py
+    for variant in (v for v in VARIANTS if v not in ("pt", "bdpt", "restir_pt")):  # their traced knobs: test_pt.py
+        #                                                         (T4), test_bdpt.py, test_restir_pt.py (T4)
         cfg = _base(variant)
         sc = prepare(scene, cfg)
         st = init_state(cfg, sc)

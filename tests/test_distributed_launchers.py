@@ -58,20 +58,33 @@ ray_missing = (shutil.which("ray", path=str(Path(sys.executable).parent)) is Non
 def ray_cluster(tmp_path):
     """A Ray head (1 CPU) and a worker node (1 CPU) on 127.0.0.1, stopped (their process groups) after."""
     ray = str(Path(sys.executable).parent / "ray")
-    port = _free_port()
-    temp = Path("/tmp") / f"ray-ladder-{os.getpid()}-{port}"  # short: Ray's socket paths must fit 107 bytes
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
     common = ["--num-cpus=1", "--num-gpus=0", "--node-ip-address=127.0.0.1", "--disable-usage-stats", "--block"]
-    procs = []
+    procs, temps = [], []
     try:
-        procs.append(subprocess.Popen([ray, "start", "--head", f"--port={port}", "--include-dashboard=false",
-                                       f"--temp-dir={temp}", *common], env=env, start_new_session=True,
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        addr = f"127.0.0.1:{port}"
-        deadline = time.time() + 120
-        while subprocess.run([ray, "status", f"--address={addr}"], env=env, capture_output=True).returncode != 0:
-            assert time.time() < deadline and procs[0].poll() is None, "the Ray head did not come up"
-            time.sleep(1)
+        # a head that exits at start (seen once in a CI rehearsal under load: a port taken between _free_port and
+        # the bind is one way) is retried on a fresh port, twice; its log is in the failure message
+        for attempt in range(3):
+            port = _free_port()
+            temp = Path("/tmp") / f"ray-ladder-{os.getpid()}-{port}"  # short: Ray's socket paths must fit 107 bytes
+            temps.append(temp)
+            log = tmp_path / f"ray-head-{attempt}.log"
+            with open(log, "wb") as fh:
+                head = subprocess.Popen([ray, "start", "--head", f"--port={port}", "--include-dashboard=false",
+                                         f"--temp-dir={temp}", *common], env=env, start_new_session=True,
+                                        stdout=fh, stderr=subprocess.STDOUT)
+            procs.append(head)
+            addr = f"127.0.0.1:{port}"
+            deadline = time.time() + 120
+            while head.poll() is None and \
+                    subprocess.run([ray, "status", f"--address={addr}"], env=env, capture_output=True).returncode != 0:
+                assert time.time() < deadline, "the Ray head did not come up in 120 s"
+                time.sleep(1)
+            if head.poll() is None:
+                break
+            procs.pop()
+        else:
+            raise AssertionError(f"the Ray head exited at start 3 times; last log:\n{log.read_text()[-2000:]}")
         procs.append(subprocess.Popen([ray, "start", f"--address={addr}", *common], env=env, start_new_session=True,
                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         while "2 node" not in _nodes(ray, addr, env):
@@ -91,7 +104,8 @@ def ray_cluster(tmp_path):
             with __import__("contextlib").suppress(ProcessLookupError):
                 os.killpg(p.pid, signal.SIGKILL)
             p.wait(timeout=30)
-        shutil.rmtree(temp, ignore_errors=True)
+        for temp in temps:
+            shutil.rmtree(temp, ignore_errors=True)
 
 
 def _nodes(ray, addr, env) -> str:
