@@ -84,7 +84,7 @@ def cell_of(scene, cv: CVView, x, n, footprint_px):
     s = footprint_px * hashgrid.pixel_size(cv.cam, jnp.linalg.norm(x - cv.cam.origin, axis=-1), cv.height)
     lv = levels.level(s, base, 0.0)
     bucket, check, found = hashgrid.lookup(cv.cells.key, x, lv, base, hashgrid.normal_tag(n))
-    return bucket, check, found, base * jnp.exp2(lv.astype(jnp.float32))
+    return bucket, check, found, hashgrid.cell_size(lv, base)
 
 
 def survival(cells: Cells, bucket, found, p, rule: str = "pixel", beta=None, L_path=None):

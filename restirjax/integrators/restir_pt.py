@@ -140,25 +140,30 @@ class RestirPTStatic:
             raise E("restir_pt.suffix_reuse", True, "false (suffix reuse is not implemented in this version)")
 
 
+def _source(src: str) -> dict:
+    """``knob`` arguments of a traced knob that only ``restir_pt.neighbour_source = src`` consumes."""
+    return dict(when=lambda st: st.spatial and st.neighbour_source == src,
+                when_doc=f"restir_pt.spatial=true and restir_pt.neighbour_source={src}")
+
+
+_SOURCE = {src: _source(src) for src in NEIGHBOUR_SOURCES}
+
+
 @pytree_dataclass
 class RestirPTParams:
     """Traced restir_pt knobs (a sweep never recompiles)."""
 
     neighbours: jax.Array = knob(3, "restir_pt.neighbours", "int", 1, MAX_NEIGHBOURS, used_by=RPT,
-                                 when=lambda st: st.spatial and st.neighbour_source == "screen",
-                                 when_doc="restir_pt.spatial=true and restir_pt.neighbour_source=screen",
+                                 **_SOURCE["screen"],
                                  doc="spatial neighbours K (at most restir_pt.max_neighbours)")
     radius: jax.Array = knob(20.0, "restir_pt.radius", "float", 1.0, 4096.0, used_by=RPT,
-                             when=lambda st: st.spatial and st.neighbour_source == "screen",
-                             when_doc="restir_pt.spatial=true and restir_pt.neighbour_source=screen",
+                             **_SOURCE["screen"],
                              doc="spatial neighbour disc radius in pixels")
     k_world: jax.Array = knob(4, "restir_pt.k_world", "int", 1, MAX_NEIGHBOURS, used_by=RPT,
-                              when=lambda st: st.spatial and st.neighbour_source == "cell",
-                              when_doc="restir_pt.spatial=true and restir_pt.neighbour_source=cell",
+                              **_SOURCE["cell"],
                               doc="world-space neighbours per pixel (at most restir_pt.max_neighbours)")
     cell_px: jax.Array = knob(8.0, "restir_pt.cell_px", "float", 0.5, 4096.0, used_by=RPT,
-                              when=lambda st: st.spatial and st.neighbour_source == "cell",
-                              when_doc="restir_pt.spatial=true and restir_pt.neighbour_source=cell",
+                              **_SOURCE["cell"],
                               doc="world-space neighbour cell size in pixels at the pixel's depth (the grid level "
                                   "nearest to it)")
     m_cap: jax.Array = knob(20.0, "restir_pt.m_cap", "float", 1.0, 1e6, used_by=RPT,
@@ -584,7 +589,7 @@ def cell_neighbours(cfg, scene, cam, g, rp, seed, frame, max_k):
         return jnp.where(g.hit, h1 & jnp.uint32(0x7FFFFFFF), miss)
 
     u = rng.uniform(rng.RPT_CELL, seed, frame, (max_k + 1, n, 3))
-    size = base * jnp.exp2(lv.astype(jnp.float32))
+    size = hashgrid.cell_size(lv, base)
     own = key_at(g.x)
     want = key_at(g.x + (u[max_k] - 0.5) * size[:, None])
     order = jnp.argsort(own)

@@ -54,8 +54,13 @@ def level_of(footprint_world, base):
     return jnp.clip(jnp.round(jnp.log2(ratio)), 0, N_LEVELS - 1).astype(jnp.int32)
 
 
+def cell_size(level, base):
+    """World-space edge of a cell at ``level`` (finest cell ``base``)."""
+    return base * jnp.exp2(level.astype(jnp.float32))
+
+
 def cell_coords(x, level, base):
-    size = base * jnp.exp2(level.astype(jnp.float32))
+    size = cell_size(level, base)
     return jnp.floor(x / size[:, None]).astype(jnp.int32)
 
 
