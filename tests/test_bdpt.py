@@ -286,6 +286,104 @@ def test_T12_positive_control_unnormalised_connection_weight_is_rejected(monkeyp
 
 
 # ---------------------------------------------------------------------------------------------------
+# T12, per strategy: each strategy alone (weight 1, t >= 2) is pt's only_bounce image of its length
+
+
+@functools.lru_cache(maxsize=None)
+def _only_moments(variant: str, k: int, s: int, frames: int, seed: int, scene: str = "cornell_1al"):
+    """Per-pixel mean and unbiased variance of ``frames`` one-spp frames of bounce k alone (b = k: the image of
+    bounce k has the same expectation at every b >= k); bdpt with ``bdpt.only_s`` = s (pt: s unused)."""
+    cfg, sc, accel = _setup(variant, scene)
+    kw = {"pt": {"bounces": k, "rr": False, "only_bounce": k}} if variant == "pt" else \
+        {"pt": {"bounces": k, "only_bounce": k}, "bdpt": {"only_s": s}}
+    p, st = render.make_params(seed, cfg, **kw), render.init_state(cfg, sc)
+    S = S2 = 0.0
+    for f0 in range(0, frames, CHUNK):  # float32 sums per chunk, float64 across chunks
+        st, s1, s2, tot = render.accumulate(cfg, sc, accel, st, p, jnp.uint32(f0), min(CHUNK, frames - f0))
+        assert int(tot.nonfinite) == 0
+        S, S2 = S + np.asarray(s1, np.float64), S2 + np.asarray(s2, np.float64)
+    m = S / frames
+    return m, np.maximum(S2 / frames - m * m, 0.0) * frames / (frames - 1)
+
+
+CHUNK = 8192  # frames per compiled accumulate call (float32 sums stay short; the host adds chunks in float64)
+STRAT_FRAMES = 8192  # per pixel, for s >= 1 and pt
+# s = 0 alone is BSDF sampling that must hit cornell_1al's small light, a rare event: at 8192 frames 27 pixels saw no
+# hit (mean 0, variance 0: |z| = 22 against pt), and with ~50-100 hits a pixel's z (its own sample variance) is
+# skewed like a Poisson count's.  So s = 0 takes 65536 frames and is compared on 2 x 2 pixel blocks (4x the hits;
+# the pixels of one frame are independent, so a block's variance is the sum of its pixels' / 16)
+S0_FRAMES = 65536
+S0_BLOCK = 2
+STRATEGIES = [(k, s) for k in range(MAXB) for s in range(k + 2)]  # bounce k = 0 ... 2, s = 0 ... k + 1 (t >= 2)
+
+
+@pytest.mark.stat(1)
+def test_T12_each_strategy_alone_matches_pt_only_bounce():
+    """cornell_1al (an area light: every strategy samples every path): for bounce k = 0, 1, 2 and each s = 0 ...
+    k + 1 (t = k + 3 - s >= 2) bdpt with ``bdpt.only_s`` = s, ``pt.only_bounce`` = k (weight 1: the strategy
+    alone) against pt's only_bounce = k image, per pixel and channel (s = 0: per 2 x 2 block, see S0_FRAMES):
+    6 x 192 + 3 x 48 comparisons, Sidak at ALPHA (|z| < 4.47).  bdpt seeds 300 + 10 k + s, pt seeds 400 + k: no two
+    images share random numbers.  The normal approximation is the weak point of a strategy alone: s = 0 is a rare
+    event (hence its frames and blocks, chosen from the failure mode above, not from this outcome's margin), and
+    s >= 2 alone carries the connection's unclamped G = cos cos / r^2, heavy-tailed near the box's corners."""
+    res = []
+    for k, s in STRATEGIES:
+        F = S0_FRAMES if s == 0 else STRAT_FRAMES
+        a, b = _only_moments("bdpt", k, s, F, 300 + 10 * k + s), _only_moments("pt", k, -1, F, 400 + k)
+        if s == 0:
+            a, b = _blocks(a, S0_BLOCK), _blocks(b, S0_BLOCK)
+        res.append(((k, s), _pixel_z(a, b, F)))
+    zc = _z_crit(sum(z.size for _, z in res))
+    worst = [(ks, round(float(np.max(np.abs(z))), 2)) for ks, z in res]
+    print("per-strategy max |z| ((k, s), |z|):", worst, f"crit {zc:.2f}")
+    assert all(m < zc for _, m in worst), (zc, worst)
+
+
+def _blocks(mv, n):
+    """(mean, one-frame variance) of n x n pixel blocks from per-pixel ones (independent pixels)."""
+    m, v = mv
+    H, W, C = m.shape
+    return (m.reshape(H // n, n, W // n, n, C).mean(axis=(1, 3)),
+            v.reshape(H // n, n, W // n, n, C).sum(axis=(1, 3)) / (n * n) ** 2)
+
+
+def test_T12_strategy_control_wrong_bounce_is_rejected():
+    """Power test (must reject): a strategy alone at bounce 1 (s = 1, NEE at x_2) against pt's bounce-0 image,
+    with the frames and the test of the per-strategy check.  Without it the per-strategy check could pass by
+    rendering one image for every (k, s)."""
+    z = _pixel_z(_only_moments("bdpt", 1, 1, STRAT_FRAMES, 311), _only_moments("pt", 0, -1, STRAT_FRAMES, 400),
+                 STRAT_FRAMES)
+    zc = _z_crit(6 * RES * RES * 3 + 3 * (RES // S0_BLOCK) ** 2 * 3)
+    print(f"wrong-bounce control: {100 * np.mean(np.abs(z) > zc):.0f} % of the comparisons beyond {zc:.2f}")
+    assert np.mean(np.abs(z) > zc) > 0.25, float(np.mean(np.abs(z) > zc))
+
+
+def test_only_bounce_images_sum_to_the_full_image():
+    """Same seed and frame: bdpt's ``pt.only_bounce`` = 0 ... b images plus the directly seen emission (the G-buffer's
+    L_e, which only_bounce >= 0 drops) sum to the full image, and every selection (only_bounce, ``bdpt.only_s``)
+    traces the same rays: they are selects on the same paths.  Tolerance 1e-5 of the image's peak: the sums are
+    re-associated in float32."""
+    from restirjax.integrators.gbuffer import primary
+
+    cfg, sc, accel = _setup("bdpt", "cornell_1al")
+    st = render.init_state(cfg, sc)
+
+    def img(**kw):
+        _s, L, stats = render.frame(cfg, sc, accel, st, render.make_params(7, cfg, **kw), jnp.uint32(4))
+        return np.asarray(L, np.float64), int(stats.rays)
+    full, rays = img(pt={"bounces": MAXB})
+    parts = [img(pt={"bounces": MAXB, "only_bounce": k}) for k in range(MAXB + 1)]
+    strat = [img(pt={"bounces": MAXB, "only_bounce": 1}, bdpt={"only_s": s}) for s in range(4)]
+    assert all(r == rays for _, r in parts + strat)
+    assert all(p.max() > 0 for p, _ in parts + strat[1:3])  # (s = 0 alone, a rare hit, may be black in one frame)
+    assert strat[3][0].max() == 0.0  # s = 3 at bounce 1 would be t = 1: light tracing, not implemented
+    Le = np.asarray(primary(sc, accel, cfg.screen, jnp.uint32(7), jnp.uint32(4)).Le, np.float64)
+    assert Le.max() > 0  # the light is in view: the test sees the s + t = 2 term
+    tol = 1e-5 * full.max()
+    np.testing.assert_allclose(sum(p for p, _ in parts).reshape(Le.shape) + Le, full.reshape(Le.shape), rtol=0, atol=tol)
+
+
+# ---------------------------------------------------------------------------------------------------
 # T13: determinism; every light type runs
 
 
@@ -302,7 +400,8 @@ def test_T13_same_seed_same_bits():
 
 
 def test_T4_traced_knobs_never_recompile():
-    """pt.bounces (0 ... max_bounces), bdpt.mis_beta, the seed and the frame index are traced: one compiled frame."""
+    """pt.bounces (0 ... max_bounces), bdpt.mis_beta, pt.only_bounce, bdpt.only_s, the seed and the frame index are
+    traced: one compiled frame."""
     cfg, sc, accel = _setup("bdpt", "cornell_1al")
     st = render.init_state(cfg, sc)
     render.frame(cfg, sc, accel, st, render.make_params(0, cfg, pt={"bounces": 0}), jnp.uint32(0))
@@ -310,6 +409,9 @@ def test_T4_traced_knobs_never_recompile():
     for i, (b, beta) in enumerate(itertools.product(range(MAXB + 1), (1, 2))):
         render.frame(cfg, sc, accel, st, render.make_params(i, cfg, pt={"bounces": b}, bdpt={"mis_beta": beta}),
                      jnp.uint32(3 + i))
+    for k, s in ((0, -1), (1, 0), (2, 3), (-1, 1)):
+        render.frame(cfg, sc, accel, st, render.make_params(1, cfg, pt={"bounces": 2, "only_bounce": k},
+                                                            bdpt={"only_s": s}), jnp.uint32(1))
     assert render.frame._cache_size() == n0
 
 
@@ -340,7 +442,7 @@ def test_bdpt_knobs_round_trip():
     c = K.configure("bdpt", {"pt.bounces": 2, "pt.max_bounces": 3, "bdpt.mis_beta": 2}, 8, 8)
     assert c.cfg.variant == "bdpt" and c.cfg.pt.max_bounces == 3 and c.cfg.bdpt == BD.BDPTStatic()
     assert c.effective == {"pt.bounces": 2, "pt.max_bounces": 3, "bdpt.mis_beta": 2, "bdpt.light_tracing": False,
-                           "camera_orbit": 0.0}
+                           "pt.only_bounce": -1, "bdpt.only_s": -1, "camera_orbit": 0.0}
     assert int(c.params.bdpt.mis_beta) == 2 and int(c.params.pt.bounces) == 2
     assert "bdpt" in render.VARIANTS
 
@@ -350,7 +452,8 @@ def test_bdpt_knobs_round_trip():
     ({"bdpt.light_tracing": True}, "bdpt.light_tracing"), ({"bdpt.light_tracing": "yes"}, "bdpt.light_tracing"),
     ({"pt.bounces": 9}, "pt.bounces"), ({"pt.max_bounces": 2, "pt.bounces": 3}, "pt.bounces"),
     ({"pt.rr": True}, "pt.rr"), ({"sampler": "uniform"}, "sampler"), ({"pt.di_secondary": "ris"}, "pt.di_secondary"),
-    ({"bdpt.nope": 1}, "bdpt.nope"),
+    ({"bdpt.nope": 1}, "bdpt.nope"), ({"bdpt.only_s": -2}, "bdpt.only_s"), ({"bdpt.only_s": 67}, "bdpt.only_s"),
+    ({"pt.only_bounce": 1.5}, "pt.only_bounce"),
 ])
 def test_bad_bdpt_config_names_the_key(kv, key):
     with pytest.raises(K.KnobError) as ei:

@@ -40,7 +40,12 @@ compaction and the per-bounce counter table (``FrameStats.pt_vertex`` is None fo
 
 Knobs: ``pt.bounces`` (b, traced) and ``pt.max_bounces`` (its static capacity) are shared with ``pt``, so a
 ladder step sweeps b over both integrators and every bdpt row is scored against ``pt``'s reference at its b;
-``bdpt.mis_beta`` (traced) and ``bdpt.light_tracing`` (static) are bdpt's own.  The light pmf is always the
+``bdpt.mis_beta`` (traced) and ``bdpt.light_tracing`` (static) are bdpt's own.  ``pt.only_bounce`` = k (traced)
+keeps only the contributions of paths with k indirect bounces (s + t = k + 3), as ``pt``'s; ``bdpt.only_s`` = s
+(traced) keeps only strategy s, at weight 1 instead of its MIS weight: with both set, the (s, t = k + 3 - s)
+strategy alone, which T12 checks against ``pt``'s only_bounce image (an unbiased estimator of that bounce
+wherever t >= 2 and the strategy can sample the path: s = 0 never samples a point light or the sun).  Both are
+selects on the same paths, so the counters do not change.  The light pmf is always the
 power sampler's (the ``sampler`` knob is not consumed).
 
 Counters: ``vis_queries`` = NEE queries (live camera vertices x_1 ... x_{b+1}) + connection attempts (both
@@ -67,7 +72,7 @@ from ..sampling import (INV_4PI, INV_PI, dot, luminance, safe_div, sample_cosine
                         sample_uniform_sphere, to_world)
 from ..types import pytree_dataclass
 from .gbuffer import GBuffer
-from .pt import PTConfigError, PTParams, PTStatic, _next_vertex
+from .pt import MAX_BOUNCES, PTConfigError, PTParams, PTStatic, _next_vertex
 from .vanilla import vanilla_uniforms
 
 BDPT = ("bdpt",)
@@ -103,9 +108,14 @@ class BDPTParams:
                                doc="MIS exponent of the strategies' weights: 1 = balance heuristic (pbrt-v4), "
                                    "2 = power heuristic (Veach); also the exponent of the NEE / escaped-ray MIS of "
                                    "infinite lights")
+    only_s: jax.Array = knob(-1, "bdpt.only_s", "int", -1, MAX_BOUNCES + 2, used_by=BDPT,
+                             doc="s >= 0: keep only the strategy with s light vertices, at MIS weight 1 (T12's "
+                                 "per-strategy check; with pt.only_bounce = k that is the (s, t = k + 3 - s) "
+                                 "strategy alone, unbiased for bounce k where t >= 2); -1: every strategy, "
+                                 "MIS-weighted.  The paths and counters do not change")
 
 
-PARAM_DTYPES = {"mis_beta": jnp.int32}
+PARAM_DTYPES = {"mis_beta": jnp.int32, "only_s": jnp.int32}
 
 
 def check_params(values: dict) -> dict:
@@ -286,8 +296,18 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
     f = scene.features
     n_px = g.hit.shape[0]
     zero3 = jnp.zeros((n_px, 3), jnp.float32)
+    only_b = jnp.asarray(p.only_bounce, jnp.int32)
+    only_s = jnp.asarray(bp.only_s, jnp.int32)
+
+    def sel(w, s, t):
+        """The weight of strategy (s, t) in the image: its MIS weight ``w``, or 1 under ``bdpt.only_s`` = s, and 0
+        where ``pt.only_bounce`` / ``bdpt.only_s`` leave it out (a select: paths and counters are unchanged)."""
+        keep = ((only_b < 0) | (s + t - 3 == only_b)) & ((only_s < 0) | (s == only_s))
+        return jnp.where(keep, jnp.where(only_s >= 0, 1.0, w), 0.0)
+
+    Le = jnp.where(sel(1.0, 0, 2) > 0, g.Le, zero3)  # s + t = 2: the emission x_1 shows the camera
     if f.n_lights == 0:
-        return g.Le, Counters.zeros().set(vis_queries=jnp.sum(g.hit))
+        return Le, Counters.zeros().set(vis_queries=jnp.sum(g.hit))
     B = st.max_bounces
     b = jnp.clip(jnp.asarray(p.bounces, jnp.int32), 0, B)
     beta2 = jnp.asarray(bp.mis_beta, jnp.int32) == 2
@@ -328,6 +348,7 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
         if f.has_env:
             is_env = idx == f.env_index
             w = jnp.where(is_env, _heur(p_light, bsdf_pdf(scene, g.mat, g.n, g.wo, ls.wi), beta2), w)
+        w = sel(w, 1, j + 1)
         c = jnp.where((live & vis)[:, None], beta * unshadowed * w[:, None], 0.0)
         return c, jnp.sum(g.hit).astype(jnp.int32), rays
 
@@ -356,7 +377,7 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
                             dot(yx - lrec["x"][i - 1], yx - lrec["x"][i - 1]))  # |cos_{s-2}| / r^2 at y_{s-2}
             lr_s = _put(_put(lr_all, i, bsdf_pdf(scene, g.mat, g.n, g.wo, w) * safe_div(jnp.abs(cos_y), r2)), i - 1,
                         bsdf_pdf(scene, ymat, yn, -w, ywo) * ygeo)
-            wgt = mis_weight(cf, cr_s, j + 1, lf_all, lr_s, s, delta_light, beta2)
+            wgt = sel(mis_weight(cf, cr_s, j + 1, lf_all, lr_s, s, delta_light, beta2), s, j + 1)
             acc = acc + jnp.where((live & vis)[:, None], C * wgt[:, None], 0.0)
             return acc, q + jnp.sum(attempt).astype(jnp.int32), rays + n_r
         return jax.lax.fori_loop(2, b + 3 - j, body, (zero3, jnp.int32(0), jnp.int32(0)))
@@ -396,13 +417,13 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
             pmf = light_pmf(LIGHT_SAMPLER, scene, g.x, g.n, li)
             cr0 = _put(_put(cr, j + 1, safe_div(pmf, _tri_light_area(scene, li))), j,
                        _emit_dir_pdf(scene, li, -wi) * cgeo_n)
-            w0 = mis_weight(cf, cr0, j + 2, lf_all[:, :1], lr_all[:, :1], 0, delta_light, beta2)
+            w0 = sel(mis_weight(cf, cr0, j + 2, lf_all[:, :1], lr_all[:, :1], 0, delta_light, beta2), 0, j + 2)
             L_emit = jnp.where(is_l[:, None], beta_n * Le * w0[:, None], 0.0)
         if f.has_env:
             miss = ok & (h.tri < 0)
             p_l = light_pmf(LIGHT_SAMPLER, scene, g.x, g.n, jnp.full(n_px, f.env_index)) * env_pdf(scene, wi)
             L_emit = L_emit + jnp.where(miss[:, None], beta_n * env_radiance(scene, wi) *
-                                        _heur(p_b, p_l, beta2)[:, None], 0.0)
+                                        sel(_heur(p_b, p_l, beta2), 0, j + 2)[:, None], 0.0)
         alive = hit & (j <= b) & jnp.any(beta_n > 0, axis=-1)
         gn = gn.replace(hit=alive)
         cnt = cnt.add(vis_queries=q_nee + q_con, shadow_rays=sh_nee + sh_con, bsdf_rays=n_bsdf)
@@ -414,7 +435,7 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
 
     cf0 = jnp.zeros((n_px, T), jnp.float32)
     cnt0 = Counters.zeros().set(bsdf_rays=light_rays)
-    c0 = (jnp.int32(1), g, jnp.ones((n_px, 3), jnp.float32), cf0, cf0, jnp.zeros(n_px), g.Le, cnt0)
+    c0 = (jnp.int32(1), g, jnp.ones((n_px, 3), jnp.float32), cf0, cf0, jnp.zeros(n_px), Le, cnt0)
     _, _, _, _, _, _, L, cnt = jax.lax.while_loop(cond, vertex, c0)
     return L, cnt
 

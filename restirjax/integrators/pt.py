@@ -300,7 +300,7 @@ class PTParams:
                               when_params=lambda p: bool(p.rr), when_doc="pt.rr=true",
                               doc="survival cap: P = min(rr_pmax, max_c beta) (0.95 as Mitsuba, 1 ~ pbrt); the spec's "
                                   "(0, 1] floored at 1e-6 so a survivor's weight 1/P stays finite in float32")
-    only_bounce: jax.Array = knob(-1, "pt.only_bounce", "int", -1, MAX_BOUNCES, used_by=PT,
+    only_bounce: jax.Array = knob(-1, "pt.only_bounce", "int", -1, MAX_BOUNCES, used_by=PT + ("bdpt",),
                                   doc="k >= 0: keep only the paths with exactly k indirect bounces, "
                                       "beta_{k+1} (D_{k+1} + E_{k+2}) (no visible emission); -1: all.  The paths "
                                       "and counters do not change, so the images of k = 0 ... b plus L_e sum to "
