@@ -111,11 +111,14 @@ def test_auto_picks_pallas_on_nvidia_gpu(monkeypatch):
     monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
     monkeypatch.setattr(pallas_mod, "on_nvidia_gpu", lambda: True)
     assert resolve_backend("auto", use_bvh=True) == "pallas"  # the GPU default (AUTO_PALLAS)
+    assert resolve_backend("auto", use_bvh=False) == "pallas"  # small scenes too: faster than brute force there
     monkeypatch.setattr(A, "AUTO_PALLAS", False)
     assert resolve_backend("auto", use_bvh=True) == "bvh"
+    assert resolve_backend("auto", use_bvh=False) == "brute"
     monkeypatch.setattr(A, "AUTO_PALLAS", True)
     monkeypatch.setattr(pallas_mod, "on_nvidia_gpu", lambda: False)  # e.g. ROCm: the portable JAX BVH
     assert resolve_backend("auto", use_bvh=True) == "bvh"
+    assert resolve_backend("auto", use_bvh=False) == "brute"
     assert resolve_backend("bvh") == "bvh"
 
 

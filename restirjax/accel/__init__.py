@@ -10,9 +10,10 @@ Each backend is a subclass of ``AccelBackend`` registered in ``BACKEND_REGISTRY`
 ``build``, ``closest_hit``, ``occluded``, ``available`` and ``why_unavailable``).  Integrators never call
 these queries themselves: they go through ``restirjax.rayquery``.
 
-``build_accel(scene, backend="auto", options=None)`` picks brute force when ``not
-scene.features.use_bvh``, else Embree on CPU, the Pallas kernel on NVIDIA GPUs (``AUTO_PALLAS``; 11-19x the JAX
-BVH's rays/s on an H100, 0 mismatches: bench/RESULTS.md) and the JAX BVH elsewhere (ROCm, TPU); ``auto`` on a CPU
+``build_accel(scene, backend="auto", options=None)`` picks the Pallas kernel on NVIDIA GPUs for every scene
+(``AUTO_PALLAS``; 11-19x the JAX BVH's rays/s on an H100, 0 mismatches; on the 32-triangle Cornell boxes 4-6x
+brute force's frame rate at 1080p: bench/RESULTS.md); elsewhere brute force when ``not scene.features.use_bvh``,
+else Embree on CPU and the JAX BVH on other accelerators (ROCm, TPU); ``auto`` on a CPU
 without embreex warns (``AccelFallbackWarning``) that the much slower JAX BVH is used.  A backend chosen by name that cannot run raises ``AccelUnavailableError`` naming the
 backend and the fix.  Static options (``AccelOptions``: BVH ray compaction, Embree threads) travel in
 the ``Accel`` and are what its traversal reads; ``accel_info(accel)`` reports the backend and options
@@ -33,7 +34,9 @@ from .base import (BACKEND_REGISTRY, Accel, AccelBackend, AccelOptions, AccelUna
 
 BACKENDS = ("auto",) + tuple(BACKEND_REGISTRY)  # ("auto", "brute", "bvh", "embree", "pallas")
 # ``auto`` picks the Pallas kernel on NVIDIA GPUs: compiled, checked against the JAX BVH (0 mismatches on 262,144
-# rays of each set) and timed on an H100 and an H200 (2026-12-15, bench/RESULTS.md).  False: the JAX BVH there.
+# rays of each set) and timed on an H100 and an H200 (2026-12-15, bench/RESULTS.md); since 2026-12-22 for small
+# scenes too (every variant 1.6-6.2x brute force's frame rate on the Cornell boxes, H100, 1080p).  False: the JAX
+# BVH there (brute force for small scenes).
 AUTO_PALLAS = True
 
 __all__ = ["Accel", "AccelBackend", "AccelFallbackWarning", "AccelOptions", "AccelUnavailableError", "BACKENDS",
@@ -70,6 +73,8 @@ def resolve_backend(backend: str, use_bvh: bool = True, warn: bool = True) -> st
         if not cls.available():
             raise AccelUnavailableError(cls.why_unavailable() or f"accel={backend}: not available here")
         return backend
+    if AUTO_PALLAS and jax.default_backend() != "cpu" and pallas.on_nvidia_gpu():
+        return "pallas"  # small scenes too: 4-6x brute force on the Cornell boxes at 1080p (AUTO_PALLAS)
     if not use_bvh:
         return "brute"
     if jax.default_backend() == "cpu":
@@ -81,8 +86,6 @@ def resolve_backend(backend: str, use_bvh: bool = True, warn: bool = True) -> st
                           f"used, 50-100x slower than Embree on a CPU; {embree.FIX} for the fast CPU path",
                           AccelFallbackWarning, stacklevel=3)
         return "bvh"
-    if AUTO_PALLAS and pallas.on_nvidia_gpu():
-        return "pallas"
     return "bvh"
 
 
