@@ -37,25 +37,32 @@ MAXB = 3  # the static capacity pt.max_bounces of every T12 build (b = 0, 1, 3 t
 # MIS: the ratio walk against the direct formula, weights summing to one
 
 
-def _direct_weights(pL, pC, beta, delta):
+def _strategies(k, lt):
+    """s of the strategies of a k-edge path: t = k + 1 - s >= 2, and t = 1 (s = k) with light tracing (not at k = 1:
+    s = t = 1 is no strategy, as in pbrt)."""
+    return list(range(k + 1 if lt and k >= 2 else k))
+
+
+def _direct_weights(pL, pC, beta, delta, lt=False):
     """w_s = p_s^beta / sum_i p_i^beta for a path of k edges, vertices v_0 (on the light) ... v_k (= x_0):
     p_s = prod_{i<s} pL[i] prod_{s<=i<k} pC[i] (x_0's own density is common to every strategy), strategies
-    s = 0 ... k - 1 (t = k + 1 - s >= 2: no light tracing), s = 0 impossible for a delta light."""
+    ``_strategies(k, lt)``, s = 0 impossible for a delta light."""
     k = pL.shape[-1] - 1  # pL, pC: (N, k + 1), column k (= x_0) unused
-    ps = np.stack([np.prod(pL[:, :s], axis=1) * np.prod(pC[:, s:k], axis=1) for s in range(k)], axis=1)
-    ok = np.array([not (delta and s == 0) for s in range(k)])
+    ss = _strategies(k, lt)
+    ps = np.stack([np.prod(pL[:, :s], axis=1) * np.prod(pC[:, s:k], axis=1) for s in ss], axis=1)
+    ok = np.array([not (delta and s == 0) for s in ss])
     q = np.where(ok, ps ** beta, 0.0)
     return q / q.sum(axis=1, keepdims=True), ok
 
 
-def _ratio_walk_weights(pL, pC, beta, delta):
+def _ratio_walk_weights(pL, pC, beta, delta, lt=False):
     """The same weights through ``bdpt.mis_weight`` in the integrator's layout: camera vertex x_m = v_{k-m}
     (cf[m] = pC[k-m], cr[m] = pL[k-m]), light vertex y_i = v_i (lf[i] = pL[i], lr[i] = pC[i])."""
     n, kp1 = pL.shape
     k = kp1 - 1
     T, S = k + 3, k + 1  # spare columns: entries past x_{t-1} / y_{s-1} must be ignored
     out = []
-    for s in range(k):
+    for s in _strategies(k, lt):
         t = k + 1 - s
         cf = np.full((n, T), 7.0)  # garbage outside the strategy's vertices
         cr = np.full((n, T), 0.3)
@@ -67,24 +74,25 @@ def _ratio_walk_weights(pL, pC, beta, delta):
             lf[:, i], lr[:, i] = pL[:, i], pC[:, i]
         w = BD.mis_weight(jnp.asarray(cf, jnp.float32), jnp.asarray(cr, jnp.float32), jnp.int32(t),
                           jnp.asarray(lf, jnp.float32), jnp.asarray(lr, jnp.float32), jnp.int32(s),
-                          jnp.full((n,), delta), jnp.asarray(beta == 2))
+                          jnp.full((n,), delta), jnp.asarray(beta == 2), cam_lo=1 if lt else 2)
         out.append(np.asarray(w, np.float64))
     return np.stack(out, axis=1)
 
 
-@pytest.mark.parametrize("beta,delta", list(itertools.product((1, 2), (False, True))))
-def test_T12_mis_weights_sum_to_one_on_random_paths(beta, delta):
+@pytest.mark.parametrize("beta,delta,lt", list(itertools.product((1, 2), (False, True), (False, True))))
+def test_T12_mis_weights_sum_to_one_on_random_paths(beta, delta, lt):
     """Random paths of 1 ... 8 edges with pdfs log-uniform over 6 decades: the ratio walk's weights equal the
     direct p_s^beta / sum p_i^beta to 1e-5 (float32 products of up to 8 ratios) and sum to 1 +- 1e-5 over the
-    strategies of each path (t = 1 left out); a delta light's s = 0 weight is 0; k = 1 (s + t = 2) is 1."""
-    rng = np.random.default_rng(100 * beta + delta)
+    strategies of each path (t = 1 among them with light tracing, ``lt``); a delta light's s = 0 weight is 0;
+    k = 1 (s + t = 2) is 1."""
+    rng = np.random.default_rng(100 * beta + delta + 10 * lt)
     for k in range(1, 9):
         if delta and k == 1:
             continue  # a directly seen point light does not exist
         pL = 10.0 ** rng.uniform(-3, 3, (512, k + 1))
         pC = 10.0 ** rng.uniform(-3, 3, (512, k + 1))
-        w = _ratio_walk_weights(pL, pC, beta, delta)
-        want, ok = _direct_weights(pL, pC, beta, delta)
+        w = _ratio_walk_weights(pL, pC, beta, delta, lt)
+        want, ok = _direct_weights(pL, pC, beta, delta, lt)
         w = np.where(ok, w, 0.0)  # a strategy that cannot sample the path contributes nothing
         np.testing.assert_allclose(w.sum(axis=1), 1.0, atol=1e-5, err_msg=f"k={k}")
         np.testing.assert_allclose(w, want, atol=1e-5, err_msg=f"k={k}")
@@ -97,8 +105,9 @@ def test_T12_mis_weights_sum_to_one_on_random_paths(beta, delta):
 
 
 @functools.lru_cache(maxsize=None)
-def _furnace_setup():
-    cfg = render.RenderConfig(variant="bdpt", width=16, height=16, pt=PTStatic(4))
+def _furnace_setup(lt: bool = False):
+    cfg = render.RenderConfig(variant="bdpt", width=16, height=16, pt=PTStatic(4),
+                              bdpt=BD.BDPTStatic(light_tracing=lt))
     sc = render.prepare(furnace(name="bdpt_furnace"), cfg)
     return cfg, sc, build_accel(sc)
 
@@ -136,6 +145,29 @@ def test_T1_furnace():
     assert not bad, (f"|z| >= {zc:.2f}", bad)
 
 
+LT_FURNACE_GRID = [(0.5, 0, 1), (0.5, 1, 1), (0.9, 3, 1), (0.9, 3, 2), (1.0, 1, 2)]
+
+
+@pytest.mark.stat(1)
+def test_T1_furnace_with_light_tracing():
+    """The closed-cube furnace with ``bdpt.light_tracing`` (rho, b, mis_beta in ``LT_FURNACE_GRID``): every light
+    vertex is splatted to the camera, so the image mean tests the splat's normalisation over the whole screen.
+    Image mean of 256 frames against L_e (1 - rho^{b+2}) / (1 - rho), Sidak over the 5 cases at ALPHA (|z| <
+    3.09)."""
+    cfg, sc, accel = _furnace_setup(True)
+    res = []
+    for i, (rho, b, beta) in enumerate(LT_FURNACE_GRID):
+        p = render.make_params(3000 + i, cfg, pt={"bounces": b}, bdpt={"mis_beta": beta})
+        (m, _lo, _hi, nf), tot = frame_means(cfg, with_albedo(sc, rho), accel, p, jnp.uint32(0))
+        assert int(np.sum(nf)) == 0 and 0 < int(tot.shadow_rays) <= int(tot.vis_queries)
+        m = np.asarray(m, np.float64)
+        t = truth(rho, b)
+        res.append(((rho, b, beta), m.mean(), t, (m.mean() - t) / (m.std(ddof=1) / np.sqrt(len(m)))))
+    zc = _z_crit(len(res))
+    print("bdpt light-tracing furnace", [(c, round(z, 2)) for c, _, _, z in res], f"crit {zc:.2f}")
+    assert all(abs(r[3]) < zc for r in res), res
+
+
 def test_T2_black_albedo_is_exact():
     """rho = 0: every pixel of every frame is L_e = 1 exactly (no scattering: every strategy with s >= 1 or
     t >= 3 carries an albedo factor 0)."""
@@ -150,16 +182,18 @@ def test_T2_black_albedo_is_exact():
 
 
 @functools.lru_cache(maxsize=None)
-def _setup(variant: str, scene: str, max_bounces: int = MAXB):
-    cfg = render.RenderConfig(variant=variant, width=RES, height=RES, pt=PTStatic(max_bounces))
+def _setup(variant: str, scene: str, max_bounces: int = MAXB, lt: bool = False):
+    extra = {"bdpt": BD.BDPTStatic(light_tracing=lt)} if variant == "bdpt" else {}
+    cfg = render.RenderConfig(variant=variant, width=RES, height=RES, pt=PTStatic(max_bounces), **extra)
     sc = render.prepare(load_scene(scene), cfg)
     return cfg, sc, build_accel(sc)
 
 
 @functools.lru_cache(maxsize=None)
-def _moments(variant: str, scene: str, b: int, frames: int, seed: int, beta: int = 1):
-    """Per-pixel mean and unbiased variance (H, W, 3) of ``frames`` one-spp frames."""
-    cfg, sc, accel = _setup(variant, scene)
+def _moments(variant: str, scene: str, b: int, frames: int, seed: int, beta: int = 1, lt: bool = False):
+    """Per-pixel mean and unbiased variance (H, W, 3) of ``frames`` one-spp frames (``lt``: bdpt with light
+    tracing)."""
+    cfg, sc, accel = _setup(variant, scene, MAXB, lt)
     kw = {"pt": {"bounces": b, "rr": False}} if variant == "pt" else {"pt": {"bounces": b}, "bdpt": {"mis_beta": beta}}
     p = render.make_params(seed, cfg, **kw)
     _st, S, S2, tot = render.accumulate(cfg, sc, accel, render.init_state(cfg, sc), p, jnp.uint32(0), frames)
@@ -175,12 +209,12 @@ def _pixel_z(a, b, frames):
     return np.where(se > 0, (ma - mb) / np.where(se > 0, se, 1.0), np.where(ma == mb, 0.0, np.inf))
 
 
-def _t12(scene, bs, frames, beta=1):
-    """[(b, max |z|, z)] of bdpt (seed 101 + b, + 10 for the power heuristic) vs pt (seed 202 + b) per pixel and
-    channel."""
+def _t12(scene, bs, frames, beta=1, lt=False):
+    """[(b, max |z|, z)] of bdpt (seed 101 + b, + 10 for the power heuristic, + 50 with light tracing) vs pt (seed
+    202 + b) per pixel and channel."""
     out = []
     for b in bs:
-        z = _pixel_z(_moments("bdpt", scene, b, frames, 101 + b + 10 * (beta - 1), beta),
+        z = _pixel_z(_moments("bdpt", scene, b, frames, 101 + b + 10 * (beta - 1) + 50 * lt, beta, lt),
                      _moments("pt", scene, b, frames, 202 + b), frames)
         out.append((b, float(np.max(np.abs(z))), z))
     return out
@@ -243,6 +277,24 @@ def test_T12_every_light_type_slow():
     _check_t12([(2, float(np.max(np.abs(z))), z)], RES * RES * 3)
 
 
+@pytest.mark.stat(1)
+def test_T12_light_tracing_equals_pt_per_pixel_cornell_1al():
+    """bdpt with ``bdpt.light_tracing`` (the t = 1 strategies splatted, and in every MIS denominator) vs pt on
+    cornell_1al at b = 0, 1, 3: 576 comparisons, Sidak at ALPHA (|z| < 4.30)."""
+    res = _t12("cornell_1al", (0, 1, 3), T12_FRAMES, lt=True)
+    _check_t12(res, 3 * RES * RES * 3)
+
+
+@pytest.mark.slow
+@pytest.mark.stat(1)
+@pytest.mark.parametrize("scene", ["cornell_1pl", "cornell_glossy"])
+def test_T12_light_tracing_equals_pt_per_pixel_slow(scene):
+    """Light tracing on the point light (its y_0 a delta vertex) and on GGX (the camera-side reverse pdfs) at b = 1,
+    3, balance and power heuristics: 4 x 192 comparisons per scene, Sidak at ALPHA (|z| < 4.35)."""
+    res = _t12(scene, (1, 3), SLOW_FRAMES, beta=1, lt=True) + _t12(scene, (1, 3), SLOW_FRAMES, beta=2, lt=True)
+    _check_t12(res, 4 * RES * RES * 3)
+
+
 def test_T12_positive_control_wrong_b_is_rejected():
     """Power test (must reject): bdpt at b = 1 against pt at b = 0 (one bounce of light too many) with the
     same frames and the same test as T12.  A z-test that cannot see one bounce of indirect light in a Cornell box
@@ -263,8 +315,8 @@ def test_T12_positive_control_unnormalised_connection_weight_is_rejected(monkeyp
     program stays out of the other tests' jit caches."""
     real = BD.mis_weight
 
-    def broken(cf, cr, t, lf, lr, s, delta_light, beta2):
-        w = real(cf, cr, t, lf, lr, s, delta_light, beta2)
+    def broken(cf, cr, t, lf, lr, s, delta_light, beta2, cam_lo=2):
+        w = real(cf, cr, t, lf, lr, s, delta_light, beta2, cam_lo)
         return jnp.where(jnp.asarray(s) >= 2, 1.0, w)
 
     monkeypatch.setattr(BD, "mis_weight", broken)
@@ -290,10 +342,11 @@ def test_T12_positive_control_unnormalised_connection_weight_is_rejected(monkeyp
 
 
 @functools.lru_cache(maxsize=None)
-def _only_moments(variant: str, k: int, s: int, frames: int, seed: int, scene: str = "cornell_1al"):
+def _only_moments(variant: str, k: int, s: int, frames: int, seed: int, scene: str = "cornell_1al", lt: bool = False):
     """Per-pixel mean and unbiased variance of ``frames`` one-spp frames of bounce k alone (b = k: the image of
-    bounce k has the same expectation at every b >= k); bdpt with ``bdpt.only_s`` = s (pt: s unused)."""
-    cfg, sc, accel = _setup(variant, scene)
+    bounce k has the same expectation at every b >= k); bdpt with ``bdpt.only_s`` = s (pt: s unused), ``lt``:
+    with light tracing."""
+    cfg, sc, accel = _setup(variant, scene, MAXB, lt)
     kw = {"pt": {"bounces": k, "rr": False, "only_bounce": k}} if variant == "pt" else \
         {"pt": {"bounces": k, "only_bounce": k}, "bdpt": {"only_s": s}}
     p, st = render.make_params(seed, cfg, **kw), render.init_state(cfg, sc)
@@ -337,6 +390,36 @@ def test_T12_each_strategy_alone_matches_pt_only_bounce():
     worst = [(ks, round(float(np.max(np.abs(z))), 2)) for ks, z in res]
     print("per-strategy max |z| ((k, s), |z|):", worst, f"crit {zc:.2f}")
     assert all(m < zc for _, m in worst), (zc, worst)
+
+
+@pytest.mark.stat(1)
+def test_T12_light_tracing_alone_matches_pt_only_bounce():
+    """The t = 1 strategy alone (``bdpt.light_tracing``, ``bdpt.only_s`` = k + 2, ``pt.only_bounce`` = k: every light
+    vertex y_{k+1} splatted at weight 1) against pt's bounce-k image for k = 0, 1, 2: checks the splat's pixel, its
+    normalisation (the camera's We / pdf, one light path per pixel) and its shadow ray.  3 x 192 comparisons, Sidak
+    at ALPHA (|z| < 4.30); bdpt seeds 500 + k, pt seeds 400 + k (the per-strategy test's pt images)."""
+    res = [(k, _pixel_z(_only_moments("bdpt", k, k + 2, STRAT_FRAMES, 500 + k, lt=True),
+                        _only_moments("pt", k, -1, STRAT_FRAMES, 400 + k), STRAT_FRAMES)) for k in range(MAXB)]
+    zc = _z_crit(MAXB * RES * RES * 3)
+    worst = [(k, round(float(np.max(np.abs(z))), 2)) for k, z in res]
+    print("light tracing alone, max |z| per bounce:", worst, f"crit {zc:.2f}")
+    assert all(m < zc for _, m in worst), (zc, worst)
+
+
+def test_splat_sum_is_the_per_pixel_sum():
+    """``splat_sum`` against float64 np.add.at on random pixels (out-of-range ones dropped), and the same bits for
+    the same input (the order of summation is fixed by the sort, not by the device)."""
+    r = np.random.default_rng(3)
+    n, m = 50, 4000
+    pix = r.integers(-5, n + 5, m).astype(np.int32)
+    val = r.uniform(0, 1, (m, 3)).astype(np.float32)
+    want = np.zeros((n, 3))
+    ok = (pix >= 0) & (pix < n)
+    np.add.at(want, pix[ok], val[ok].astype(np.float64))
+    got = np.asarray(BD.splat_sum(jnp.asarray(pix), jnp.asarray(val), n))
+    np.testing.assert_allclose(got, want, rtol=1e-5)  # float32 sums of ~80 terms
+    again = np.asarray(jax.jit(BD.splat_sum, static_argnums=2)(jnp.asarray(pix), jnp.asarray(val), n))
+    assert np.array_equal(got, again)
 
 
 def _blocks(mv, n):
@@ -387,8 +470,10 @@ def test_only_bounce_images_sum_to_the_full_image():
 # T13: determinism; every light type runs
 
 
-def test_T13_same_seed_same_bits():
-    cfg, sc, accel = _setup("bdpt", "cornell_1al")
+@pytest.mark.parametrize("lt", [False, True])
+def test_T13_same_seed_same_bits(lt):
+    """Same config, seed and frame: the same bits (with light tracing: the splats included)."""
+    cfg, sc, accel = _setup("bdpt", "cornell_1al", MAXB, lt)
     st = render.init_state(cfg, sc)
     p = render.make_params(5, cfg, pt={"bounces": 3}, bdpt={"mis_beta": 2})
     a = render.frame(cfg, sc, accel, st, p, jnp.uint32(9))
@@ -449,7 +534,7 @@ def test_bdpt_knobs_round_trip():
 
 @pytest.mark.parametrize("kv,key", [
     ({"bdpt.mis_beta": 3}, "bdpt.mis_beta"), ({"bdpt.mis_beta": 1.5}, "bdpt.mis_beta"),
-    ({"bdpt.light_tracing": True}, "bdpt.light_tracing"), ({"bdpt.light_tracing": "yes"}, "bdpt.light_tracing"),
+    ({"bdpt.light_tracing": "yes"}, "bdpt.light_tracing"), ({"bdpt.light_tracing": 1}, "bdpt.light_tracing"),
     ({"pt.bounces": 9}, "pt.bounces"), ({"pt.max_bounces": 2, "pt.bounces": 3}, "pt.bounces"),
     ({"pt.rr": True}, "pt.rr"), ({"sampler": "uniform"}, "sampler"), ({"pt.di_secondary": "ris"}, "pt.di_secondary"),
     ({"bdpt.nope": 1}, "bdpt.nope"), ({"bdpt.only_s": -2}, "bdpt.only_s"), ({"bdpt.only_s": 67}, "bdpt.only_s"),
@@ -463,7 +548,7 @@ def test_bad_bdpt_config_names_the_key(kv, key):
 
 def test_bad_bdpt_objects_name_the_key():
     with pytest.raises(BD.BDPTConfigError, match="bdpt.light_tracing"):
-        BD.BDPTStatic(light_tracing=True)
+        BD.BDPTStatic(light_tracing="on")
     with pytest.raises(render.ConfigError, match="sampler"):
         render.RenderConfig(variant="bdpt", sampler="uniform")
     with pytest.raises(render.ConfigError, match="bdpt.mis_beta"):

@@ -1,7 +1,7 @@
 # @package _global_
 # Step 49 — pathtracing.md §5, §6.  Bidirectional path tracing against the unidirectional path tracer at equal b and
 # equal time: bdpt (one light subpath per pixel, power-sampled lights, s = 0 / NEE / connections, pbrt-v4's MIS with
-# bdpt.mis_beta 1 = balance, 2 = power; light tracing off), pt with vanilla NEE and the power sampler (the baseline)
+# bdpt.mis_beta 1 = balance, 2 = power; light tracing off, and bdpt_lt with it: the t = 1 strategies splatted), pt with vanilla NEE and the power sampler (the baseline)
 # and the canonical multibounce pt of step 40 (the carries).  bdpt shares pt.bounces with pt, so both are scored
 # against the converged pt reference of their b.  The spec's "pt.mis_beta" sweep is bdpt.mis_beta here (pt has no
 # traced MIS exponent; its NEE / BSDF MIS is the power heuristic): pt rows ignore it and render once per b.
@@ -12,6 +12,7 @@ step:
     Where does BDPT beat unidirectional pt at equal time?
   variants:
     - {label: bdpt, integrator: bdpt}
+    - {label: bdpt_lt, integrator: bdpt, params: {bdpt.light_tracing: true}}
     - {label: pt_power, integrator: pt, sampler: power, params: {pt.rr: false}}
     - {label: pt_canonical_40, integrator: pt, features: [viscache]}
   baseline: pt_power

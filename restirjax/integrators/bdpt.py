@@ -1,4 +1,4 @@
-"""``bdpt``: bidirectional path tracing (pathtracing.md §5), first version.
+"""``bdpt``: bidirectional path tracing (pathtracing.md §5).
 
 Estimator.  Per pixel one camera subpath x_0 x_1 ... (x_0 the pinhole, x_1 the G-buffer hit, x_{j+1} from
 the BSDF sample at x_j: ``pt``'s camera path, its streams ``rng.NEE_SAMPLE`` / ``rng.BSDF_SAMPLE`` at x_1 and
@@ -13,15 +13,23 @@ same path set as ``pt`` at b = ``pt.bounces``, so E[bdpt] = E[pt] at equal b):
 
 * s = 0: the BSDF ray from x_{t-2} hits an emitter (s + t = 2, directly seen emission, has weight 1);
 * s = 1: next-event estimation at x_{t-1} with the power sampler (``sample_li``: a fresh light point);
-* s >= 2: y_{s-1} connected to x_{t-1} by one shadow ray (G term, the BSDF at both ends).
+* s >= 2: y_{s-1} connected to x_{t-1} by one shadow ray (G term, the BSDF at both ends);
+* t = 1 (light tracing, static ``bdpt.light_tracing``, off by default): y_{s-1} (s = 2 ... b + 2) connected to
+  the pinhole by one shadow ray and splatted to the pixel it projects to (``light_trace``; the light walk then
+  runs one vertex further, to y_{b+1}).  Its contribution to that pixel is beta_L f |cos_y| p_cam(w) / d^2, with
+  p_cam = 1 / (A cos^3 theta) the camera's solid-angle density over the image plane of area A at distance 1
+  (pbrt-v4's We / pdf and the film's 1 / spp, one light path per pixel); splats are summed deterministically
+  (``splat_sum``: a stable sort by pixel and a segmented scan; no float scatter-add).  s = t = 1 is no strategy
+  (pbrt's rule).
 
 Each contribution is weighted by w_{s,t} = 1 / (1 + sum_{i != s} (p_i / p_s)^beta) from pbrt-v4's ratio walk
 (``mis_weight``) over the vertices' pdf_fwd / pdf_rev in area measure; the four pdfs a strategy changes (at
 x_{t-1}, x_{t-2}, y_{s-1}, y_{s-2}) are replaced for its walk.  A point light's y_0 is a delta vertex: the
 ratio that would turn it into a camera-hit (s = 0) is dropped (pbrt's ``IsDeltaLight``).  beta =
 ``bdpt.mis_beta`` (traced; 1 = balance, pbrt-v4's default; 2 = Veach's power heuristic; selected, not
-``pow``).  Light tracing (t = 1) is not implemented: the static ``bdpt.light_tracing`` refuses true, and the
-t = 1 strategy is left out of every MIS denominator (the camera walk stops at x_2).
+``pow``).  Without light tracing the t = 1 strategy is left out of every MIS denominator (the camera walk's
+ratios stop at x_2); with it they run down to x_1, whose pdf_fwd is the camera's density p_cam |cos_1| / d_1^2,
+and a t = 1 strategy's walk replaces the pdf_rev of y_{s-1} (the camera generating it) and y_{s-2}.
 
 Infinite lights (sun, environment).  Light subpaths start only at local lights: a light path whose power-
 sampler draw is the sun or the environment is empty (its lane connects nothing; its pmf stays in the
@@ -32,10 +40,11 @@ weight 1), which is ``pt``'s two-technique MIS.  Weights still sum to one over t
 each path, so the estimator stays unbiased; what is missing is the §5 disk-start for the sun / sky
 (a light path from outside the scene), i.e. a variance, not an expectation, difference.
 
-Not implemented: light tracing (t = 1) and its splats, light subpaths from the sun / environment disk,
+Not implemented: light subpaths from the sun / environment disk,
 ``bdpt.light_paths`` != 1 (one light path per pixel, static capacity N), the light-vertex cells of step 50
 (``bdpt.lvc``, ``bdpt.k_lvc``), the visibility cache on connections, Russian roulette (neither subpath is
-rouletted: the camera path lives to x_{b+2} as ``pt`` with ``pt.rr = false``; the light path to y_b), lane
+rouletted: the camera path lives to x_{b+2} as ``pt`` with ``pt.rr = false``; the light path to y_b, or
+y_{b+1} with light tracing), lane
 compaction and the per-bounce counter table (``FrameStats.pt_vertex`` is None for bdpt).
 
 Knobs: ``pt.bounces`` (b, traced) and ``pt.max_bounces`` (its static capacity) are shared with ``pt``, so a
@@ -44,12 +53,14 @@ ladder step sweeps b over both integrators and every bdpt row is scored against 
 keeps only the contributions of paths with k indirect bounces (s + t = k + 3), as ``pt``'s; ``bdpt.only_s`` = s
 (traced) keeps only strategy s, at weight 1 instead of its MIS weight: with both set, the (s, t = k + 3 - s)
 strategy alone, which T12 checks against ``pt``'s only_bounce image (an unbiased estimator of that bounce
-wherever t >= 2 and the strategy can sample the path: s = 0 never samples a point light or the sun).  Both are
+wherever the strategy can sample the path: s = 0 never samples a point light or the sun; t = 1, s = k + 2 needs
+light tracing on).  Both are
 selects on the same paths, so the counters do not change.  The light pmf is always the
 power sampler's (the ``sampler`` knob is not consumed).
 
 Counters: ``vis_queries`` = NEE queries (live camera vertices x_1 ... x_{b+1}) + connection attempts (both
-ends alive); ``shadow_rays`` = the NEE and connection shadow rays traced (early-out where the unshadowed
+ends alive) + light-tracing attempts (a live light vertex that projects into the image); ``shadow_rays`` = the
+NEE, connection and light-tracing shadow rays traced (early-out where the unshadowed
 contribution is 0); ``bsdf_rays`` = the camera path's BSDF rays + the light subpaths' rays; so ``rays`` =
 N (camera) + shadow + bsdf (``render.frame_stats``).  Everything runs in one jit: the light walk is a
 ``fori_loop`` over y_1 ... y_b, the camera walk a ``while_loop`` over x_1 ... x_{b+1} with an inner
@@ -71,7 +82,7 @@ from ..pipeline import Counters
 from ..sampling import (INV_4PI, INV_PI, dot, luminance, safe_div, sample_cosine_hemisphere, sample_triangle,
                         sample_uniform_sphere, to_world)
 from ..types import pytree_dataclass
-from .gbuffer import GBuffer
+from .gbuffer import GBuffer, project
 from .pt import MAX_BOUNCES, PTConfigError, PTParams, PTStatic, _next_vertex
 from .vanilla import vanilla_uniforms
 
@@ -89,15 +100,13 @@ class BDPTStatic:
     """Static bdpt structure (changing a field recompiles ``frame``)."""
 
     light_tracing: bool = knob(False, "bdpt.light_tracing", "bool", used_by=BDPT,
-                               doc="the t = 1 strategy (light vertices splatted to the camera); not implemented: "
-                                   "only false is accepted, and t = 1 is left out of every MIS denominator")
+                               doc="the t = 1 strategies: every light vertex y_1 ... y_{b+1} connected to the "
+                                   "camera and splatted to the pixel it projects to (deterministically); off: t = 1 "
+                                   "is left out of every MIS denominator and the light walk stops at y_b")
 
     def __post_init__(self):
         if not isinstance(self.light_tracing, bool):
             raise BDPTConfigError("bdpt.light_tracing", self.light_tracing, "true or false")
-        if self.light_tracing:
-            raise BDPTConfigError("bdpt.light_tracing", True, "false (light tracing, t = 1, is not implemented "
-                                  "in this bdpt version)")
 
 
 @pytree_dataclass
@@ -149,14 +158,15 @@ def _ratio_sum(fwd, rev, lo, hi, beta2):
     return jnp.sum(jnp.where((k >= lo) & (k <= hi), P, 0.0), axis=1)
 
 
-def mis_weight(cf, cr, t, lf, lr, s, delta_light, beta2):
+def mis_weight(cf, cr, t, lf, lr, s, delta_light, beta2, cam_lo=2):
     """w_{s,t} of pbrt-v4's ``MISWeight`` (light tracing off).  ``cf``/``cr`` (N, T): pdf_fwd / pdf_rev (area
     measure) of camera vertex x_k in column k, with the strategy's x_{t-1}, x_{t-2} entries replaced;
     ``lf``/``lr`` (N, S): the same for light vertex y_i (column i), with y_{s-1}, y_{s-2} replaced.  The camera
-    ratios run over x_{t-1} ... x_2 (x_1's ratio would be t = 1, light tracing: excluded), the light ratios over
+    ratios run over x_{t-1} ... x_{cam_lo}: ``cam_lo`` = 2 without light tracing (x_1's ratio would be the t = 1
+    strategy: excluded), 1 with it (x_1's pdf_fwd is then the camera's density of x_1); the light ratios over
     y_{s-1} ... y_0 (y_0's, the s = 0 strategy, dropped for a delta light).  ``beta2``: power heuristic
     (else balance).  s + t = 2 has weight 1 (no ratio applies)."""
-    sum_c = _ratio_sum(cf, cr, 2, t - 1, beta2)
+    sum_c = _ratio_sum(cf, cr, cam_lo, t - 1, beta2)
     sum_l = _ratio_sum(lf, lr, jnp.where(delta_light, 1, 0), s - 1, beta2)
     return jnp.where(s + t == 2, 1.0, 1.0 / (1.0 + sum_c + sum_l))
 
@@ -190,14 +200,15 @@ def _tri_light_area(scene, li):
 # The light subpath
 
 
-def light_subpaths(scene, accel, n_px: int, b, max_bounces: int, seed, frame):
-    """N light subpaths y_0 ... y_b (stacked (S, N, ...) records, S = max_bounces + 1, vertex i in row i):
+def light_subpaths(scene, accel, n_px: int, b, max_bounces: int, seed, frame, extra: int = 0):
+    """N light subpaths y_0 ... y_{b+extra} (stacked (S, N, ...) records, S = max_bounces + 1 + extra, vertex i in
+    row i; ``extra`` = 1 with light tracing, whose t = 1 strategy at s = b + 2 needs y_{b+1}):
     x, n (geometric, facing the previous vertex; y_0: the emitting side's normal, a point light: the first
     direction), wo (unit, back to y_{i-1}), mat, beta (the throughput arriving at y_i; y_0: L_e or I over its
     densities), fwd / rev (pdf_fwd, pdf_rev in area measure; rev of y_i set once y_{i+2} is sampled), alive.
     Returns (records dict, delta_light (N,) bool, rays traced)."""
     f = scene.features
-    S = max_bounces + 1
+    S = max_bounces + 1 + extra
     u0 = rng.uniform(rng.BDPT_LIGHT_SAMPLE, seed, frame, (n_px, 6), 0)
     zero3 = jnp.zeros((n_px, 3), jnp.float32)
     idx, pmf = sample_light(LIGHT_SAMPLER, scene, zero3, zero3, u0[:, 0])
@@ -244,9 +255,9 @@ def light_subpaths(scene, accel, n_px: int, b, max_bounces: int, seed, frame):
            "beta": row(zero3), "fwd": row(fwd0), "rev": jnp.zeros((S, n_px)), "alive": row(alive0)}
     g0 = GBuffer(hit=alive0, x=x0, n=n0, tri=jnp.full(n_px, -1), mat=jnp.zeros(n_px, jnp.int32), wo=zero3,
                  depth=jnp.zeros(n_px), Le=zero3)
-    if max_bounces == 0:
+    if max_bounces + extra == 0:
         return rec, is_point, jnp.int32(0)
-    traced = alive0 & (b >= 1)
+    traced = alive0 & (b + extra >= 1)
     h, rays = rayquery.closest(accel, scene, x0, n0, w0, traced)
     alive1 = traced & (h.tri >= 0) & jnp.any(beta1 > 0, axis=-1)
     g1 = _next_vertex(scene, g0, w0, h, alive1)
@@ -283,7 +294,7 @@ def light_subpaths(scene, accel, n_px: int, b, max_bounces: int, seed, frame):
         rec = {**rec, "rev": rec["rev"].at[i - 1].set(jnp.where(ok & alive, rev, 0.0))}
         return rec, rays + n_r
 
-    rec, rays = jax.lax.fori_loop(1, jnp.minimum(b, max_bounces), body, (rec, rays))
+    rec, rays = jax.lax.fori_loop(1, jnp.minimum(b, max_bounces) + extra, body, (rec, rays))
     return rec, is_point, rays
 
 
@@ -291,9 +302,42 @@ def light_subpaths(scene, accel, n_px: int, b, max_bounces: int, seed, frame):
 # The camera subpath and the strategies
 
 
-def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTParams, seed, frame):
-    """Radiance (N, 3) of the bdpt estimator from the G-buffer ``g`` and the frame's ``Counters``."""
+def splat_sum(pix, val, n: int):
+    """(n, 3) image of the contributions ``val`` (M, 3) summed per pixel ``pix`` (M,) (entries with pix outside [0,
+    n) are dropped), deterministically: a stable sort by pixel, a segmented sum by a fixed-order associative scan,
+    and one write per pixel (a float scatter-add would sum in the device's order)."""
+    key = jnp.where((pix >= 0) & (pix < n), pix, n).astype(jnp.int32)
+    order = jnp.argsort(key, stable=True)
+    k, v = key[order], val[order]
+    start = jnp.concatenate([jnp.ones(1, bool), k[1:] != k[:-1]])
+
+    def comb(a, b):
+        fa, va = a
+        fb, vb = b
+        return fa | fb, jnp.where(fb[..., None], vb, va + vb)
+    _, acc = jax.lax.associative_scan(comb, (start, v))
+    last = jnp.concatenate([k[1:] != k[:-1], jnp.ones(1, bool)])
+    rows = jnp.where(last & (k < n), k, n)  # each real pixel once; the rest to a spare row that is dropped
+    return jnp.zeros((n + 1, val.shape[-1]), val.dtype).at[rows].set(acc)[:n]
+
+
+def camera_pdf_w(cam, screen, w):
+    """Solid-angle density of the pinhole camera's ray direction ``w`` (unit, from the camera), uniform over the
+    image plane at distance 1 of area A = 4 tan^2(fov / 2) aspect: 1 / (A cos^3 theta) inside the frustum."""
+    aspect = screen.width / screen.height
+    area = 4.0 * cam.tan_half_fov * cam.tan_half_fov * aspect
+    c = dot(w, jnp.broadcast_to(cam.forward, w.shape))
+    return jnp.where(c > 0, safe_div(1.0, area * c * c * c), 0.0)
+
+
+def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTParams, seed, frame,
+               light_tracing: bool = False, cam=None, screen=None):
+    """Radiance (N, 3) of the bdpt estimator from the G-buffer ``g`` and the frame's ``Counters``.
+    ``light_tracing`` (static) adds the t = 1 strategies, splatted through ``cam`` (this frame's camera) onto
+    ``screen``."""
     f = scene.features
+    lt = bool(light_tracing)
+    cam_lo = 1 if lt else 2
     n_px = g.hit.shape[0]
     zero3 = jnp.zeros((n_px, 3), jnp.float32)
     only_b = jnp.asarray(p.only_bounce, jnp.int32)
@@ -315,9 +359,8 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
     emitters = f.n_emissive > 0 or f.has_env  # what a BSDF ray can hit
     bound = B + 2  # pt's vertex streams: indices j in [1, B + 1]
 
-    lrec, delta_light, light_rays = light_subpaths(scene, accel, n_px, b, B, seed, frame)
+    lrec, delta_light, light_rays = light_subpaths(scene, accel, n_px, b, B, seed, frame, extra=int(lt))
     lf_all, lr_all = lrec["fwd"].T, lrec["rev"].T  # (N, S)
-    S = B + 1
 
     def nee(j, g, beta, cf, cr, cgeo, u_l):
         """s = 1 at x_j (t = j + 1): a light from the power sampler, a point on it, one shadow ray."""
@@ -343,7 +386,7 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
             A = _tri_light_area(scene, idx) if f.n_emissive > 0 else jnp.ones(n_px)
             lf1 = jnp.where(is_tri, safe_div(pmf, A), pmf)[:, None]
             lr1 = (bsdf_pdf(scene, g.mat, g.n, g.wo, ls.wi) * safe_div(cos_l, r2))[:, None]
-            w_loc = mis_weight(cf, cr1, j + 1, lf1, lr1, 1, ls.delta | ~is_tri, beta2)
+            w_loc = mis_weight(cf, cr1, j + 1, lf1, lr1, 1, ls.delta | ~is_tri, beta2, cam_lo)
             w = jnp.where(local, w_loc, w)
         if f.has_env:
             is_env = idx == f.env_index
@@ -377,7 +420,7 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
                             dot(yx - lrec["x"][i - 1], yx - lrec["x"][i - 1]))  # |cos_{s-2}| / r^2 at y_{s-2}
             lr_s = _put(_put(lr_all, i, bsdf_pdf(scene, g.mat, g.n, g.wo, w) * safe_div(jnp.abs(cos_y), r2)), i - 1,
                         bsdf_pdf(scene, ymat, yn, -w, ywo) * ygeo)
-            wgt = sel(mis_weight(cf, cr_s, j + 1, lf_all, lr_s, s, delta_light, beta2), s, j + 1)
+            wgt = sel(mis_weight(cf, cr_s, j + 1, lf_all, lr_s, s, delta_light, beta2, cam_lo), s, j + 1)
             acc = acc + jnp.where((live & vis)[:, None], C * wgt[:, None], 0.0)
             return acc, q + jnp.sum(attempt).astype(jnp.int32), rays + n_r
         return jax.lax.fori_loop(2, b + 3 - j, body, (zero3, jnp.int32(0), jnp.int32(0)))
@@ -417,7 +460,8 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
             pmf = light_pmf(LIGHT_SAMPLER, scene, g.x, g.n, li)
             cr0 = _put(_put(cr, j + 1, safe_div(pmf, _tri_light_area(scene, li))), j,
                        _emit_dir_pdf(scene, li, -wi) * cgeo_n)
-            w0 = sel(mis_weight(cf, cr0, j + 2, lf_all[:, :1], lr_all[:, :1], 0, delta_light, beta2), 0, j + 2)
+            w0 = sel(mis_weight(cf, cr0, j + 2, lf_all[:, :1], lr_all[:, :1], 0, delta_light, beta2, cam_lo), 0,
+                     j + 2)
             L_emit = jnp.where(is_l[:, None], beta_n * Le * w0[:, None], 0.0)
         if f.has_env:
             miss = ok & (h.tri < 0)
@@ -435,16 +479,69 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
 
     cf0 = jnp.zeros((n_px, T), jnp.float32)
     cnt0 = Counters.zeros().set(bsdf_rays=light_rays)
-    c0 = (jnp.int32(1), g, jnp.ones((n_px, 3), jnp.float32), cf0, cf0, jnp.zeros(n_px), Le, cnt0)
+    cf1 = cf0
+    if lt:  # x_1's pdf_fwd: the camera's density of the direction to it, in area measure at x_1
+        cf1 = _put(cf0, 1, jnp.where(g.hit, camera_pdf_w(cam, screen, -g.wo) *
+                                     safe_div(jnp.abs(dot(g.n, g.wo)), g.depth * g.depth), 0.0))
+    c0 = (jnp.int32(1), g, jnp.ones((n_px, 3), jnp.float32), cf1, cf0, jnp.zeros(n_px), Le, cnt0)
     _, _, _, _, _, _, L, cnt = jax.lax.while_loop(cond, vertex, c0)
+    if lt:
+        L_lt, q_lt, sh_lt = light_trace(scene, accel, lrec, lf_all, lr_all, delta_light, b, B, cam, screen, cf0,
+                                        beta2, sel)
+        L = L + L_lt
+        cnt = cnt.add(vis_queries=q_lt, shadow_rays=sh_lt)
     return L, cnt
+
+
+def light_trace(scene, accel, lrec, lf_all, lr_all, delta_light, b, B, cam, screen, cf0, beta2, sel):
+    """The t = 1 strategies: light vertex y_i (i = 1 ... b + 1, s = i + 1) connected to the pinhole by one shadow ray
+    and splatted to the pixel it projects to.  Its contribution to that pixel's measurement (the box-filtered mean
+    radiance over the pixel, one light path per pixel) is beta_L(y_i) f(y_i) |cos_y| p_cam(w) / d^2, p_cam the
+    camera's solid-angle density of the direction w (``camera_pdf_w``): pbrt-v4's We / pdf with the film's 1/spp.
+    The ratio walk's reversed densities at y_i (the camera generating it: p_cam |cos_y| / d^2) and y_{i-1} (the BSDF
+    at y_i sampled from the camera's direction) replace the light path's.  Returns (image (N, 3), attempts, rays)."""
+    n_px = screen.n
+    W, H = screen.width, screen.height
+    R = B + 1  # rows y_1 ... y_{B+1}
+
+    def body(i, c):
+        pix_buf, val_buf, q, rays = c
+        yx, yn, ywo = lrec["x"][i], lrec["n"][i], lrec["wo"][i]
+        ymat, ybeta, yalive = lrec["mat"][i], lrec["beta"][i], lrec["alive"][i]
+        dv = cam.origin - yx
+        d2 = dot(dv, dv)
+        d = jnp.sqrt(d2)
+        w = dv * safe_div(1.0, d)[:, None]  # y -> camera
+        col, row, _ = project(cam, yx, screen)
+        p_cam = camera_pdf_w(cam, screen, -w)
+        inside = (col >= 0) & (col < W) & (row >= 0) & (row < H) & (p_cam > 0)
+        pix = jnp.clip(jnp.floor(row), 0, H - 1).astype(jnp.int32) * W + \
+            jnp.clip(jnp.floor(col), 0, W - 1).astype(jnp.int32)
+        cos_y = jnp.abs(dot(yn, w))
+        C = ybeta * bsdf_eval(scene, ymat, yn, ywo, w) * safe_div(cos_y * p_cam, d2)[:, None]
+        attempt = yalive & inside & (d2 > 0)
+        live = attempt & (luminance(C) > 0)
+        vis, n_r = rayquery.shadow(accel, scene, yx, yn, w, d, live)
+        ygeo = safe_div(jnp.abs(dot(lrec["n"][i - 1], ywo)), dot(yx - lrec["x"][i - 1], yx - lrec["x"][i - 1]))
+        lr_s = _put(_put(lr_all, i, p_cam * safe_div(cos_y, d2)), i - 1, bsdf_pdf(scene, ymat, yn, w, ywo) * ygeo)
+        s = i + 1
+        wgt = sel(mis_weight(cf0, cf0, 1, lf_all, lr_s, s, delta_light, beta2, 1), s, 1)
+        val = jnp.where((live & vis)[:, None], C * wgt[:, None], 0.0)
+        pix_buf = pix_buf.at[i - 1].set(jnp.where(live & vis, pix, n_px))
+        val_buf = val_buf.at[i - 1].set(val)
+        return pix_buf, val_buf, q + jnp.sum(attempt).astype(jnp.int32), rays + n_r
+
+    c0 = (jnp.full((R, n_px), n_px, jnp.int32), jnp.zeros((R, n_px, 3), jnp.float32), jnp.int32(0), jnp.int32(0))
+    pix_buf, val_buf, q, rays = jax.lax.fori_loop(1, b + 2, body, c0)
+    return splat_sum(pix_buf.reshape(-1), val_buf.reshape(-1, 3), n_px), q, rays
 
 
 def bdpt_pass(cfg, fin, v):
     """Stage: bdpt from the G-buffer (the radiance and its ray counts)."""
-    L, c = trace_bdpt(fin.scene, fin.accel, v.g, cfg.pt, fin.params.pt, fin.params.bdpt, fin.params.seed, fin.frame)
+    L, c = trace_bdpt(fin.scene, fin.accel, v.g, cfg.pt, fin.params.pt, fin.params.bdpt, fin.params.seed, fin.frame,
+                      light_tracing=cfg.bdpt.light_tracing, cam=v.cam, screen=cfg.screen)
     return v.replace(L=L, counters=v.counters + c)
 
 
 __all__ = ["BDPT", "BDPTConfigError", "BDPTParams", "BDPTStatic", "LIGHT_SAMPLER", "bdpt_pass", "check_params",
-           "light_subpaths", "make_params", "mis_weight", "trace_bdpt"]
+           "camera_pdf_w", "light_subpaths", "light_trace", "make_params", "mis_weight", "splat_sum", "trace_bdpt"]
