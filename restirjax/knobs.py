@@ -11,7 +11,8 @@ Its declaration sits on the field of the renderer's own config type that it sets
 * ``PTStatic`` / ``PTParams`` (``restirjax/integrators/pt.py``): the path tracer (``pt.max_bounces`` static,
   ``pt.bounces`` and the roulette traced; b > pt.max_bounces is a ``KnobError`` naming both);
 * ``BDPTStatic`` / ``BDPTParams`` (``restirjax/integrators/bdpt.py``): bidirectional path tracing
-  (``bdpt.light_tracing`` static, ``bdpt.mis_beta`` and ``bdpt.only_s`` traced; bdpt also consumes ``pt.bounces`` /
+  (``bdpt.light_tracing`` static, ``bdpt.mis_beta``, ``bdpt.only_s`` and the roulette ``bdpt.rr*`` traced; bdpt
+  also consumes ``pt.bounces`` /
   ``pt.max_bounces`` / ``pt.only_bounce``);
 * ``RestirPTStatic`` / ``RestirPTParams`` (``restirjax/integrators/restir_pt.py``): ReSTIR PT (``restir_pt.shift``
   and the reuse switches static, neighbours / radius / m_cap / rc_* traced; also ``pt.bounces`` / ``pt.max_bounces``).

@@ -209,6 +209,8 @@ PT_POOL_READ = declare("pt.pool.read", PT_POOL, 0, PT_MAX_VERTICES,
 BDPT_LIGHT_SAMPLE = declare("bdpt.light", BDPT_LIGHT, 0, PT_MAX_VERTICES,
                             "(N, 6) at index 0: light choice, uv on the light, first direction (2), emitting side; "
                             "(N, 3) per light vertex y_i, i >= 1, at index i: BSDF direction, lobe choice")
+BDPT_LIGHT_RR = declare("bdpt.light_rr", BDPT_LIGHT, PT_MAX_VERTICES, PT_MAX_VERTICES,
+                        "(N,) per light vertex y_i, i >= 1, at index i: Russian roulette on its continuation")
 
 RPT_PATH = declare("restir_pt.path", RPT_PATHS, None,
                    draws="one key at frame 0, folded per lane with (src_frame, src_pix, 2 j + kind): (3,) uniforms of "

@@ -146,6 +146,26 @@ def test_T1_furnace():
 
 
 LT_FURNACE_GRID = [(0.5, 0, 1), (0.5, 1, 1), (0.9, 3, 1), (0.9, 3, 2), (1.0, 1, 2)]
+RR_FURNACE_GRID = [(0.5, 3, 2, 0.95), (1.0, 3, 1, 0.95), (1.0, 3, 1, 1.0), (0.9, 3, 3, 0.5)]  # rho, b, start, pmax
+
+
+@pytest.mark.stat(1)
+def test_T1_furnace_with_russian_roulette():
+    """The furnace with ``bdpt.rr`` (rho, b, rr_start, rr_pmax in ``RR_FURNACE_GRID``; rho = 1 with rr_pmax 0.95 and
+    1: roulette where nothing absorbs) against L_e (1 - rho^{b+2}) / (1 - rho): Sidak over the 4 cases at ALPHA
+    (|z| < 3.02)."""
+    cfg, sc, accel = _furnace_setup()
+    res = []
+    for i, (rho, b, start, pmax) in enumerate(RR_FURNACE_GRID):
+        p = render.make_params(4000 + i, cfg, pt={"bounces": b}, bdpt={"rr": True, "rr_start": start, "rr_pmax": pmax})
+        (m, _lo, _hi, nf), _tot = frame_means(cfg, with_albedo(sc, rho), accel, p, jnp.uint32(0))
+        assert int(np.sum(nf)) == 0
+        m = np.asarray(m, np.float64)
+        t = truth(rho, b)
+        res.append(((rho, b, start, pmax), (m.mean() - t) / (m.std(ddof=1) / np.sqrt(len(m)))))
+    zc = _z_crit(len(res))
+    print("bdpt roulette furnace", [(c, round(z, 2)) for c, z in res], f"crit {zc:.2f}")
+    assert all(abs(z) < zc for _, z in res), res
 
 
 @pytest.mark.stat(1)
@@ -255,15 +275,17 @@ def test_T12_bdpt_equals_pt_per_pixel_slow(scene):
 
 @pytest.mark.slow
 @pytest.mark.stat(1)
-def test_T12_every_light_type_slow():
+@pytest.mark.parametrize("lt", [False, True])
+def test_T12_every_light_type_slow(lt):
     """test_rng's scene with an emissive quad, a point light, the sun and a sky (the infinite lights by NEE and the
-    escaped BSDF ray, see bdpt's docstring) at b = 2: bdpt vs pt per pixel, 192 comparisons, Sidak at ALPHA
-    (|z| < 4.04)."""
+    escaped BSDF ray, see bdpt's docstring) at b = 2, light tracing off and on: bdpt vs pt per pixel, 192
+    comparisons per case (its own stat test), Sidak at ALPHA (|z| < 4.04)."""
     from test_rng import _scene
 
     out = []
-    for variant, seed in (("bdpt", 31), ("pt", 32)):
-        cfg = render.RenderConfig(variant=variant, width=RES, height=RES, pt=PTStatic(MAXB))
+    for variant, seed in (("bdpt", 31 + 10 * lt), ("pt", 32)):
+        extra = {"bdpt": BD.BDPTStatic(light_tracing=lt)} if variant == "bdpt" else {}
+        cfg = render.RenderConfig(variant=variant, width=RES, height=RES, pt=PTStatic(MAXB), **extra)
         sc = render.prepare(_scene(), cfg)
         accel = build_accel(sc)
         kw = {"pt": {"bounces": 2, "rr": False}} if variant == "pt" else {"pt": {"bounces": 2}}
@@ -293,6 +315,37 @@ def test_T12_light_tracing_equals_pt_per_pixel_slow(scene):
     3, balance and power heuristics: 4 x 192 comparisons per scene, Sidak at ALPHA (|z| < 4.35)."""
     res = _t12(scene, (1, 3), SLOW_FRAMES, beta=1, lt=True) + _t12(scene, (1, 3), SLOW_FRAMES, beta=2, lt=True)
     _check_t12(res, 4 * RES * RES * 3)
+
+
+RR = {"rr": True, "rr_start": 1, "rr_pmax": 0.95}  # roulette from the first surface vertex of both subpaths
+
+
+@functools.lru_cache(maxsize=None)
+def _rr_moments(scene: str, b: int, frames: int, seed: int):
+    cfg, sc, accel = _setup("bdpt", scene)
+    p = render.make_params(seed, cfg, pt={"bounces": b}, bdpt=RR)
+    _st, S, S2, tot = render.accumulate(cfg, sc, accel, render.init_state(cfg, sc), p, jnp.uint32(0), frames)
+    assert int(tot.nonfinite) == 0
+    S, S2 = np.asarray(S, np.float64), np.asarray(S2, np.float64)
+    m = S / frames
+    return (m, np.maximum(S2 / frames - m * m, 0.0) * frames / (frames - 1)), int(tot.rays)
+
+
+@pytest.mark.stat(1)
+def test_T12_russian_roulette_equals_pt_per_pixel():
+    """``bdpt.rr`` from vertex 1 on both subpaths (rr_pmax 0.95) against pt without roulette (the reference
+    convention) on cornell_1al at b = 1 and 3: 384 comparisons, Sidak at ALPHA (|z| < 4.20); bdpt seeds 700 + b.
+    Roulette must also trace fewer rays than the same bdpt without it (the frames' ray totals)."""
+    res = []
+    for b in (1, 3):
+        mv, rays = _rr_moments("cornell_1al", b, T12_FRAMES, 700 + b)
+        res.append((b, float(np.max(np.abs(z := _pixel_z(mv, _moments("pt", "cornell_1al", b, T12_FRAMES, 202 + b),
+                                                             T12_FRAMES)))), z))
+        cfg, sc, accel = _setup("bdpt", "cornell_1al")
+        _st, _S, _S2, tot = render.accumulate(cfg, sc, accel, render.init_state(cfg, sc),
+                                              render.make_params(700 + b, cfg, pt={"bounces": b}), jnp.uint32(0), 64)
+        assert rays / T12_FRAMES < int(tot.rays) / 64, (b, rays / T12_FRAMES, int(tot.rays) / 64)
+    _check_t12(res, 2 * RES * RES * 3)
 
 
 def test_T12_positive_control_wrong_b_is_rejected():
@@ -441,14 +494,15 @@ def test_T12_strategy_control_wrong_bounce_is_rejected():
     assert np.mean(np.abs(z) > zc) > 0.25, float(np.mean(np.abs(z) > zc))
 
 
-def test_only_bounce_images_sum_to_the_full_image():
+@pytest.mark.parametrize("lt", [False, True])
+def test_only_bounce_images_sum_to_the_full_image(lt):
     """Same seed and frame: bdpt's ``pt.only_bounce`` = 0 ... b images plus the directly seen emission (the G-buffer's
     L_e, which only_bounce >= 0 drops) sum to the full image, and every selection (only_bounce, ``bdpt.only_s``)
     traces the same rays: they are selects on the same paths.  Tolerance 1e-5 of the image's peak: the sums are
     re-associated in float32."""
     from restirjax.integrators.gbuffer import primary
 
-    cfg, sc, accel = _setup("bdpt", "cornell_1al")
+    cfg, sc, accel = _setup("bdpt", "cornell_1al", MAXB, lt)
     st = render.init_state(cfg, sc)
 
     def img(**kw):
@@ -459,7 +513,8 @@ def test_only_bounce_images_sum_to_the_full_image():
     strat = [img(pt={"bounces": MAXB, "only_bounce": 1}, bdpt={"only_s": s}) for s in range(4)]
     assert all(r == rays for _, r in parts + strat)
     assert all(p.max() > 0 for p, _ in parts + strat[1:3])  # (s = 0 alone, a rare hit, may be black in one frame)
-    assert strat[3][0].max() == 0.0  # s = 3 at bounce 1 would be t = 1: light tracing, not implemented
+    # s = 3 at bounce 1 is t = 1: light tracing's splats, black without it
+    assert (strat[3][0].max() > 0) == lt
     Le = np.asarray(primary(sc, accel, cfg.screen, jnp.uint32(7), jnp.uint32(4)).Le, np.float64)
     assert Le.max() > 0  # the light is in view: the test sees the s + t = 2 term
     tol = 1e-5 * full.max()
@@ -497,6 +552,10 @@ def test_T4_traced_knobs_never_recompile():
     for k, s in ((0, -1), (1, 0), (2, 3), (-1, 1)):
         render.frame(cfg, sc, accel, st, render.make_params(1, cfg, pt={"bounces": 2, "only_bounce": k},
                                                             bdpt={"only_s": s}), jnp.uint32(1))
+    for start, pmax in ((1, 0.95), (3, 0.5)):
+        render.frame(cfg, sc, accel, st, render.make_params(2, cfg, pt={"bounces": 3},
+                                                            bdpt={"rr": True, "rr_start": start, "rr_pmax": pmax}),
+                     jnp.uint32(2))
     assert render.frame._cache_size() == n0
 
 
@@ -527,7 +586,7 @@ def test_bdpt_knobs_round_trip():
     c = K.configure("bdpt", {"pt.bounces": 2, "pt.max_bounces": 3, "bdpt.mis_beta": 2}, 8, 8)
     assert c.cfg.variant == "bdpt" and c.cfg.pt.max_bounces == 3 and c.cfg.bdpt == BD.BDPTStatic()
     assert c.effective == {"pt.bounces": 2, "pt.max_bounces": 3, "bdpt.mis_beta": 2, "bdpt.light_tracing": False,
-                           "pt.only_bounce": -1, "bdpt.only_s": -1, "camera_orbit": 0.0}
+                           "pt.only_bounce": -1, "bdpt.only_s": -1, "bdpt.rr": False, "camera_orbit": 0.0}
     assert int(c.params.bdpt.mis_beta) == 2 and int(c.params.pt.bounces) == 2
     assert "bdpt" in render.VARIANTS
 
@@ -539,11 +598,21 @@ def test_bdpt_knobs_round_trip():
     ({"pt.rr": True}, "pt.rr"), ({"sampler": "uniform"}, "sampler"), ({"pt.di_secondary": "ris"}, "pt.di_secondary"),
     ({"bdpt.nope": 1}, "bdpt.nope"), ({"bdpt.only_s": -2}, "bdpt.only_s"), ({"bdpt.only_s": 67}, "bdpt.only_s"),
     ({"pt.only_bounce": 1.5}, "pt.only_bounce"),
+    ({"bdpt.rr": True, "bdpt.rr_pmax": 0.0}, "bdpt.rr_pmax"), ({"bdpt.rr": True, "bdpt.rr_start": 0}, "bdpt.rr_start"),
 ])
 def test_bad_bdpt_config_names_the_key(kv, key):
     with pytest.raises(K.KnobError) as ei:
         K.configure("bdpt", kv, 8, 8)
     assert ei.value.key == key or key in str(ei.value), str(ei.value)
+
+
+def test_bdpt_roulette_knobs_are_recorded_only_when_used():
+    """bdpt.rr_start / rr_pmax are inert at bdpt.rr = false (as pt.rr_start at pt.rr = false): accepted, and left out
+    of the row's effective values; with bdpt.rr = true they are recorded."""
+    off = K.configure("bdpt", {"bdpt.rr_start": 2}, 8, 8).effective
+    assert off["bdpt.rr"] is False and "bdpt.rr_start" not in off and "bdpt.rr_pmax" not in off
+    on = K.configure("bdpt", {"bdpt.rr": True, "bdpt.rr_start": 2}, 8, 8).effective
+    assert on["bdpt.rr"] is True and on["bdpt.rr_start"] == 2 and on["bdpt.rr_pmax"] == pytest.approx(0.95)
 
 
 def test_bad_bdpt_objects_name_the_key():

@@ -42,10 +42,18 @@ each path, so the estimator stays unbiased; what is missing is the §5 disk-star
 
 Not implemented: light subpaths from the sun / environment disk,
 ``bdpt.light_paths`` != 1 (one light path per pixel, static capacity N), the light-vertex cells of step 50
-(``bdpt.lvc``, ``bdpt.k_lvc``), the visibility cache on connections, Russian roulette (neither subpath is
-rouletted: the camera path lives to x_{b+2} as ``pt`` with ``pt.rr = false``; the light path to y_b, or
-y_{b+1} with light tracing), lane
+(``bdpt.lvc``, ``bdpt.k_lvc``), the visibility cache on connections, lane
 compaction and the per-bounce counter table (``FrameStats.pt_vertex`` is None for bdpt).
+
+Russian roulette (``bdpt.rr``, traced, off by default as in the references): the camera path's BSDF ray from x_j,
+j >= ``bdpt.rr_start``, survives with P = min(``bdpt.rr_pmax``, max_c beta_j w_j) (pt's rule and its stream
+``rng.PT_RR_DRAW``; a killed ray finds no emission either), the light path's continuation from y_i, i >=
+rr_start, with P = min(rr_pmax, max_c T_i w_i), T_i the light path's BSDF throughput without the emitted-power
+scale of y_0 (stream ``rng.BDPT_LIGHT_RR``: a flux-scaled beta would never roulette a bright light); survivors carry
+1 / P.  The MIS densities ignore P (pbrt does the same: only the partition of the path space matters).  Off, the
+camera walk lives to x_{b+2} and the light walk to y_b (y_{b+1} with light tracing): the same paths and rays as
+before roulette existed, the images bit for bit on the diffuse boxes and within 7.5e-9 on cornell_glossy (XLA
+fuses the GGX arithmetic differently).
 
 Knobs: ``pt.bounces`` (b, traced) and ``pt.max_bounces`` (its static capacity) are shared with ``pt``, so a
 ladder step sweeps b over both integrators and every bdpt row is scored against ``pt``'s reference at its b;
@@ -63,7 +71,7 @@ ends alive) + light-tracing attempts (a live light vertex that projects into the
 NEE, connection and light-tracing shadow rays traced (early-out where the unshadowed
 contribution is 0); ``bsdf_rays`` = the camera path's BSDF rays + the light subpaths' rays; so ``rays`` =
 N (camera) + shadow + bsdf (``render.frame_stats``).  Everything runs in one jit: the light walk is a
-``fori_loop`` over y_1 ... y_b, the camera walk a ``while_loop`` over x_1 ... x_{b+1} with an inner
+``fori_loop`` over y_1 ... y_b (y_{b+1} with light tracing), the camera walk a ``while_loop`` over x_1 ... x_{b+1} with an inner
 ``fori_loop`` over the connections, all on fixed (N, ·) arrays with masks; b traced up to ``pt.max_bounces``.
 """
 from __future__ import annotations
@@ -117,14 +125,26 @@ class BDPTParams:
                                doc="MIS exponent of the strategies' weights: 1 = balance heuristic (pbrt-v4), "
                                    "2 = power heuristic (Veach); also the exponent of the NEE / escaped-ray MIS of "
                                    "infinite lights")
+    rr: jax.Array = knob(False, "bdpt.rr", "bool", used_by=BDPT,
+                         doc="Russian roulette on both subpaths' continuations (pt.rr's rule, off by default: the "
+                             "reference convention); MIS densities ignore the survival probabilities")
+    rr_start: jax.Array = knob(3, "bdpt.rr_start", "int", 1, MAX_BOUNCES + 1, used_by=BDPT,
+                               when_params=lambda p: bool(p.rr), when_doc="bdpt.rr=true",
+                               doc="first vertex whose continuation is rouletted: x_j with j >= rr_start on the camera "
+                                   "path, y_i with i >= rr_start on the light path (y_1 is its first surface vertex)")
+    rr_pmax: jax.Array = knob(0.95, "bdpt.rr_pmax", "float", 1e-6, 1.0, used_by=BDPT,
+                              when_params=lambda p: bool(p.rr), when_doc="bdpt.rr=true",
+                              doc="survival cap: P = min(rr_pmax, max_c T) with T the subpath's throughput after the "
+                                  "continuation's BSDF weight (the light path's without its emitted-power scale)")
     only_s: jax.Array = knob(-1, "bdpt.only_s", "int", -1, MAX_BOUNCES + 2, used_by=BDPT,
                              doc="s >= 0: keep only the strategy with s light vertices, at MIS weight 1 (T12's "
                                  "per-strategy check; with pt.only_bounce = k that is the (s, t = k + 3 - s) "
-                                 "strategy alone, unbiased for bounce k where t >= 2); -1: every strategy, "
+                                 "strategy alone, unbiased for bounce k where t >= 2, or t = 1 with light tracing); -1: every strategy, "
                                  "MIS-weighted.  The paths and counters do not change")
 
 
-PARAM_DTYPES = {"mis_beta": jnp.int32, "only_s": jnp.int32}
+PARAM_DTYPES = {"mis_beta": jnp.int32, "only_s": jnp.int32, "rr": jnp.bool_, "rr_start": jnp.int32,
+                "rr_pmax": jnp.float32}
 
 
 def check_params(values: dict) -> dict:
@@ -159,7 +179,7 @@ def _ratio_sum(fwd, rev, lo, hi, beta2):
 
 
 def mis_weight(cf, cr, t, lf, lr, s, delta_light, beta2, cam_lo=2):
-    """w_{s,t} of pbrt-v4's ``MISWeight`` (light tracing off).  ``cf``/``cr`` (N, T): pdf_fwd / pdf_rev (area
+    """w_{s,t} of pbrt-v4's ``MISWeight``.  ``cf``/``cr`` (N, T): pdf_fwd / pdf_rev (area
     measure) of camera vertex x_k in column k, with the strategy's x_{t-1}, x_{t-2} entries replaced;
     ``lf``/``lr`` (N, S): the same for light vertex y_i (column i), with y_{s-1}, y_{s-2} replaced.  The camera
     ratios run over x_{t-1} ... x_{cam_lo}: ``cam_lo`` = 2 without light tracing (x_1's ratio would be the t = 1
@@ -200,7 +220,7 @@ def _tri_light_area(scene, li):
 # The light subpath
 
 
-def light_subpaths(scene, accel, n_px: int, b, max_bounces: int, seed, frame, extra: int = 0):
+def light_subpaths(scene, accel, n_px: int, b, max_bounces: int, seed, frame, extra: int = 0, rr=None):
     """N light subpaths y_0 ... y_{b+extra} (stacked (S, N, ...) records, S = max_bounces + 1 + extra, vertex i in
     row i; ``extra`` = 1 with light tracing, whose t = 1 strategy at s = b + 2 needs y_{b+1}):
     x, n (geometric, facing the previous vertex; y_0: the emitting side's normal, a point light: the first
@@ -272,7 +292,7 @@ def light_subpaths(scene, accel, n_px: int, b, max_bounces: int, seed, frame, ex
     rec = put(rec, 1, g1, beta1, fwd1, alive1)
 
     def body(i, c):
-        rec, rays = c
+        rec, rays, T = c
         g = GBuffer(hit=rec["alive"][i], x=rec["x"][i], n=rec["n"][i], tri=jnp.full(n_px, -1), mat=rec["mat"][i],
                     wo=rec["wo"][i], depth=jnp.zeros(n_px), Le=zero3)
         u = rng.uniform(rng.BDPT_LIGHT_SAMPLE, seed, frame, (n_px, 3), i, bound=S)
@@ -280,8 +300,15 @@ def light_subpaths(scene, accel, n_px: int, b, max_bounces: int, seed, frame, ex
         cos = dot(g.n, wi)
         ok = g.hit & (p_w > 0) & (cos > 0)
         weight = bsdf_eval(scene, g.mat, g.n, g.wo, wi) * safe_div(cos, p_w)[:, None]
+        inv_p = jnp.ones(n_px)
+        if rr is not None:  # (on, start, pmax): roulette on T, the throughput without the emitted-power scale
+            on, start, pmax = rr
+            P = jnp.where(on & (i >= start), jnp.minimum(pmax, jnp.max(T * weight, axis=-1)), 1.0)
+            survive = rng.uniform(rng.BDPT_LIGHT_RR, seed, frame, (n_px,), i, bound=S) < P
+            ok = ok & survive
+            inv_p = jnp.where(survive, 1.0 / jnp.where(survive, P, 1.0), 0.0)
         hh, n_r = rayquery.closest(accel, scene, g.x, g.n, wi, ok)
-        beta_n = rec["beta"][i] * weight
+        beta_n = rec["beta"][i] * weight * inv_p[:, None]
         alive = ok & (hh.tri >= 0) & jnp.any(beta_n > 0, axis=-1)
         gn = _next_vertex(scene, g, wi, hh, alive)
         dd = gn.x - g.x
@@ -292,9 +319,10 @@ def light_subpaths(scene, accel, n_px: int, b, max_bounces: int, seed, frame, ex
         rev = bsdf_pdf(scene, g.mat, g.n, wi, g.wo) * safe_div(jnp.abs(dot(prev_n, g.wo)), dot(dp, dp))
         rec = put(rec, i + 1, gn, beta_n, fwd, alive)
         rec = {**rec, "rev": rec["rev"].at[i - 1].set(jnp.where(ok & alive, rev, 0.0))}
-        return rec, rays + n_r
+        return rec, rays + n_r, T * weight * inv_p[:, None]
 
-    rec, rays = jax.lax.fori_loop(1, jnp.minimum(b, max_bounces) + extra, body, (rec, rays))
+    T0 = jnp.ones((n_px, 3), jnp.float32)
+    rec, rays, _T = jax.lax.fori_loop(1, jnp.minimum(b, max_bounces) + extra, body, (rec, rays, T0))
     return rec, is_point, rays
 
 
@@ -359,7 +387,11 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
     emitters = f.n_emissive > 0 or f.has_env  # what a BSDF ray can hit
     bound = B + 2  # pt's vertex streams: indices j in [1, B + 1]
 
-    lrec, delta_light, light_rays = light_subpaths(scene, accel, n_px, b, B, seed, frame, extra=int(lt))
+    rr_on = jnp.asarray(bp.rr, jnp.bool_)
+    rr_start = jnp.asarray(bp.rr_start, jnp.int32)
+    rr_pmax = jnp.asarray(bp.rr_pmax, jnp.float32)
+    lrec, delta_light, light_rays = light_subpaths(scene, accel, n_px, b, B, seed, frame, extra=int(lt),
+                                                   rr=(rr_on, rr_start, rr_pmax))
     lf_all, lr_all = lrec["fwd"].T, lrec["rev"].T  # (N, S)
 
     def nee(j, g, beta, cf, cr, cgeo, u_l):
@@ -440,8 +472,13 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
         cos_b = dot(g.n, wi)
         ok = g.hit & (p_b > 0) & (cos_b > 0) & ((j <= b) | emitters)  # at x_{b+1}: only for emission (pt's rule)
         weight = bsdf_eval(scene, g.mat, g.n, g.wo, wi) * safe_div(cos_b, p_b)[:, None]
+        # Russian roulette on the BSDF ray (pt's rule and stream): P = min(rr_pmax, max_c beta weight)
+        P = jnp.where(rr_on & (j >= rr_start), jnp.minimum(rr_pmax, jnp.max(beta * weight, axis=-1)), 1.0)
+        survive = rng.uniform(rng.PT_RR_DRAW, seed, frame, (n_px,), j, bound=bound) < P
+        ok = ok & survive
+        inv_p = jnp.where(survive, 1.0 / jnp.where(survive, P, 1.0), 0.0)
         h, n_bsdf = rayquery.closest(accel, scene, g.x, g.n, wi, ok)
-        beta_n = beta * weight
+        beta_n = beta * weight * inv_p[:, None]
         hit = ok & (h.tri >= 0)
         gn = _next_vertex(scene, g, wi, h, hit)
         dd = gn.x - g.x
