@@ -423,6 +423,7 @@ S0_BLOCK = 2
 STRATEGIES = [(k, s) for k in range(MAXB) for s in range(k + 2)]  # bounce k = 0 ... 2, s = 0 ... k + 1 (t >= 2)
 
 
+@pytest.mark.slow
 @pytest.mark.stat(1)
 def test_T12_each_strategy_alone_matches_pt_only_bounce():
     """cornell_1al (an area light: every strategy samples every path): for bounce k = 0, 1, 2 and each s = 0 ...
