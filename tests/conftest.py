@@ -30,6 +30,7 @@ temporary folder of the session (pytest's basetemp, shared by the xdist workers)
 are already set, so a test run writes nothing into the checkout or the user's ~/.cache.  Tests that
 write results take ``tmp_path`` (e.g. the ``results_dir`` fixture) on top of this.
 """
+import gc
 import os
 import tempfile
 from pathlib import Path
@@ -138,3 +139,45 @@ def make_cfg():
 
     yield _compose
     GlobalHydra.instance().clear()
+
+
+# Compiled code: XLA:CPU maps each compiled executable's code into the process (a few mappings per fusion), and jit
+# caches keep every executable alive.  A 2-core CI run puts ~620 tests with thousands of programs into each xdist
+# worker; the 2026-12-22 rehearsal's worker ran out (LLVM "Cannot allocate memory" while compiling, late in the
+# run) with vm.max_map_count = 65530.  So after any test that leaves the process near the limit (or holding much
+# memory), the jit caches are dropped: a later test recompiles what it needs, and tests that count compilations
+# measure within themselves.  Hysteresis: after a drop the thresholds rise above what is left, so memory that is
+# not compiled code never makes every test drop the caches.
+def _maps_limit() -> int:
+    try:
+        return int(0.6 * int(Path("/proc/sys/vm/max_map_count").read_text()))
+    except (OSError, ValueError):
+        return 1 << 30
+
+
+_LIMITS = {"maps": _maps_limit(), "rss": (4 << 30) // os.sysconf("SC_PAGE_SIZE")}
+
+
+def _usage() -> tuple[int, int] | None:
+    """(memory mappings, resident pages) of this process; None where /proc is not there."""
+    try:
+        with open("/proc/self/maps", "rb") as f:
+            n_maps = sum(1 for _ in f)
+        return n_maps, int(Path("/proc/self/statm").read_text().split()[1])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+@pytest.fixture(autouse=True)
+def _release_compiled_code():
+    yield
+    u = _usage()
+    if u is None or (u[0] <= _LIMITS["maps"] and u[1] <= _LIMITS["rss"]):
+        return
+    import jax
+
+    jax.clear_caches()
+    gc.collect()
+    after = _usage() or u
+    _LIMITS["maps"] = max(_LIMITS["maps"], after[0] + 5000)
+    _LIMITS["rss"] = max(_LIMITS["rss"], after[1] + (1 << 30) // os.sysconf("SC_PAGE_SIZE"))
