@@ -211,6 +211,13 @@ def _emit_dir_pdf(scene, li, w):
     return jnp.where(two, 0.5 * jnp.abs(c) * INV_PI, jnp.maximum(c, 0.0) * INV_PI)
 
 
+def _prev_geo(lrec, i):
+    """|cos| / r^2 at light vertex y_{i-1} toward y_i: a solid-angle pdf at y_i turned into area measure at y_{i-1}
+    (the reverse density a connection or a light-tracing strategy substitutes there)."""
+    d = lrec["x"][i] - lrec["x"][i - 1]
+    return safe_div(jnp.abs(dot(lrec["n"][i - 1], lrec["wo"][i])), dot(d, d))
+
+
 def _tri_light_area(scene, li):
     f = scene.features
     return scene.tri_area[scene.light_tri[jnp.clip(li, 0, max(f.n_emissive - 1, 0))]]
@@ -448,8 +455,7 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
             # the four pdfs this strategy changes
             cr_s = _put(_put(cr, j, bsdf_pdf(scene, ymat, yn, ywo, -w) * safe_div(jnp.abs(cos_x), r2)), j - 1,
                         bsdf_pdf(scene, g.mat, g.n, w, g.wo) * cgeo)
-            ygeo = safe_div(jnp.abs(dot(lrec["n"][i - 1], ywo)),
-                            dot(yx - lrec["x"][i - 1], yx - lrec["x"][i - 1]))  # |cos_{s-2}| / r^2 at y_{s-2}
+            ygeo = _prev_geo(lrec, i)
             lr_s = _put(_put(lr_all, i, bsdf_pdf(scene, g.mat, g.n, g.wo, w) * safe_div(jnp.abs(cos_y), r2)), i - 1,
                         bsdf_pdf(scene, ymat, yn, -w, ywo) * ygeo)
             wgt = sel(mis_weight(cf, cr_s, j + 1, lf_all, lr_s, s, delta_light, beta2, cam_lo), s, j + 1)
@@ -559,7 +565,7 @@ def light_trace(scene, accel, lrec, lf_all, lr_all, delta_light, b, B, cam, scre
         attempt = yalive & inside & (d2 > 0)
         live = attempt & (luminance(C) > 0)
         vis, n_r = rayquery.shadow(accel, scene, yx, yn, w, d, live)
-        ygeo = safe_div(jnp.abs(dot(lrec["n"][i - 1], ywo)), dot(yx - lrec["x"][i - 1], yx - lrec["x"][i - 1]))
+        ygeo = _prev_geo(lrec, i)
         lr_s = _put(_put(lr_all, i, p_cam * safe_div(cos_y, d2)), i - 1, bsdf_pdf(scene, ymat, yn, w, ywo) * ygeo)
         s = i + 1
         wgt = sel(mis_weight(cf0, cf0, 1, lf_all, lr_s, s, delta_light, beta2, 1), s, 1)
