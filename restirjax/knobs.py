@@ -11,7 +11,8 @@ Its declaration sits on the field of the renderer's own config type that it sets
 * ``PTStatic`` / ``PTParams`` (``restirjax/integrators/pt.py``): the path tracer (``pt.max_bounces`` static,
   ``pt.bounces`` and the roulette traced; b > pt.max_bounces is a ``KnobError`` naming both);
 * ``BDPTStatic`` / ``BDPTParams`` (``restirjax/integrators/bdpt.py``): bidirectional path tracing
-  (``bdpt.light_tracing`` static, ``bdpt.mis_beta``, ``bdpt.only_s`` and the roulette ``bdpt.rr*`` traced; bdpt
+  (``bdpt.light_tracing`` and the cache ``bdpt.lvc`` static, ``bdpt.mis_beta``, ``bdpt.only_s``, the roulette
+  ``bdpt.rr*`` and the cache's ``bdpt.k_lvc`` / ``lvc_share`` / ``lvc_footprint`` traced; bdpt
   also consumes ``pt.bounces`` /
   ``pt.max_bounces`` / ``pt.only_bounce``);
 * ``RestirPTStatic`` / ``RestirPTParams`` (``restirjax/integrators/restir_pt.py``): ReSTIR PT (``restir_pt.shift``
@@ -189,7 +190,11 @@ def preset_values(cls, integrator: str) -> dict[str, Any]:
 # itself as unavailable (``ladder.steps``); anywhere else the value is refused with the allowed choices.
 PENDING_CHOICES: dict[str, dict[str, str]] = {}
 
-PENDING: tuple[Knob, ...] = ()
+PENDING: tuple[Knob, ...] = (
+    Knob(key="bdpt.connection_vis", kind="choice", choices=("trace", "cv_rr"), used_by=("bdpt",),
+         doc="who answers bdpt's connection shadow rays: trace (every one traced) or the visibility cache keyed by "
+             "the (camera cell, light cell) pair in cv_rr mode (step 50; not implemented)"),
+)
 
 # ``pt`` with the pool at secondary vertices but vanilla DI at x_1 runs only restir_3d's pool fill
 # (``rtxdi.pool_fill``): of restir_3d's knobs it consumes these (the fresh K-RIS of the writers, the pool's
@@ -243,9 +248,10 @@ RPT_OWNERS = ("rpt_static", "rpt_params")
 TRACED_OWNERS = ("params", "vc_params", "pt_params", "render_params", "bdpt_params", "rpt_params")
 
 
-def consumes(k: Knob, integrator: str, st=None, vc=None, pt=None, rpt=None) -> bool:
+def consumes(k: Knob, integrator: str, st=None, vc=None, pt=None, rpt=None, bd=None) -> bool:
     """Whether ``integrator`` (with resolved static config ``st``; ``vc``: its ``VisCacheStatic``, None
-    without the ``viscache`` feature; ``pt``: its ``PTStatic``) consumes knob ``k``."""
+    without the ``viscache`` feature; ``pt``: its ``PTStatic``; ``rpt`` / ``bd``: its ``RestirPTStatic`` /
+    ``BDPTStatic``) consumes knob ``k``."""
     if integrator == "pt" and k.owner in ("static", "params"):  # pt's ReSTIR part (PTStatic.restir_variant)
         rv = pt.restir_variant if pt is not None else None
         if rv is None or (pt.pool_fill and k.key not in PT_POOL_FILL_KNOBS):
@@ -257,8 +263,8 @@ def consumes(k: Knob, integrator: str, st=None, vc=None, pt=None, rpt=None) -> b
         return vc is not None and (k.when is None or bool(k.when(vc)))
     if k.owner in PT_OWNERS:
         return k.when is None or pt is None or bool(k.when(pt))
-    if k.owner in BDPT_OWNERS:
-        return k.when is None
+    if k.owner in BDPT_OWNERS:  # ``bd``: the BDPTStatic (bdpt.lvc)
+        return k.when is None or bd is None or bool(k.when(bd))
     if k.owner in RPT_OWNERS:  # ``rpt``: the RestirPTStatic (switches such as restir_pt.spatial)
         return k.when is None or rpt is None or bool(k.when(rpt))
     return k.when is None or st is None or bool(k.when(st))
@@ -364,7 +370,7 @@ def configure(integrator: str, knob_values: dict[str, Any], width: int, height: 
     unused = []
     for key in knob_values:
         k = reg[key]
-        if not consumes(k, integrator, st, vc, pts, rps):
+        if not consumes(k, integrator, st, vc, pts, rps, bds):
             if strict:
                 if k.owner in VC_OWNERS and integrator in k.used_by and vc is None:
                     why = f"{integrator} consumes it only with features: [viscache]"
@@ -379,7 +385,7 @@ def configure(integrator: str, knob_values: dict[str, Any], width: int, height: 
                 raise KnobError(where + key, knob_values[key], f"{why}; it is consumed by {k.consumers()}")
             unused.append(key)
     for k in reg.values():
-        if k.hi_field and consumes(k, integrator, st, vc, pts, rps):
+        if k.hi_field and consumes(k, integrator, st, vc, pts, rps, bds):
             src = param_kw if k.owner == "params" else static_kw
             bound = getattr(st, k.hi_field)
             if src.get(k.field) is not None and src[k.field] > bound:
@@ -423,7 +429,8 @@ def effective_values(rc, params) -> dict[str, Any]:
     traced = {"params": params.restir, "vc_params": params.viscache, "pt_params": params.pt, "render_params": params,
               "bdpt_params": params.bdpt, "rpt_params": params.rpt}
     for k in registry().values():
-        if k.owner == "pending" or not consumes(k, rc.variant, st, vc, getattr(rc, "pt", None), getattr(rc, "rpt", None)):
+        if k.owner == "pending" or not consumes(k, rc.variant, st, vc, getattr(rc, "pt", None), getattr(rc, "rpt", None),
+                                                  getattr(rc, "bdpt", None)):
             continue
         if k.when_params is not None and not bool(k.when_params(traced[k.owner])):
             continue  # inert under the traced values it was given (e.g. rr_start at pt.rr off)

@@ -211,6 +211,9 @@ BDPT_LIGHT_SAMPLE = declare("bdpt.light", BDPT_LIGHT, 0, PT_MAX_VERTICES,
                             "(N, 3) per light vertex y_i, i >= 1, at index i: BSDF direction, lobe choice")
 BDPT_LIGHT_RR = declare("bdpt.light_rr", BDPT_LIGHT, PT_MAX_VERTICES, PT_MAX_VERTICES,
                         "(N,) per light vertex y_i, i >= 1, at index i: Russian roulette on its continuation")
+BDPT_LVC_K_MAX = 16  # most light-vertex-cache entries a camera vertex resamples (bdpt.k_lvc <= this)
+BDPT_LVC = declare("bdpt.lvc", BDPT_LIGHT, 2 * PT_MAX_VERTICES, PT_MAX_VERTICES * BDPT_LVC_K_MAX,
+                   "(N, 2) per (camera vertex x_j, draw i) at index j * 16 + i: the cache entry, the selection")
 
 RPT_PATH = declare("restir_pt.path", RPT_PATHS, None,
                    draws="one key at frame 0, folded per lane with (src_frame, src_pix, 2 j + kind): (3,) uniforms of "

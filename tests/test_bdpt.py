@@ -587,7 +587,7 @@ def test_bdpt_knobs_round_trip():
     c = K.configure("bdpt", {"pt.bounces": 2, "pt.max_bounces": 3, "bdpt.mis_beta": 2}, 8, 8)
     assert c.cfg.variant == "bdpt" and c.cfg.pt.max_bounces == 3 and c.cfg.bdpt == BD.BDPTStatic()
     assert c.effective == {"pt.bounces": 2, "pt.max_bounces": 3, "bdpt.mis_beta": 2, "bdpt.light_tracing": False,
-                           "pt.only_bounce": -1, "bdpt.only_s": -1, "bdpt.rr": False, "camera_orbit": 0.0}
+                           "pt.only_bounce": -1, "bdpt.only_s": -1, "bdpt.rr": False, "bdpt.lvc": "off", "camera_orbit": 0.0}
     assert int(c.params.bdpt.mis_beta) == 2 and int(c.params.pt.bounces) == 2
     assert "bdpt" in render.VARIANTS
 

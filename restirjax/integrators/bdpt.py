@@ -40,9 +40,22 @@ weight 1), which is ``pt``'s two-technique MIS.  Weights still sum to one over t
 each path, so the estimator stays unbiased; what is missing is the §5 disk-start for the sun / sky
 (a light path from outside the scene), i.e. a variance, not an expectation, difference.
 
+The light-vertex cache (static ``bdpt.lvc`` = cell | scene, off by default; step 50).  Every live light vertex
+y_1 ... y_b of the frame's N light paths is an entry, keyed (``lvc_key``) by its grid cell (scope cell: the level
+whose cell spans ``bdpt.lvc_footprint`` pixels at its distance from the camera, so the key is a function of the
+position alone) or by one key for all (scope scene: Davidovic et al. 2014's light vertex cache); ``lvc_build`` sorts
+the entries by key.  At each camera vertex x_j (j <= b) ``lvc_connect`` draws ``bdpt.k_lvc`` entries uniformly from
+the run of x_j's key, resamples one by its unshadowed connection and traces one shadow ray; the estimate is
+unbiased because every light path is independent of the pixel's camera path and the run's size n is known (the
+(n / N) factor).  MIS: a connection strategy (s, t)'s weight w_{s,t} is shared between the pixel's own connection
+(1 - ``bdpt.lvc_share``) and the cache connection (``bdpt.lvc_share``) wherever the cache can produce the path (its
+y_{s-1} under x_{t-1}'s key: a deterministic function of the path), so the weights still sum to one; the share is a
+fixed proxy (the cache connection's density, a resampled one, has no closed form).  Counters: the cache
+connections are visibility queries (camera vertices whose key has entries) and shadow rays.
+
 Not implemented: light subpaths from the sun / environment disk,
-``bdpt.light_paths`` != 1 (one light path per pixel, static capacity N), the light-vertex cells of step 50
-(``bdpt.lvc``, ``bdpt.k_lvc``), the visibility cache on connections, lane
+``bdpt.light_paths`` != 1 (one light path per pixel, static capacity N), the visibility cache on connections
+(``bdpt.connection_vis``, declared as pending), light-subpath roulette from the cache's cell statistics, lane
 compaction and the per-bounce counter table (``FrameStats.pt_vertex`` is None for bdpt).
 
 Russian roulette (``bdpt.rr``, traced, off by default as in the references): the camera path's BSDF ray from x_j,
@@ -67,8 +80,8 @@ selects on the same paths, so the counters do not change.  The light pmf is alwa
 power sampler's (the ``sampler`` knob is not consumed).
 
 Counters: ``vis_queries`` = NEE queries (live camera vertices x_1 ... x_{b+1}) + connection attempts (both
-ends alive) + light-tracing attempts (a live light vertex that projects into the image); ``shadow_rays`` = the
-NEE, connection and light-tracing shadow rays traced (early-out where the unshadowed
+ends alive) + light-tracing attempts (a live light vertex that projects into the image) + cache connections;
+``shadow_rays`` = the NEE, connection, cache and light-tracing shadow rays traced (early-out where the unshadowed
 contribution is 0); ``bsdf_rays`` = the camera path's BSDF rays + the light subpaths' rays; so ``rays`` =
 N (camera) + shadow + bsdf (``render.frame_stats``).  Everything runs in one jit: the light walk is a
 ``fori_loop`` over y_1 ... y_b (y_{b+1} with light tracing), the camera walk a ``while_loop`` over x_1 ... x_{b+1} with an inner
@@ -82,6 +95,7 @@ import jax
 import jax.numpy as jnp
 
 from .. import rayquery, rng
+from ..restir import hashgrid
 from ..bsdf import bsdf_eval, bsdf_pdf, bsdf_sample
 from ..knobs import checked_values, knob
 from ..lights.lights import emitted, env_pdf, env_radiance, sample_li
@@ -97,6 +111,13 @@ from .vanilla import vanilla_uniforms
 BDPT = ("bdpt",)
 LIGHT_SAMPLER = "power"  # §5: the light subpaths' and NEE's light pmf (context-free, as pbrt-v4's BDPT)
 MIS_BETAS = (1, 2)
+LVC_SCOPES = ("off", "cell", "scene")  # bdpt.lvc: no light-vertex cache, the camera vertex's cell, the whole cache
+LVC_K_MAX = rng.BDPT_LVC_K_MAX  # most resampled cache entries per camera vertex (bdpt.k_lvc <= this)
+_NO_KEY = 0xFFFFFFFF  # the sort key of an empty cache entry (real keys are clipped below it)
+
+
+def _lvc_on(st) -> bool:
+    return st.lvc != "off"
 
 
 class BDPTConfigError(PTConfigError):
@@ -112,9 +133,19 @@ class BDPTStatic:
                                    "camera and splatted to the pixel it projects to (deterministically); off: t = 1 "
                                    "is left out of every MIS denominator and the light walk stops at y_b")
 
+    lvc: str = knob("off", "bdpt.lvc", "choice", choices=LVC_SCOPES, used_by=BDPT,
+                    doc="the light-vertex cache (step 50): every light vertex y_1 ... y_b is a cache entry; each camera "
+                        "vertex resamples bdpt.k_lvc entries (target: the unshadowed connection) and traces one "
+                        "connection, sharing each connection strategy's MIS weight with the pixel's own connection.  "
+                        "cell: entries keyed by the grid cell of their position (level from bdpt.lvc_footprint), read "
+                        "by the camera vertex's own cell; scene: one key, the whole cache (Davidovic et al. 2014's "
+                        "light vertex cache); off: none")
+
     def __post_init__(self):
         if not isinstance(self.light_tracing, bool):
             raise BDPTConfigError("bdpt.light_tracing", self.light_tracing, "true or false")
+        if self.lvc not in LVC_SCOPES:
+            raise BDPTConfigError("bdpt.lvc", self.lvc, f"one of {list(LVC_SCOPES)}")
 
 
 @pytree_dataclass
@@ -141,10 +172,25 @@ class BDPTParams:
                                  "per-strategy check; with pt.only_bounce = k that is the (s, t = k + 3 - s) "
                                  "strategy alone, unbiased for bounce k where t >= 2, or t = 1 with light tracing); -1: every strategy, "
                                  "MIS-weighted.  The paths and counters do not change")
+    k_lvc: jax.Array = knob(4, "bdpt.k_lvc", "int", 1, LVC_K_MAX, used_by=BDPT, when=_lvc_on,
+                            when_doc="bdpt.lvc=cell|scene",
+                            doc="cache entries drawn uniformly (with replacement) from the camera vertex's key per "
+                                "camera vertex and resampled to one connection (RIS, target: its unshadowed "
+                                "contribution)")
+    lvc_share: jax.Array = knob(0.5, "bdpt.lvc_share", "float", 0.0, 1.0, used_by=BDPT, when=_lvc_on,
+                                when_doc="bdpt.lvc=cell|scene",
+                                doc="the share of a connection strategy's MIS weight given to the cache connection "
+                                    "where the cache can produce the path (its light vertex under the camera "
+                                    "vertex's key); the pixel's own connection keeps the rest (0.5: the balance "
+                                    "heuristic of two connections of equal proxy density)")
+    lvc_footprint: jax.Array = knob(16.0, "bdpt.lvc_footprint", "float", 0.25, 4096.0, used_by=BDPT,
+                                    when=lambda st: st.lvc == "cell", when_doc="bdpt.lvc=cell",
+                                    doc="cell size in pixels at the point's distance from the camera (the grid "
+                                        "level of a cache entry and of a camera vertex, both from their position)")
 
 
 PARAM_DTYPES = {"mis_beta": jnp.int32, "only_s": jnp.int32, "rr": jnp.bool_, "rr_start": jnp.int32,
-                "rr_pmax": jnp.float32}
+                "rr_pmax": jnp.float32, "k_lvc": jnp.int32, "lvc_share": jnp.float32, "lvc_footprint": jnp.float32}
 
 
 def check_params(values: dict) -> dict:
@@ -199,6 +245,11 @@ def _heur(p, q, beta2):
 def _put(arr, k, val):
     """arr (N, M) with column k (traced) set to val (N,)."""
     return jnp.where(jnp.arange(arr.shape[1])[None, :] == k, val[:, None], arr)
+
+
+def _put_lanes(arr, k, val):
+    """arr (N, M) with column k[n] of row n set to val[n] (k, val (N,))."""
+    return jnp.where(jnp.arange(arr.shape[1])[None, :] == k[:, None], val[:, None], arr)
 
 
 def _emit_dir_pdf(scene, li, w):
@@ -334,6 +385,39 @@ def light_subpaths(scene, accel, n_px: int, b, max_bounces: int, seed, frame, ex
 
 
 # ---------------------------------------------------------------------------------------------------
+# The light-vertex cache (bdpt.lvc, step 50)
+
+
+def lvc_key(scene, x, cam, height: int, footprint_px, scope: str):
+    """(N,) uint32 cache key of points ``x``: ``scope`` = scene: 0 for every point (one key, the whole cache); cell:
+    the hash (``hashgrid.hash_key``) of the grid cell holding x at the level whose cell spans ``footprint_px``
+    pixels at x's distance from the camera.  The level is a function of the position alone, so a cache entry and a
+    camera vertex at one point share the key, and the key is a deterministic function of the path (what the MIS
+    share needs).  Real keys stay below ``_NO_KEY``."""
+    if scope == "scene":
+        return jnp.zeros(x.shape[0], jnp.uint32)
+    base = hashgrid.base_size(scene)
+    depth = jnp.sqrt(dot(x - cam.origin, x - cam.origin))
+    lvl = hashgrid.level_of(footprint_px * hashgrid.pixel_size(cam, depth, height), base)
+    h1, _ = hashgrid.hash_key(hashgrid.cell_coords(x, lvl, base), lvl)
+    return jnp.minimum(h1, jnp.uint32(_NO_KEY - 1))
+
+
+def lvc_build(scene, lrec, b, B: int, cam, height: int, footprint_px, scope: str):
+    """The cache of this frame's light vertices y_1 ... y_b (rows 1 ... B of the light paths, the live ones with
+    i <= b): per entry e = (i - 1) N + lane its key (``lvc_key``; ``_NO_KEY`` where empty), and the entries sorted
+    by key (a stable argsort: every key's entries are one contiguous run, found by binary search).  Returns
+    (keys (B, N) by row, sorted keys (B N,), order (B N,) entry of each sorted position)."""
+    n_px = lrec["x"].shape[1]
+    rows = jnp.arange(1, B + 1)
+    X = lrec["x"][1:B + 1].reshape(-1, 3)
+    valid = (lrec["alive"][1:B + 1] & (rows[:, None] <= b)).reshape(-1)
+    key = jnp.where(valid, lvc_key(scene, X, cam, height, footprint_px, scope), jnp.uint32(_NO_KEY))
+    order = jnp.argsort(key, stable=True).astype(jnp.int32)
+    return key.reshape(B, n_px), key[order], order
+
+
+# ---------------------------------------------------------------------------------------------------
 # The camera subpath and the strategies
 
 
@@ -366,10 +450,10 @@ def camera_pdf_w(cam, screen, w):
 
 
 def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTParams, seed, frame,
-               light_tracing: bool = False, cam=None, screen=None):
+               light_tracing: bool = False, cam=None, screen=None, lvc: str = "off"):
     """Radiance (N, 3) of the bdpt estimator from the G-buffer ``g`` and the frame's ``Counters``.
     ``light_tracing`` (static) adds the t = 1 strategies, splatted through ``cam`` (this frame's camera) onto
-    ``screen``."""
+    ``screen``; ``lvc`` (static, ``bdpt.lvc``) the light-vertex cache's connections (``lvc_connect``)."""
     f = scene.features
     lt = bool(light_tracing)
     cam_lo = 1 if lt else 2
@@ -400,6 +484,14 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
     lrec, delta_light, light_rays = light_subpaths(scene, accel, n_px, b, B, seed, frame, extra=int(lt),
                                                    rr=(rr_on, rr_start, rr_pmax))
     lf_all, lr_all = lrec["fwd"].T, lrec["rev"].T  # (N, S)
+    use_lvc = lvc != "off" and B >= 1
+    if use_lvc:
+        lvc_keys, lvc_sorted, lvc_order = lvc_build(scene, lrec, b, B, cam, screen.height, bp.lvc_footprint, lvc)
+        share = jnp.clip(jnp.asarray(bp.lvc_share, jnp.float32), 0.0, 1.0)
+        k_lvc = jnp.clip(jnp.asarray(bp.k_lvc, jnp.int32), 1, LVC_K_MAX)
+
+        def key_of(x):
+            return lvc_key(scene, x, cam, screen.height, bp.lvc_footprint, lvc)
 
     def nee(j, g, beta, cf, cr, cgeo, u_l):
         """s = 1 at x_j (t = j + 1): a light from the power sampler, a point on it, one shadow ray."""
@@ -434,8 +526,10 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
         c = jnp.where((live & vis)[:, None], beta * unshadowed * w[:, None], 0.0)
         return c, jnp.sum(g.hit).astype(jnp.int32), rays
 
-    def connect(j, g, beta, cf, cr, cgeo):
-        """s >= 2 at x_j (t = j + 1): y_{s-1} of the lane's light path, s = 2 ... b + 2 - j, one shadow ray each."""
+    def connect(j, g, beta, cf, cr, cgeo, key_x):
+        """s >= 2 at x_j (t = j + 1): y_{s-1} of the lane's light path, s = 2 ... b + 2 - j, one shadow ray each.
+        With the cache, a path whose y_{s-1} shares x_j's key keeps 1 - bdpt.lvc_share of its weight here (the cache
+        connection can produce it and takes the rest)."""
         def body(s, c):
             acc, q, rays = c
             i = s - 1
@@ -459,9 +553,67 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
             lr_s = _put(_put(lr_all, i, bsdf_pdf(scene, g.mat, g.n, g.wo, w) * safe_div(jnp.abs(cos_y), r2)), i - 1,
                         bsdf_pdf(scene, ymat, yn, -w, ywo) * ygeo)
             wgt = sel(mis_weight(cf, cr_s, j + 1, lf_all, lr_s, s, delta_light, beta2, cam_lo), s, j + 1)
+            if use_lvc:
+                wgt = wgt * (1.0 - share * (lvc_keys[i - 1] == key_x))
             acc = acc + jnp.where((live & vis)[:, None], C * wgt[:, None], 0.0)
             return acc, q + jnp.sum(attempt).astype(jnp.int32), rays + n_r
         return jax.lax.fori_loop(2, b + 3 - j, body, (zero3, jnp.int32(0), jnp.int32(0)))
+
+    def lvc_connect(j, g, beta, cf, cr, cgeo, key_x):
+        """The cache connection at x_j (t = j + 1, j <= b): ``bdpt.k_lvc`` entries drawn uniformly from the run of
+        x_j's key (n entries, of this frame's N light paths), resampled by weighted reservoir sampling with the
+        target p^ = luminance of the unshadowed connection C (beta f_x G f_y beta_L), one shadow ray to the winner
+        Y = y_{s-1} of light path ``lane``.  One uniform draw estimates sum_paths sum_{y of the key} C(y) / N without
+        bias by (n / N) C (every light path independent of this pixel's camera path); RIS over k draws makes it
+        C(Y) (n / N) sum_q p^(y_q) / (k p^(Y)).  Entries with s + t > b + 3 have p^ = 0.  The winner's MIS weight:
+        its strategy's w_{s,t} from the ratio walk over light path ``lane``'s densities, times bdpt.lvc_share (the
+        own connection keeps the rest: the two share w_{s,t}, so the weights still sum to one)."""
+        M = lvc_sorted.shape[0]
+        lo = jnp.searchsorted(lvc_sorted, key_x, side="left").astype(jnp.int32)
+        n_e = jnp.searchsorted(lvc_sorted, key_x, side="right").astype(jnp.int32) - lo
+        can = g.hit & (n_e > 0) & (j <= b)
+
+        def entry(e):
+            i, lane = e // n_px + 1, e % n_px
+            yx, yn = lrec["x"][i, lane], lrec["n"][i, lane]
+            ywo, ymat = lrec["wo"][i, lane], lrec["mat"][i, lane]
+            d = yx - g.x
+            r2 = dot(d, d)
+            w = d * safe_div(1.0, jnp.sqrt(r2))[:, None]
+            cos_x, cos_y = dot(g.n, w), dot(yn, -w)
+            G = safe_div(jnp.abs(cos_x) * jnp.abs(cos_y), r2)
+            C = beta * bsdf_eval(scene, g.mat, g.n, g.wo, w) * bsdf_eval(scene, ymat, yn, ywo, -w) * \
+                lrec["beta"][i, lane] * G[:, None]
+            ok = can & lrec["alive"][i, lane] & (r2 > 0) & (i <= b + 1 - j)
+            return jnp.where(ok[:, None], C, 0.0), (i, lane, yn, ywo, ymat, w, r2, cos_x, cos_y)
+
+        def draw(q, c):
+            wsum, e_sel, lum_sel = c
+            u = rng.uniform(rng.BDPT_LVC, seed, frame, (n_px, 2), j * LVC_K_MAX + q, bound=rng.BDPT_LVC.capacity)
+            pos = lo + jnp.minimum((u[:, 0] * n_e).astype(jnp.int32), jnp.maximum(n_e - 1, 0))
+            e = lvc_order[jnp.clip(pos, 0, M - 1)]
+            lum = luminance(entry(e)[0])
+            wsum = wsum + lum
+            take = (lum > 0) & (u[:, 1] * wsum < lum)
+            return wsum, jnp.where(take, e, e_sel), jnp.where(take, lum, lum_sel)
+
+        wsum, e, lum_y = jax.lax.fori_loop(0, k_lvc, draw, (jnp.zeros(n_px), jnp.zeros(n_px, jnp.int32),
+                                                            jnp.zeros(n_px)))
+        C, (i, lane, yn, ywo, ymat, w, r2, cos_x, cos_y) = entry(e)
+        live = can & (wsum > 0) & (lum_y > 0)
+        vis, n_r = rayquery.shadow(accel, scene, g.x, g.n, w, jnp.sqrt(r2), live)
+        # MIS: the path x_0 ... x_j y_{s-1} ... y_0 of light path ``lane`` (s = i + 1 per lane)
+        cr_s = _put(_put(cr, j, bsdf_pdf(scene, ymat, yn, ywo, -w) * safe_div(jnp.abs(cos_x), r2)), j - 1,
+                    bsdf_pdf(scene, g.mat, g.n, w, g.wo) * cgeo)
+        dp = lrec["x"][i, lane] - lrec["x"][i - 1, lane]
+        ygeo = safe_div(jnp.abs(dot(lrec["n"][i - 1, lane], ywo)), dot(dp, dp))
+        lr_s = _put_lanes(_put_lanes(lr_all[lane], i, bsdf_pdf(scene, g.mat, g.n, g.wo, w) *
+                                     safe_div(jnp.abs(cos_y), r2)), i - 1, bsdf_pdf(scene, ymat, yn, -w, ywo) * ygeo)
+        s = i + 1
+        wgt = sel(mis_weight(cf, cr_s, j + 1, lf_all[lane], lr_s, s, delta_light[lane], beta2, cam_lo), s, j + 1)
+        scale = n_e.astype(jnp.float32) / n_px * safe_div(wsum, k_lvc * lum_y)
+        L = jnp.where((live & vis)[:, None], C * (wgt * share * scale)[:, None], 0.0)
+        return L, jnp.sum(can).astype(jnp.int32), n_r
 
     def vertex(c):
         j, g, beta, cf, cr, cgeo, L, cnt = c
@@ -472,7 +624,11 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
         u_l = jnp.where(if_j1, u_l1, u_lj)
         u_b = jnp.where(if_j1, u_b1, u_bj)
         L_nee, q_nee, sh_nee = nee(j, g, beta, cf, cr, cgeo, u_l)
-        L_con, q_con, sh_con = connect(j, g, beta, cf, cr, cgeo)
+        key_x = key_of(g.x) if use_lvc else None
+        L_con, q_con, sh_con = connect(j, g, beta, cf, cr, cgeo, key_x)
+        if use_lvc:
+            L_lvc, q_lvc, sh_lvc = lvc_connect(j, g, beta, cf, cr, cgeo, key_x)
+            L_con, q_con, sh_con = L_con + L_lvc, q_con + q_lvc, sh_con + sh_lvc
         # the BSDF ray x_j -> x_{j+1} (pt's continuation; traced also at j = b + 1 for the emission it finds)
         wi, p_b = bsdf_sample(scene, g.mat, g.n, g.wo, u_b)
         cos_b = dot(g.n, wi)
@@ -582,9 +738,9 @@ def light_trace(scene, accel, lrec, lf_all, lr_all, delta_light, b, B, cam, scre
 def bdpt_pass(cfg, fin, v):
     """Stage: bdpt from the G-buffer (the radiance and its ray counts)."""
     L, c = trace_bdpt(fin.scene, fin.accel, v.g, cfg.pt, fin.params.pt, fin.params.bdpt, fin.params.seed, fin.frame,
-                      light_tracing=cfg.bdpt.light_tracing, cam=v.cam, screen=cfg.screen)
+                      light_tracing=cfg.bdpt.light_tracing, cam=v.cam, screen=cfg.screen, lvc=cfg.bdpt.lvc)
     return v.replace(L=L, counters=v.counters + c)
 
 
-__all__ = ["BDPT", "BDPTConfigError", "BDPTParams", "BDPTStatic", "LIGHT_SAMPLER", "bdpt_pass", "check_params",
-           "camera_pdf_w", "light_subpaths", "light_trace", "make_params", "mis_weight", "splat_sum", "trace_bdpt"]
+__all__ = ["BDPT", "BDPTConfigError", "BDPTParams", "BDPTStatic", "LIGHT_SAMPLER", "LVC_SCOPES", "bdpt_pass",
+           "check_params", "camera_pdf_w", "lvc_build", "lvc_key", "light_subpaths", "light_trace", "make_params", "mis_weight", "splat_sum", "trace_bdpt"]
