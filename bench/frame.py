@@ -34,7 +34,7 @@ def main(argv=None) -> int:
     ap.add_argument("--variant", default="vanilla", help="vanilla, rtxdi_falcor, rtxdi_library, pt, bdpt, restir_pt")
     ap.add_argument("--bounces", default="1,4", help="pt / bdpt only: the b values (one compile: b is traced)")
     ap.add_argument("--compact", action="store_true", help="pt only: lane compaction (pt.compact)")
-    ap.add_argument("--knobs", default="", help="pt only: extra knobs 'key=value;key=value' (values parsed as YAML)")
+    ap.add_argument("--knobs", default="", help="pt-family variants (pt, bdpt, restir_pt): extra knobs 'key=value;key=value' (values parsed as YAML)")
     ap.add_argument("--features", default="", help="pt only: ladder features, e.g. viscache")
     ap.add_argument("--label", default="", help="the variant column's text (default: --variant)")
     ap.add_argument("--backend", default="auto")

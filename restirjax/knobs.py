@@ -190,11 +190,7 @@ def preset_values(cls, integrator: str) -> dict[str, Any]:
 # itself as unavailable (``ladder.steps``); anywhere else the value is refused with the allowed choices.
 PENDING_CHOICES: dict[str, dict[str, str]] = {}
 
-PENDING: tuple[Knob, ...] = (
-    Knob(key="bdpt.connection_vis", kind="choice", choices=("trace", "cv_rr"), used_by=("bdpt",),
-         doc="who answers bdpt's connection shadow rays: trace (every one traced) or the visibility cache keyed by "
-             "the (camera cell, light cell) pair in cv_rr mode (step 50; not implemented)"),
-)
+PENDING: tuple[Knob, ...] = ()
 
 # ``pt`` with the pool at secondary vertices but vanilla DI at x_1 runs only restir_3d's pool fill
 # (``rtxdi.pool_fill``): of restir_3d's knobs it consumes these (the fresh K-RIS of the writers, the pool's

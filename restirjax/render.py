@@ -104,8 +104,8 @@ class RenderConfig:
             if self.sampler != BDPT_SAMPLER:
                 raise ConfigError(f"sampler={self.sampler!r} is not allowed for bdpt: its light pmf is always "
                                   f"{BDPT_SAMPLER!r} (pathtracing.md §5)")
-            if self.restir is not None or (self.viscache is not None and self.viscache.on):
-                raise ConfigError("bdpt takes no restir= and no visibility cache")
+            if self.restir is not None:
+                raise ConfigError("bdpt takes no restir= (its visibility cache answers the connections only)")
         if self.pt is not None:  # pt's ReSTIR structure: its primary DI variant's, or restir_3d's pool
             rv = self.pt.restir_variant
             if rv is None and self.restir is not None:

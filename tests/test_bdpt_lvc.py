@@ -206,3 +206,69 @@ def test_bad_cache_config_names_the_key(kv, key):
     assert ei.value.key == key, str(ei.value)
     with pytest.raises(BD.BDPTConfigError, match="bdpt.lvc"):
         BD.BDPTStatic(lvc="global")
+
+
+# ---------------------------------------------------------------------------------------------------
+# The visibility cache on the connections (features: [viscache], stage nee: the cell-pair key)
+
+# trusts keys early and often: one observation, any mean, light buckets ~ the distance (light_angle 1 rad): the
+# connections' far ends are spread over the box, so the default 0.0625 rad buckets rarely repeat at 8 x 8
+CV_AGGRESSIVE = {"viscache.mode": "cv_rr", "viscache.ct": 1.0, "viscache.vt": 0.5, "viscache.light_angle": 1.0}
+
+
+def _vc_config(knobs: dict, res: int = RES, b: int = 3, lvc: str = "off"):
+    kv = {"pt.bounces": b, "pt.max_bounces": MAXB, "bdpt.lvc": lvc, **knobs}
+    if lvc == "cell":
+        kv["bdpt.lvc_footprint"] = FP
+    return K.configure("bdpt", kv, res, res, 0, features=("viscache",) if knobs else ())
+
+
+@functools.lru_cache(maxsize=None)
+def _vc_moments(scene: str, knobs: tuple, frames: int, seed: int, lvc: str = "off"):
+    c = _vc_config(dict(knobs), lvc=lvc)
+    sc = render.prepare(load_scene(scene), c.cfg)
+    accel = build_accel(sc)
+    p = c.params.replace(seed=jnp.uint32(seed))
+    _st, S, S2, tot = render.accumulate(c.cfg, sc, accel, render.init_state(c.cfg, sc), p, jnp.uint32(0), frames)
+    assert int(tot.nonfinite) == 0
+    S, S2 = np.asarray(S, np.float64), np.asarray(S2, np.float64)
+    m = S / frames
+    return (m, np.maximum(S2 / frames - m * m, 0.0) * frames / (frames - 1)), tot
+
+
+@pytest.mark.stat(1)
+def test_T12_cv_rr_on_connections_equals_pt_per_pixel():
+    """bdpt with the visibility cache in cv_rr mode answering every connection (and, second case, the cell-scope
+    cache connections too), trusting keys after one observation (``CV_AGGRESSIVE``: about 40 % of the connections are
+    answered from the cache), against pt at b = 3 on cornell_1al: 2 x 64 x 3 comparisons, Sidak at ALPHA (|z| < 4.15).  The
+    cache must have skipped shadow rays (vc_traced < vc_queries), else the test tests nothing."""
+    ref = _moments("pt", "cornell_1al", 3, T12_FRAMES, 202 + 3)
+    res = []
+    for c, lvc in enumerate(("off", "cell")):
+        mv, tot = _vc_moments("cornell_1al", tuple(CV_AGGRESSIVE.items()), T12_FRAMES, 960 + c, lvc)
+        assert int(tot.vc_traced) < 0.8 * int(tot.vc_queries), (int(tot.vc_traced), int(tot.vc_queries))
+        z = _pixel_z(mv, ref, T12_FRAMES)
+        res.append((lvc, float(np.max(np.abs(z))), z))
+    _check_t12(res, 2 * RES * RES * 3)
+
+
+def test_cache_that_trusts_nothing_is_no_cache():
+    """viscache.ct = inf: no key is ever trusted, so every connection is traced and the image is bdpt's without the
+    cache (same seed, 16 frames; within 1e-6 of the peak: the cache's build fuses the arithmetic differently) with
+    the same shadow rays; every connection is a cache query and is traced."""
+    (m0, _v0), t0 = _vc_moments("cornell_3al", (), 16, 7)
+    (m1, _v1), t1 = _vc_moments("cornell_3al", (("viscache.mode", "cv_rr"), ("viscache.ct", float("inf"))), 16, 7)
+    np.testing.assert_allclose(m1, m0, rtol=0, atol=1e-6 * m0.max())
+    assert int(t1.shadow_rays) == int(t0.shadow_rays)
+    assert int(t1.vc_traced) == int(t1.vc_queries) > 0
+
+
+def test_cache_on_connections_learns_and_records():
+    """With the cache the table fills (live keys after the frames) and the skip mode (biased: its rows say
+    viscache.mode=skip) runs finite; configure records the viscache knobs on the bdpt row."""
+    _mv, tot = _vc_moments("cornell_3al", (("viscache.mode", "skip"),), 16, 8)
+    assert int(tot.vc_live_keys) > 0 and int(tot.vc_traced) <= int(tot.vc_queries)
+    eff = _vc_config(CV_AGGRESSIVE).effective
+    assert eff["viscache.mode"] == "cv_rr" and eff["viscache.ct"] == 1.0 and eff["bdpt.lvc"] == "off"
+    with pytest.raises(K.KnobError, match="viscache"):
+        K.configure("bdpt", {"viscache.mode": "cv_rr"}, 8, 8)  # without features: [viscache]

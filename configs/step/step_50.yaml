@@ -5,8 +5,9 @@
 # MIS weight with the pixel's own connection (bdpt.lvc_share 0.5).  Two scopes: `cell` (the spec's light-vertex
 # cells: entries keyed by their grid cell, read by the camera vertex's own cell, level from a 16 px footprint) and
 # `scene` (one key: the whole cache, Davidovic et al. 2014's light vertex cache) as the control that separates the
-# resampling from the cells.  The spec's third variant, the visibility cache answering the connections' shadow rays
-# in cv_rr mode, is declared (bdpt.connection_vis) but not implemented: the ladder lists it as skipped.
+# resampling from the cells.  bdpt_lvc_cell_cv adds the visibility cache on every connection's shadow ray (own and
+# cache connections; stage nee, keyed by the camera vertex's cell and the light vertex's bucket) in cv_rr mode
+# (unbiased), with the carried ct / vt / q_min.
 step:
   id: 50
   title: "What the caches add to BDPT"
@@ -16,7 +17,7 @@ step:
     - {label: bdpt, integrator: bdpt}
     - {label: bdpt_lvc_cell, integrator: bdpt, params: {bdpt.lvc: cell}}
     - {label: bdpt_lvc_scene, integrator: bdpt, params: {bdpt.lvc: scene}}
-    - {label: bdpt_lvc_cell_cv, integrator: bdpt, params: {bdpt.lvc: cell, bdpt.connection_vis: cv_rr}}
+    - {label: bdpt_lvc_cell_cv, integrator: bdpt, features: [viscache], params: {bdpt.lvc: cell, viscache.mode: cv_rr}}
   baseline: bdpt
   sweep:
     pt.bounces: [4]
@@ -26,7 +27,7 @@ step:
     delta_metrics: [relmse, err_pct, bias_pct]
     ratio_metrics: [shadow_rays_per_px, rays_per_px]
     equal_time_metric: relmse
-  carries_in: []
+  carries_in: [viscache.ct, viscache.vt, viscache.q_min]
   carries_out: []
 scene: [cornell_1al, cornell_3al, sponza, bistro_interior]
 spp: [4, 16]

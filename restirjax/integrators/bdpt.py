@@ -53,10 +53,16 @@ y_{s-1} under x_{t-1}'s key: a deterministic function of the path), so the weigh
 fixed proxy (the cache connection's density, a resampled one, has no closed form).  Counters: the cache
 connections are visibility queries (camera vertices whose key has entries) and shadow rays.
 
+The visibility cache on the connections (``features: [viscache]``; step 50).  Every connection's shadow ray (s >=
+2, own and cache connections) is a cache query of stage ``nee`` at path vertex k = j - 1 of x_j, keyed by x_j's cell
+and the light vertex's bucket (``viscache.query.address`` with the local-light tag: the (camera cell, light cell)
+pair); ``viscache.mode`` = cv_rr keeps the expectation (V^ = mu + [traced] (V - mu) / q), skip is biased and its
+rows say so.  The table learns from each camera vertex's s = 2 connection (one record row per x_j, into the frame's
+one update); NEE (s = 1) and light tracing always trace.
+
 Not implemented: light subpaths from the sun / environment disk,
-``bdpt.light_paths`` != 1 (one light path per pixel, static capacity N), the visibility cache on connections
-(``bdpt.connection_vis``, declared as pending), light-subpath roulette from the cache's cell statistics, lane
-compaction and the per-bounce counter table (``FrameStats.pt_vertex`` is None for bdpt).
+``bdpt.light_paths`` != 1 (one light path per pixel, static capacity N), light-subpath roulette from the cache's
+cell statistics, lane compaction and the per-bounce counter table (``FrameStats.pt_vertex`` is None for bdpt).
 
 Russian roulette (``bdpt.rr``, traced, off by default as in the references): the camera path's BSDF ray from x_j,
 j >= ``bdpt.rr_start``, survives with P = min(``bdpt.rr_pmax``, max_c beta_j w_j) (pt's rule and its stream
@@ -104,6 +110,8 @@ from ..pipeline import Counters
 from ..sampling import (INV_4PI, INV_PI, dot, luminance, safe_div, sample_cosine_hemisphere, sample_triangle,
                         sample_uniform_sphere, to_world)
 from ..types import pytree_dataclass
+from ..viscache import query as vc_query
+from ..viscache import stage as vc_stage
 from .gbuffer import GBuffer, project
 from .pt import MAX_BOUNCES, PTConfigError, PTParams, PTStatic, _next_vertex
 from .vanilla import vanilla_uniforms
@@ -450,10 +458,12 @@ def camera_pdf_w(cam, screen, w):
 
 
 def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTParams, seed, frame,
-               light_tracing: bool = False, cam=None, screen=None, lvc: str = "off"):
-    """Radiance (N, 3) of the bdpt estimator from the G-buffer ``g`` and the frame's ``Counters``.
-    ``light_tracing`` (static) adds the t = 1 strategies, splatted through ``cam`` (this frame's camera) onto
-    ``screen``; ``lvc`` (static, ``bdpt.lvc``) the light-vertex cache's connections (``lvc_connect``)."""
+               light_tracing: bool = False, cam=None, screen=None, lvc: str = "off", qr=None):
+    """Radiance (N, 3) of the bdpt estimator from the G-buffer ``g``, the frame's ``Counters`` and the visibility
+    cache's lane records (None without ``qr``).  ``light_tracing`` (static) adds the t = 1 strategies, splatted
+    through ``cam`` (this frame's camera) onto ``screen``; ``lvc`` (static, ``bdpt.lvc``) the light-vertex cache's
+    connections (``lvc_connect``); ``qr`` (a ``viscache.query.Querier``, or None) answers the connections' shadow
+    rays (``con_vis``)."""
     f = scene.features
     lt = bool(light_tracing)
     cam_lo = 1 if lt else 2
@@ -470,7 +480,7 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
 
     Le = jnp.where(sel(1.0, 0, 2) > 0, g.Le, zero3)  # s + t = 2: the emission x_1 shows the camera
     if f.n_lights == 0:
-        return Le, Counters.zeros().set(vis_queries=jnp.sum(g.hit))
+        return Le, Counters.zeros().set(vis_queries=jnp.sum(g.hit)), None
     B = st.max_bounces
     b = jnp.clip(jnp.asarray(p.bounces, jnp.int32), 0, B)
     beta2 = jnp.asarray(bp.mis_beta, jnp.int32) == 2
@@ -484,6 +494,18 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
     lrec, delta_light, light_rays = light_subpaths(scene, accel, n_px, b, B, seed, frame, extra=int(lt),
                                                    rr=(rr_on, rr_start, rr_pmax))
     lf_all, lr_all = lrec["fwd"].T, lrec["rev"].T  # (N, S)
+    vc_on = qr is not None and qr.vc.answers("nee")
+    no_light = jnp.full(n_px, -1, jnp.int32)  # a connection's "light" is a surface point: the local light bucket
+
+    def con_vis(j, x, n, w, dist, live, C):
+        """The connection x_j -> y (unit ``w``, length ``dist``): C on ``live`` lanes times its visibility, traced or
+        (``qr``) the visibility cache's answer at path vertex k = j - 1 (stage nee: the cell-pair key of x's cell
+        and y's bucket; cv_rr keeps the expectation).  Returns (C V, rays, counters, records)."""
+        if not vc_on:
+            vis, n_r = rayquery.shadow(accel, scene, x, n, w, dist, live)
+            return jnp.where((live & vis)[:, None], C, 0.0), n_r, Counters.zeros().set(shadow_rays=n_r), None
+        ans = rayquery.shadow_cached(qr, "nee", j - 1, accel, scene, x, n, no_light, w, dist, live)
+        return rayquery.shadowed(ans, C, live), ans.rays, ans.counters, ans.rec
     use_lvc = lvc != "off" and B >= 1
     if use_lvc:
         lvc_keys, lvc_sorted, lvc_order = lvc_build(scene, lrec, b, B, cam, screen.height, bp.lvc_footprint, lvc)
@@ -531,7 +553,7 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
         With the cache, a path whose y_{s-1} shares x_j's key keeps 1 - bdpt.lvc_share of its weight here (the cache
         connection can produce it and takes the rest)."""
         def body(s, c):
-            acc, q, rays = c
+            acc, q, cnt, rec = c
             i = s - 1
             yx, yn, ywo = lrec["x"][i], lrec["n"][i], lrec["wo"][i]
             ymat, ybeta, yalive = lrec["mat"][i], lrec["beta"][i], lrec["alive"][i]
@@ -545,7 +567,6 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
             C = beta * fx * fy * ybeta * G[:, None]
             attempt = g.hit & yalive & (r2 > 0)
             live = attempt & (luminance(C) > 0)
-            vis, n_r = rayquery.shadow(accel, scene, g.x, g.n, w, jnp.sqrt(r2), live)
             # the four pdfs this strategy changes
             cr_s = _put(_put(cr, j, bsdf_pdf(scene, ymat, yn, ywo, -w) * safe_div(jnp.abs(cos_x), r2)), j - 1,
                         bsdf_pdf(scene, g.mat, g.n, w, g.wo) * cgeo)
@@ -555,9 +576,14 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
             wgt = sel(mis_weight(cf, cr_s, j + 1, lf_all, lr_s, s, delta_light, beta2, cam_lo), s, j + 1)
             if use_lvc:
                 wgt = wgt * (1.0 - share * (lvc_keys[i - 1] == key_x))
-            acc = acc + jnp.where((live & vis)[:, None], C * wgt[:, None], 0.0)
-            return acc, q + jnp.sum(attempt).astype(jnp.int32), rays + n_r
-        return jax.lax.fori_loop(2, b + 3 - j, body, (zero3, jnp.int32(0), jnp.int32(0)))
+            CV, _n_r, cc, rec_s = con_vis(j, g.x, g.n, w, jnp.sqrt(r2), live, C * wgt[:, None])
+            if rec is not None:  # the cache learns from each vertex's s = 2 connection (one record row per x_j)
+                rec = jax.tree.map(lambda a, r_: jnp.where(s == 2, r_, a), rec, rec_s)
+            return acc + CV, q + jnp.sum(attempt).astype(jnp.int32), cnt + cc, rec
+        rec0 = vc_query.empty_records(qr, 1, n_px) if vc_on else None
+        rec0 = None if rec0 is None else jax.tree.map(lambda a: a[0], rec0)
+        acc, q, cnt, rec = jax.lax.fori_loop(2, b + 3 - j, body, (zero3, jnp.int32(0), Counters.zeros(), rec0))
+        return acc, q, cnt, rec
 
     def lvc_connect(j, g, beta, cf, cr, cgeo, key_x):
         """The cache connection at x_j (t = j + 1, j <= b): ``bdpt.k_lvc`` entries drawn uniformly from the run of
@@ -569,8 +595,12 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
         its strategy's w_{s,t} from the ratio walk over light path ``lane``'s densities, times bdpt.lvc_share (the
         own connection keeps the rest: the two share w_{s,t}, so the weights still sum to one)."""
         M = lvc_sorted.shape[0]
-        lo = jnp.searchsorted(lvc_sorted, key_x, side="left").astype(jnp.int32)
-        n_e = jnp.searchsorted(lvc_sorted, key_x, side="right").astype(jnp.int32) - lo
+        if lvc == "scene":  # one key: the run is every live entry, sorted first
+            lo = jnp.zeros(n_px, jnp.int32)
+            n_e = jnp.broadcast_to(jnp.sum(lvc_sorted != jnp.uint32(_NO_KEY), dtype=jnp.int32), (n_px,))
+        else:  # the binary search unrolled: one kernel, not a loop of ~log2(M) launches
+            lo = jnp.searchsorted(lvc_sorted, key_x, side="left", method="scan_unrolled").astype(jnp.int32)
+            n_e = jnp.searchsorted(lvc_sorted, key_x, side="right", method="scan_unrolled").astype(jnp.int32) - lo
         can = g.hit & (n_e > 0) & (j <= b)
 
         def entry(e):
@@ -601,7 +631,6 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
                                                             jnp.zeros(n_px)))
         C, (i, lane, yn, ywo, ymat, w, r2, cos_x, cos_y) = entry(e)
         live = can & (wsum > 0) & (lum_y > 0)
-        vis, n_r = rayquery.shadow(accel, scene, g.x, g.n, w, jnp.sqrt(r2), live)
         # MIS: the path x_0 ... x_j y_{s-1} ... y_0 of light path ``lane`` (s = i + 1 per lane)
         cr_s = _put(_put(cr, j, bsdf_pdf(scene, ymat, yn, ywo, -w) * safe_div(jnp.abs(cos_x), r2)), j - 1,
                     bsdf_pdf(scene, g.mat, g.n, w, g.wo) * cgeo)
@@ -612,11 +641,11 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
         s = i + 1
         wgt = sel(mis_weight(cf, cr_s, j + 1, lf_all[lane], lr_s, s, delta_light[lane], beta2, cam_lo), s, j + 1)
         scale = n_e.astype(jnp.float32) / n_px * safe_div(wsum, k_lvc * lum_y)
-        L = jnp.where((live & vis)[:, None], C * (wgt * share * scale)[:, None], 0.0)
-        return L, jnp.sum(can).astype(jnp.int32), n_r
+        L, _n_r, cc, _rec = con_vis(j, g.x, g.n, w, jnp.sqrt(r2), live, C * (wgt * share * scale)[:, None])
+        return L, jnp.sum(can).astype(jnp.int32), cc
 
     def vertex(c):
-        j, g, beta, cf, cr, cgeo, L, cnt = c
+        j, g, beta, cf, cr, cgeo, L, cnt, recs = c
         if_j1 = j == 1
         u_l1, u_b1 = vanilla_uniforms(scene, seed, frame, n_px, need_bsdf=True)
         u_lj = rng.uniform(rng.PT_NEE_SAMPLE, seed, frame, (n_px, 3), j, bound=bound)
@@ -625,10 +654,12 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
         u_b = jnp.where(if_j1, u_b1, u_bj)
         L_nee, q_nee, sh_nee = nee(j, g, beta, cf, cr, cgeo, u_l)
         key_x = key_of(g.x) if use_lvc else None
-        L_con, q_con, sh_con = connect(j, g, beta, cf, cr, cgeo, key_x)
+        L_con, q_con, c_con, rec_j = connect(j, g, beta, cf, cr, cgeo, key_x)
         if use_lvc:
-            L_lvc, q_lvc, sh_lvc = lvc_connect(j, g, beta, cf, cr, cgeo, key_x)
-            L_con, q_con, sh_con = L_con + L_lvc, q_con + q_lvc, sh_con + sh_lvc
+            L_lvc, q_lvc, c_lvc = lvc_connect(j, g, beta, cf, cr, cgeo, key_x)
+            L_con, q_con, c_con = L_con + L_lvc, q_con + q_lvc, c_con + c_lvc
+        if recs is not None:  # row j - 1: x_j's records (the loop visits each j once)
+            recs = jax.tree.map(lambda buf, r_: buf.at[j - 1].set(r_), recs, rec_j)
         # the BSDF ray x_j -> x_{j+1} (pt's continuation; traced also at j = b + 1 for the emission it finds)
         wi, p_b = bsdf_sample(scene, g.mat, g.n, g.wo, u_b)
         cos_b = dot(g.n, wi)
@@ -669,9 +700,9 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
                                         sel(_heur(p_b, p_l, beta2), 0, j + 2)[:, None], 0.0)
         alive = hit & (j <= b) & jnp.any(beta_n > 0, axis=-1)
         gn = gn.replace(hit=alive)
-        cnt = cnt.add(vis_queries=q_nee + q_con, shadow_rays=sh_nee + sh_con, bsdf_rays=n_bsdf)
+        cnt = (cnt + c_con).add(vis_queries=q_nee + q_con, shadow_rays=sh_nee, bsdf_rays=n_bsdf)
         L = L + jax.lax.optimization_barrier(L_nee + L_con + L_emit)
-        return j + 1, gn, jnp.where(alive[:, None], beta_n, 0.0), cf, cr, cgeo_n, L, cnt
+        return j + 1, gn, jnp.where(alive[:, None], beta_n, 0.0), cf, cr, cgeo_n, L, cnt, recs
 
     def cond(c):
         return (c[0] <= b + 1) & jnp.any(c[1].hit)
@@ -682,14 +713,17 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
     if lt:  # x_1's pdf_fwd: the camera's density of the direction to it, in area measure at x_1
         cf1 = _put(cf0, 1, jnp.where(g.hit, camera_pdf_w(cam, screen, -g.wo) *
                                      safe_div(jnp.abs(dot(g.n, g.wo)), g.depth * g.depth), 0.0))
-    c0 = (jnp.int32(1), g, jnp.ones((n_px, 3), jnp.float32), cf1, cf0, jnp.zeros(n_px), Le, cnt0)
-    _, _, _, _, _, _, L, cnt = jax.lax.while_loop(cond, vertex, c0)
+    recs0 = vc_query.empty_records(qr, B + 1, n_px) if vc_on else None  # row j - 1: x_j's s = 2 connection
+    c0 = (jnp.int32(1), g, jnp.ones((n_px, 3), jnp.float32), cf1, cf0, jnp.zeros(n_px), Le, cnt0, recs0)
+    _, _, _, _, _, _, L, cnt, recs = jax.lax.while_loop(cond, vertex, c0)
     if lt:
         L_lt, q_lt, sh_lt = light_trace(scene, accel, lrec, lf_all, lr_all, delta_light, b, B, cam, screen, cf0,
                                         beta2, sel)
         L = L + L_lt
         cnt = cnt.add(vis_queries=q_lt, shadow_rays=sh_lt)
-    return L, cnt
+    if recs is not None:
+        recs = jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:]), recs)
+    return L, cnt, recs
 
 
 def light_trace(scene, accel, lrec, lf_all, lr_all, delta_light, b, B, cam, screen, cf0, beta2, sel):
@@ -736,9 +770,13 @@ def light_trace(scene, accel, lrec, lf_all, lr_all, delta_light, b, B, cam, scre
 
 
 def bdpt_pass(cfg, fin, v):
-    """Stage: bdpt from the G-buffer (the radiance and its ray counts)."""
-    L, c = trace_bdpt(fin.scene, fin.accel, v.g, cfg.pt, fin.params.pt, fin.params.bdpt, fin.params.seed, fin.frame,
-                      light_tracing=cfg.bdpt.light_tracing, cam=v.cam, screen=cfg.screen, lvc=cfg.bdpt.lvc)
+    """Stage: bdpt from the G-buffer (the radiance and its ray counts; with the visibility cache, the connections'
+    lane records for the frame's one update)."""
+    L, c, recs = trace_bdpt(fin.scene, fin.accel, v.g, cfg.pt, fin.params.pt, fin.params.bdpt, fin.params.seed,
+                            fin.frame, light_tracing=cfg.bdpt.light_tracing, cam=v.cam, screen=cfg.screen,
+                            lvc=cfg.bdpt.lvc, qr=vc_stage.querier(cfg, fin, v))
+    if recs is not None:
+        v = v.replace(vc=v.vc + (recs,))
     return v.replace(L=L, counters=v.counters + c)
 
 

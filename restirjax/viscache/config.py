@@ -26,8 +26,9 @@ CV_STAGES = ("nee", "final")  # the stages whose visibility enters the estimate 
 MAX_CAPACITY_LOG2 = 26
 MAX_VERTICES = 64  # vertices k per stage (RNG stream layout: stage * MAX_VERTICES + k)
 VIS_SECONDARY = ("off", "read", "readwrite")  # pt.vis_secondary (pathtracing.md §3.2)
-# The integrators that host the cache (pt: at every path vertex, gated by pt.vis_secondary).
-HOSTS = ("vanilla", "rtxdi_falcor", "rtxdi_library", "restir_2d", "restir_3d", "pt")
+# The integrators that host the cache (pt: at every path vertex, gated by pt.vis_secondary; bdpt: its connections'
+# shadow rays, stage nee, keyed by the camera vertex's cell and the light vertex's bucket).
+HOSTS = ("vanilla", "rtxdi_falcor", "rtxdi_library", "restir_2d", "restir_3d", "pt", "bdpt")
 
 
 class VisCacheConfigError(ValueError):
