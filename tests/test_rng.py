@@ -170,6 +170,11 @@ def _max_configs():
 
     cfg = next(c for n, c in out if n == "restir_pt")
     out.append(("restir_pt+cell", dataclasses.replace(cfg, rpt=RestirPTStatic(neighbour_source="cell"))))
+    # bdpt's light-vertex cache (its entry draws) with the visibility cache on its connections
+    from restirjax.integrators.bdpt import BDPTStatic
+
+    out.append(("bdpt+lvc+viscache", render.RenderConfig(variant="bdpt", width=RES, height=RES, bdpt=BDPTStatic(lvc="cell"),
+                                                         viscache=VisCacheStatic(mode="cv_rr"))))
     return out
 
 

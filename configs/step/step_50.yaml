@@ -7,7 +7,9 @@
 # `scene` (one key: the whole cache, Davidovic et al. 2014's light vertex cache) as the control that separates the
 # resampling from the cells.  bdpt_lvc_cell_cv adds the visibility cache on every connection's shadow ray (own and
 # cache connections; stage nee, keyed by the camera vertex's cell and the light vertex's bucket) in cv_rr mode
-# (unbiased), with the carried ct / vt / q_min.
+# (unbiased), with the carried ct / vt / q_min.  bdpt_cv_coarse (added: the visibility cache alone, no light-vertex
+# cache) uses light buckets of 1 rad instead of 0.0625: at the default a connection's key (camera cell, light bucket
+# of a random light vertex) rarely repeats enough to be trusted (session 13's first run: no shadow ray skipped).
 step:
   id: 50
   title: "What the caches add to BDPT"
@@ -18,6 +20,7 @@ step:
     - {label: bdpt_lvc_cell, integrator: bdpt, params: {bdpt.lvc: cell}}
     - {label: bdpt_lvc_scene, integrator: bdpt, params: {bdpt.lvc: scene}}
     - {label: bdpt_lvc_cell_cv, integrator: bdpt, features: [viscache], params: {bdpt.lvc: cell, viscache.mode: cv_rr}}
+    - {label: bdpt_cv_coarse, integrator: bdpt, features: [viscache], params: {viscache.mode: cv_rr, viscache.light_angle: 1.0}}
   baseline: bdpt
   sweep:
     pt.bounces: [4]

@@ -113,7 +113,7 @@ from ..types import pytree_dataclass
 from ..viscache import query as vc_query
 from ..viscache import stage as vc_stage
 from .gbuffer import GBuffer, project
-from .pt import MAX_BOUNCES, PTConfigError, PTParams, PTStatic, _next_vertex
+from .pt import MAX_BOUNCES, PTConfigError, PTParams, PTStatic, _next_vertex, roulette
 from .vanilla import vanilla_uniforms
 
 BDPT = ("bdpt",)
@@ -369,10 +369,9 @@ def light_subpaths(scene, accel, n_px: int, b, max_bounces: int, seed, frame, ex
         inv_p = jnp.ones(n_px)
         if rr is not None:  # (on, start, pmax): roulette on T, the throughput without the emitted-power scale
             on, start, pmax = rr
-            P = jnp.where(on & (i >= start), jnp.minimum(pmax, jnp.max(T * weight, axis=-1)), 1.0)
-            survive = rng.uniform(rng.BDPT_LIGHT_RR, seed, frame, (n_px,), i, bound=S) < P
+            survive, inv_p = roulette(on, i, start, pmax, T * weight,
+                                      rng.uniform(rng.BDPT_LIGHT_RR, seed, frame, (n_px,), i, bound=S))
             ok = ok & survive
-            inv_p = jnp.where(survive, 1.0 / jnp.where(survive, P, 1.0), 0.0)
         hh, n_r = rayquery.closest(accel, scene, g.x, g.n, wi, ok)
         beta_n = rec["beta"][i] * weight * inv_p[:, None]
         alive = ok & (hh.tri >= 0) & jnp.any(beta_n > 0, axis=-1)
@@ -666,10 +665,9 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
         ok = g.hit & (p_b > 0) & (cos_b > 0) & ((j <= b) | emitters)  # at x_{b+1}: only for emission (pt's rule)
         weight = bsdf_eval(scene, g.mat, g.n, g.wo, wi) * safe_div(cos_b, p_b)[:, None]
         # Russian roulette on the BSDF ray (pt's rule and stream): P = min(rr_pmax, max_c beta weight)
-        P = jnp.where(rr_on & (j >= rr_start), jnp.minimum(rr_pmax, jnp.max(beta * weight, axis=-1)), 1.0)
-        survive = rng.uniform(rng.PT_RR_DRAW, seed, frame, (n_px,), j, bound=bound) < P
+        survive, inv_p = roulette(rr_on, j, rr_start, rr_pmax, beta * weight,
+                                  rng.uniform(rng.PT_RR_DRAW, seed, frame, (n_px,), j, bound=bound))
         ok = ok & survive
-        inv_p = jnp.where(survive, 1.0 / jnp.where(survive, P, 1.0), 0.0)
         h, n_bsdf = rayquery.closest(accel, scene, g.x, g.n, wi, ok)
         beta_n = beta * weight * inv_p[:, None]
         hit = ok & (h.tri >= 0)

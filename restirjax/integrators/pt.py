@@ -420,6 +420,16 @@ def make_params(st: PTStatic | None = None, **values) -> PTParams:
     return PTParams(**{k: jnp.asarray(v, dtype=PARAM_DTYPES[k]) for k, v in vals.items()})
 
 
+def roulette(on, j, start, pmax, T, u):
+    """Russian roulette of a continuation from vertex ``j`` (pt's rule, also bdpt's on both subpaths): survival
+    P = min(``pmax``, max_c T) where ``on`` and j >= ``start`` (else 1), T (N, 3) the throughput after the
+    continuation's BSDF weight; a lane survives where its uniform ``u`` < P (P = 1: always).  Returns (survive,
+    1 / P on survivors and 0 elsewhere)."""
+    P = jnp.where(on & (j >= start), jnp.minimum(pmax, jnp.max(T, axis=-1)), 1.0)
+    survive = u < P
+    return survive, jnp.where(survive, 1.0 / jnp.where(survive, P, 1.0), 0.0)
+
+
 def _next_vertex(scene, g: GBuffer, wi, h, alive) -> GBuffer:
     """The surface the BSDF ray from ``g`` along ``wi`` hit (``alive`` lanes), as a G-buffer-like record."""
     f = scene.features
@@ -692,10 +702,7 @@ def trace_paths(scene, accel, g: GBuffer, sampler: str, st: PTStatic, p: PTParam
         u_rr = rng.uniform(rng.PT_RR_DRAW, seed, frame, beta.shape[:1], j, bound=bound)
 
         def gate(weight, ok):
-            q = jnp.max(beta * weight, axis=-1)
-            P = jnp.where(p.rr & (j >= p.rr_start), jnp.minimum(p.rr_pmax, q), 1.0)
-            survive = u_rr < P  # P = 1: always (u < 1)
-            inv_p = jnp.where(survive, 1.0 / jnp.where(survive, P, 1.0), 0.0)
+            survive, inv_p = roulette(p.rr, j, p.rr_start, p.rr_pmax, beta * weight, u_rr)
             need = (j <= b) | collect
             return survive & need, (inv_p, ok & need & ~survive)
         return gate
@@ -940,4 +947,4 @@ def pt_pass(cfg, fin, v):
 
 __all__ = ["cv_view", "DI_MIS", "DI_PRIMARY", "DI_SECONDARY", "PoolView", "bsdf_continuation", "cell_lookup", "fresh_ris",
            "pool_vertex", "pool_view", "MAX_BOUNCES", "PTConfigError", "PTParams", "PTStatic", "VERTEX_FIELDS", "check_params", "make_params",
-           "pt_pass", "ris_vertex", "trace_paths", "vertex_zeros"]
+           "pt_pass", "ris_vertex", "roulette", "trace_paths", "vertex_zeros"]
