@@ -209,18 +209,29 @@ def _setup(variant: str, scene: str, max_bounces: int = MAXB, lt: bool = False):
     return cfg, sc, build_accel(sc)
 
 
+CHUNK = 8192  # frames per compiled accumulate call (float32 sums stay short; the host adds chunks in float64)
+
+
+def pixel_moments(cfg, sc, accel, params, frames: int):
+    """((mean, unbiased variance) (H, W, 3), counters summed) of ``frames`` one-spp frames from a fresh state: float32
+    sums per chunk of ``CHUNK`` frames, float64 across chunks; no frame may hold a non-finite value."""
+    st, S, S2, tot = render.init_state(cfg, sc), 0.0, 0.0, None
+    for f0 in range(0, frames, CHUNK):
+        st, s1, s2, t = render.accumulate(cfg, sc, accel, st, params, jnp.uint32(f0), min(CHUNK, frames - f0))
+        assert int(t.nonfinite) == 0
+        S, S2 = S + np.asarray(s1, np.float64), S2 + np.asarray(s2, np.float64)
+        tot = t if tot is None else jax.tree.map(lambda a, b: a + b, tot, t)
+    m = S / frames
+    return (m, np.maximum(S2 / frames - m * m, 0.0) * frames / (frames - 1)), tot
+
+
 @functools.lru_cache(maxsize=None)
 def _moments(variant: str, scene: str, b: int, frames: int, seed: int, beta: int = 1, lt: bool = False):
     """Per-pixel mean and unbiased variance (H, W, 3) of ``frames`` one-spp frames (``lt``: bdpt with light
     tracing)."""
     cfg, sc, accel = _setup(variant, scene, MAXB, lt)
     kw = {"pt": {"bounces": b, "rr": False}} if variant == "pt" else {"pt": {"bounces": b}, "bdpt": {"mis_beta": beta}}
-    p = render.make_params(seed, cfg, **kw)
-    _st, S, S2, tot = render.accumulate(cfg, sc, accel, render.init_state(cfg, sc), p, jnp.uint32(0), frames)
-    assert int(tot.nonfinite) == 0
-    S, S2 = np.asarray(S, np.float64), np.asarray(S2, np.float64)
-    m = S / frames
-    return m, np.maximum(S2 / frames - m * m, 0.0) * frames / (frames - 1)
+    return pixel_moments(cfg, sc, accel, render.make_params(seed, cfg, **kw), frames)[0]
 
 
 def _pixel_z(a, b, frames):
@@ -323,12 +334,8 @@ RR = {"rr": True, "rr_start": 1, "rr_pmax": 0.95}  # roulette from the first sur
 @functools.lru_cache(maxsize=None)
 def _rr_moments(scene: str, b: int, frames: int, seed: int):
     cfg, sc, accel = _setup("bdpt", scene)
-    p = render.make_params(seed, cfg, pt={"bounces": b}, bdpt=RR)
-    _st, S, S2, tot = render.accumulate(cfg, sc, accel, render.init_state(cfg, sc), p, jnp.uint32(0), frames)
-    assert int(tot.nonfinite) == 0
-    S, S2 = np.asarray(S, np.float64), np.asarray(S2, np.float64)
-    m = S / frames
-    return (m, np.maximum(S2 / frames - m * m, 0.0) * frames / (frames - 1)), int(tot.rays)
+    mv, tot = pixel_moments(cfg, sc, accel, render.make_params(seed, cfg, pt={"bounces": b}, bdpt=RR), frames)
+    return mv, int(tot.rays)
 
 
 @pytest.mark.stat(1)
@@ -402,17 +409,8 @@ def _only_moments(variant: str, k: int, s: int, frames: int, seed: int, scene: s
     cfg, sc, accel = _setup(variant, scene, MAXB, lt)
     kw = {"pt": {"bounces": k, "rr": False, "only_bounce": k}} if variant == "pt" else \
         {"pt": {"bounces": k, "only_bounce": k}, "bdpt": {"only_s": s}}
-    p, st = render.make_params(seed, cfg, **kw), render.init_state(cfg, sc)
-    S = S2 = 0.0
-    for f0 in range(0, frames, CHUNK):  # float32 sums per chunk, float64 across chunks
-        st, s1, s2, tot = render.accumulate(cfg, sc, accel, st, p, jnp.uint32(f0), min(CHUNK, frames - f0))
-        assert int(tot.nonfinite) == 0
-        S, S2 = S + np.asarray(s1, np.float64), S2 + np.asarray(s2, np.float64)
-    m = S / frames
-    return m, np.maximum(S2 / frames - m * m, 0.0) * frames / (frames - 1)
+    return pixel_moments(cfg, sc, accel, render.make_params(seed, cfg, **kw), frames)[0]
 
-
-CHUNK = 8192  # frames per compiled accumulate call (float32 sums stay short; the host adds chunks in float64)
 STRAT_FRAMES = 8192  # per pixel, for s >= 1 and pt
 # s = 0 alone is BSDF sampling that must hit cornell_1al's small light, a rare event: at 8192 frames 27 pixels saw no
 # hit (mean 0, variance 0: |z| = 22 against pt), and with ~50-100 hits a pixel's z (its own sample variance) is

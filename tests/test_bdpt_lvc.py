@@ -22,7 +22,7 @@ from restirjax.integrators import bdpt as BD
 from restirjax.integrators.pt import PTStatic
 from restirjax.scene import load_scene
 
-from test_bdpt import MAXB, RES, T12_FRAMES, _check_t12, _moments, _pixel_z
+from test_bdpt import MAXB, RES, T12_FRAMES, _check_t12, _moments, _pixel_z, pixel_moments
 from test_pt import _z_crit, frame_means, furnace, truth, with_albedo
 
 FP = 2.0  # bdpt.lvc_footprint in the small test images: cells of 2 px, so an 8 x 8 (16 x 16) image has several keys
@@ -76,12 +76,7 @@ def test_T1_furnace_with_the_cache():
 def _lvc_moments(scene: str, scope: str, b: int, frames: int, seed: int, share: float, k: int):
     cfg, sc, accel = _setup(scene, scope)
     kw = {"lvc_share": share, "k_lvc": k, **({"lvc_footprint": FP} if scope == "cell" else {})}
-    p = render.make_params(seed, cfg, pt={"bounces": b}, bdpt=kw)
-    _st, S, S2, tot = render.accumulate(cfg, sc, accel, render.init_state(cfg, sc), p, jnp.uint32(0), frames)
-    assert int(tot.nonfinite) == 0
-    S, S2 = np.asarray(S, np.float64), np.asarray(S2, np.float64)
-    m = S / frames
-    return m, np.maximum(S2 / frames - m * m, 0.0) * frames / (frames - 1)
+    return pixel_moments(cfg, sc, accel, render.make_params(seed, cfg, pt={"bounces": b}, bdpt=kw), frames)[0]
 
 
 T12_CASES = [("scene", 1, 1.0, 4), ("scene", 3, 0.5, 4), ("cell", 3, 1.0, 8)]  # scope, b, share, k
@@ -228,12 +223,7 @@ def _vc_moments(scene: str, knobs: tuple, frames: int, seed: int, lvc: str = "of
     c = _vc_config(dict(knobs), lvc=lvc)
     sc = render.prepare(load_scene(scene), c.cfg)
     accel = build_accel(sc)
-    p = c.params.replace(seed=jnp.uint32(seed))
-    _st, S, S2, tot = render.accumulate(c.cfg, sc, accel, render.init_state(c.cfg, sc), p, jnp.uint32(0), frames)
-    assert int(tot.nonfinite) == 0
-    S, S2 = np.asarray(S, np.float64), np.asarray(S2, np.float64)
-    m = S / frames
-    return (m, np.maximum(S2 / frames - m * m, 0.0) * frames / (frames - 1)), tot
+    return pixel_moments(c.cfg, sc, accel, c.params.replace(seed=jnp.uint32(seed)), frames)
 
 
 @pytest.mark.stat(1)
