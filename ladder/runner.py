@@ -137,10 +137,14 @@ def resolve_scenes(cfg) -> list[tuple[str, str, Any, list[str]]]:
 
 
 def select_variants(cfg) -> list:
-    """The step's variants after the ``variant=`` filter (label or integrator).  (A top-level ``sampler=``
-    is a knob: ``plan_runs`` applies it to the variants that consume it.)"""
+    """The step's variants after the ``variant=`` filter: a name that is one of the step's labels selects that
+    variant alone; any other name selects every variant of that integrator (``variant=bdpt`` on step 50 is the
+    ``bdpt`` row, not all five bdpt variants).  (A top-level ``sampler=`` is a knob: ``plan_runs`` applies it to the
+    variants that consume it.)"""
     names = as_list(cfg.variant)
-    return [v for v in cfg.step.variants if not names or v.label in names or v.integrator in names]
+    labels = {v.label for v in cfg.step.variants}
+    return [v for v in cfg.step.variants
+            if not names or v.label in names or any(n == v.integrator and n not in labels for n in names)]
 
 
 def _knob_error(e, where: str = ""):

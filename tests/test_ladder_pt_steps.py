@@ -274,3 +274,19 @@ def test_camera_orbit_is_a_traced_knob_and_home_frames_are_accumulated():
         _, L, _ = R.frame(c0.cfg, sp, accel, R.init_state(c0.cfg, sp), c0.params, jnp.uint32(f))
         acc = acc + np.asarray(L)
     np.testing.assert_array_equal(moving.image, (acc / 3).astype(np.float32))
+
+
+def test_step50_plans_each_cache_variant_over_its_sweep_and_bdpt_once(make_cfg, tmp_path):
+    """Step 50: bdpt and bdpt_cv_coarse do not consume bdpt.k_lvc (the cache is off): one run each; the three
+    light-vertex-cache variants one per k_lvc."""
+    _planned_counts(make_cfg, tmp_path, 50, "cornell_1al", {"bdpt": 1, "bdpt_lvc_cell": 3, "bdpt_lvc_scene": 3,
+                                                             "bdpt_lvc_cell_cv": 3, "bdpt_cv_coarse": 1})
+
+
+def test_variant_filter_prefers_labels_over_integrators(make_cfg, tmp_path):
+    """``variant=`` names that are labels of the step select those labels only (step 50's five variants all have the
+    integrator bdpt, and one of them is labelled bdpt); a name that is no label selects its integrator's variants."""
+    pick = make_cfg("step=50", "scene=cornell_1al", "variant=[bdpt,bdpt_lvc_scene]", f"results_dir={tmp_path}")
+    assert [v.label for v in runner.select_variants(pick)] == ["bdpt", "bdpt_lvc_scene"]
+    by_integrator = make_cfg("step=49", "scene=cornell_1al", "variant=pt", f"results_dir={tmp_path}")
+    assert [v.label for v in runner.select_variants(by_integrator)] == ["pt_power", "pt_canonical_40"]
