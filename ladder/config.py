@@ -135,7 +135,7 @@ class _LadderBase:
 
     step: StepCfg = field(default_factory=StepCfg)
     scene: Any = MISSING  # a scene name or a list (the step sets its list; scene= overrides it)
-    variant: Any = None  # None: the step's variants; a label/integrator name or a list filters them
+    variant: Any = None  # None: the step's variants; a label (that variant) or an integrator name that is no label (its variants), or a list
     sampler: Any = None  # the vanilla NEE sampler of every variant that consumes it (a knob; a list sweeps)
     spp: Any = MISSING  # an int or a list of ints (xN = N accumulated 1-spp frames)
     seeds: int = 3  # number of seeds per cell: seed0 .. seed0 + seeds - 1
