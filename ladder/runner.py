@@ -96,6 +96,15 @@ def environment() -> dict[str, Any]:
     }
 
 
+def _code_id() -> str:
+    """The first 10 hex digits of the package's code hash (``restirjax.reference.code_version(everything=True)``,
+    which the run records are keyed on): names the code a table came from even where the checkout's git commit is
+    stale or the tree has uncommitted changes."""
+    from restirjax.reference import code_version
+
+    return code_version(everything=True)[:10]
+
+
 def setup_jax_cache(cache_dir: Path | None) -> None:
     """Persistent compilation cache: launcher subprocesses reuse each other's compiled frames."""
     import jax
@@ -559,7 +568,8 @@ def run_step(cfg: DictConfig, out_dir) -> dict[str, Any]:
                                                       f"from earlier records; {runs[0].width}×{runs[0].height}, "
                                                       f"warm-up {cfg.warmup}, reference {cfg.reference.spp} spp; "
                                                       f"device {env['device']}; commit {env['git_commit'][:10]}"
-                                                      f"{' with uncommitted changes' if env['git_dirty'] else ''}."]}
+                                                      f"{' with uncommitted changes' if env['git_dirty'] else ''}"
+                                                      f" (code {_code_id()})."]}
     if "parity" in meta["kinds"]:
         meta["parity"] = parity_meta(runs, st.baseline)
     ident = st.tables.get("identical_to", "") or ""

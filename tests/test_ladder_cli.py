@@ -69,6 +69,9 @@ def test_e2e_step00_through_cli(e2e):
     md = (run / "tables.md").read_text()
     assert md.startswith("# Step 00 — Baseline")
     assert "| Cornell box, 1 area light | vanilla | x4 |" in md and "## Equal time" in md
+    from restirjax.reference import code_version
+
+    assert f"(code {code_version(everything=True)[:10]})." in md  # the code the table came from, whatever git says
     for ext in ("exr", "png"):
         assert (run / "images" / f"cornell_1al__vanilla__x4.{ext}").stat().st_size > 0
         assert (run / "images" / f"cornell_1al__reference.{ext}").exists()
