@@ -29,9 +29,9 @@ FP = 2.0  # bdpt.lvc_footprint in the small test images: cells of 2 px, so an 8 
 
 
 @functools.lru_cache(maxsize=None)
-def _setup(scene: str, lvc: str, res: int = RES, max_bounces: int = MAXB, lt: bool = False):
+def _setup(scene: str, lvc: str, res: int = RES, max_bounces: int = MAXB):
     cfg = render.RenderConfig(variant="bdpt", width=res, height=res, pt=PTStatic(max_bounces),
-                              bdpt=BD.BDPTStatic(lvc=lvc, light_tracing=lt))
+                              bdpt=BD.BDPTStatic(lvc=lvc))
     sc = render.prepare(furnace(name="bdpt_lvc_furnace") if scene == "furnace" else load_scene(scene), cfg)
     return cfg, sc, build_accel(sc)
 

@@ -251,13 +251,9 @@ def _heur(p, q, beta2):
 
 
 def _put(arr, k, val):
-    """arr (N, M) with column k (traced) set to val (N,)."""
-    return jnp.where(jnp.arange(arr.shape[1])[None, :] == k, val[:, None], arr)
-
-
-def _put_lanes(arr, k, val):
-    """arr (N, M) with column k[n] of row n set to val[n] (k, val (N,))."""
-    return jnp.where(jnp.arange(arr.shape[1])[None, :] == k[:, None], val[:, None], arr)
+    """arr (N, M) with column k set to val (N,): k a scalar (traced), or (N,) per row."""
+    k = jnp.asarray(k)
+    return jnp.where(jnp.arange(arr.shape[1])[None, :] == (k[:, None] if k.ndim else k), val[:, None], arr)
 
 
 def _emit_dir_pdf(scene, li, w):
@@ -270,11 +266,36 @@ def _emit_dir_pdf(scene, li, w):
     return jnp.where(two, 0.5 * jnp.abs(c) * INV_PI, jnp.maximum(c, 0.0) * INV_PI)
 
 
-def _prev_geo(lrec, i):
+def _prev_geo(lrec, i, lane=None):
     """|cos| / r^2 at light vertex y_{i-1} toward y_i: a solid-angle pdf at y_i turned into area measure at y_{i-1}
-    (the reverse density a connection or a light-tracing strategy substitutes there)."""
-    d = lrec["x"][i] - lrec["x"][i - 1]
-    return safe_div(jnp.abs(dot(lrec["n"][i - 1], lrec["wo"][i])), dot(d, d))
+    (the reverse density a connection or a light-tracing strategy substitutes there).  ``lane`` (N,): y_i of
+    light path lane[n] for row n, i then per row too (the cache's entries); None: every lane's own."""
+    at = (lambda a, r: a[r]) if lane is None else (lambda a, r: a[r, lane])
+    d = at(lrec["x"], i) - at(lrec["x"], i - 1)
+    return safe_div(jnp.abs(dot(at(lrec["n"], i - 1), at(lrec["wo"], i))), dot(d, d))
+
+
+def _connection(scene, g, beta, yx, yn, ywo, ymat, ybeta):
+    """The unshadowed connection x -> y of camera vertex ``g`` (throughput ``beta``) and light vertex y (throughput
+    ``ybeta``): C = beta f_x G f_y beta_L, and its geometry (unit w from x to y, r^2, cos at x, cos at y toward x)."""
+    d = yx - g.x
+    r2 = dot(d, d)
+    w = d * safe_div(1.0, jnp.sqrt(r2))[:, None]
+    cos_x, cos_y = dot(g.n, w), dot(yn, -w)
+    G = safe_div(jnp.abs(cos_x) * jnp.abs(cos_y), r2)
+    C = beta * bsdf_eval(scene, g.mat, g.n, g.wo, w) * bsdf_eval(scene, ymat, yn, ywo, -w) * ybeta * G[:, None]
+    return C, w, r2, cos_x, cos_y
+
+
+def _connection_pdfs(scene, j, g, cr, cgeo, i, lr, yn, ywo, ymat, ygeo, w, r2, cos_x, cos_y):
+    """The four densities a connection x_j -> y_i changes for its MIS walk: pdf_rev of x_j (y's BSDF toward x) and
+    x_{j-1} (x_j's BSDF from y), in the camera row ``cr``; pdf_rev of y_i (x_j's BSDF toward y) and y_{i-1} (y_i's
+    BSDF from x_j, ``ygeo`` its area factor), in the light row ``lr`` (i scalar or per lane)."""
+    cr_s = _put(_put(cr, j, bsdf_pdf(scene, ymat, yn, ywo, -w) * safe_div(jnp.abs(cos_x), r2)), j - 1,
+                bsdf_pdf(scene, g.mat, g.n, w, g.wo) * cgeo)
+    lr_s = _put(_put(lr, i, bsdf_pdf(scene, g.mat, g.n, g.wo, w) * safe_div(jnp.abs(cos_y), r2)), i - 1,
+                bsdf_pdf(scene, ymat, yn, -w, ywo) * ygeo)
+    return cr_s, lr_s
 
 
 def _tri_light_area(scene, li):
@@ -494,20 +515,22 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
                                                    rr=(rr_on, rr_start, rr_pmax))
     lf_all, lr_all = lrec["fwd"].T, lrec["rev"].T  # (N, S)
     vc_on = qr is not None and qr.vc.answers("nee")
-    no_light = jnp.full(n_px, -1, jnp.int32)  # a connection's "light" is a surface point: the local light bucket
 
     def con_vis(j, x, n, w, dist, live, C):
         """The connection x_j -> y (unit ``w``, length ``dist``): C on ``live`` lanes times its visibility, traced or
         (``qr``) the visibility cache's answer at path vertex k = j - 1 (stage nee: the cell-pair key of x's cell
-        and y's bucket; cv_rr keeps the expectation).  Returns (C V, rays, counters, records)."""
+        and y's bucket, y a surface point: the local-light tag; cv_rr keeps the expectation).  Returns (C V,
+        counters (the shadow rays and the cache's), records)."""
         if not vc_on:
             vis, n_r = rayquery.shadow(accel, scene, x, n, w, dist, live)
-            return jnp.where((live & vis)[:, None], C, 0.0), n_r, Counters.zeros().set(shadow_rays=n_r), None
-        ans = rayquery.shadow_cached(qr, "nee", j - 1, accel, scene, x, n, no_light, w, dist, live)
-        return rayquery.shadowed(ans, C, live), ans.rays, ans.counters, ans.rec
+            return jnp.where((live & vis)[:, None], C, 0.0), Counters.zeros().set(shadow_rays=n_r), None
+        ans = rayquery.shadow_cached(qr, "nee", j - 1, accel, scene, x, n, jnp.full(n_px, -1, jnp.int32), w, dist,
+                                     live)
+        return rayquery.shadowed(ans, C, live), ans.counters, ans.rec
     use_lvc = lvc != "off" and B >= 1
     if use_lvc:
         lvc_keys, lvc_sorted, lvc_order = lvc_build(scene, lrec, b, B, cam, screen.height, bp.lvc_footprint, lvc)
+        n_live = jnp.sum(lvc_keys != jnp.uint32(_NO_KEY), dtype=jnp.int32)  # entries (the scene scope's one run)
         share = jnp.clip(jnp.asarray(bp.lvc_share, jnp.float32), 0.0, 1.0)
         k_lvc = jnp.clip(jnp.asarray(bp.k_lvc, jnp.int32), 1, LVC_K_MAX)
 
@@ -554,28 +577,16 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
         def body(s, c):
             acc, q, cnt, rec = c
             i = s - 1
-            yx, yn, ywo = lrec["x"][i], lrec["n"][i], lrec["wo"][i]
-            ymat, ybeta, yalive = lrec["mat"][i], lrec["beta"][i], lrec["alive"][i]
-            d = yx - g.x
-            r2 = dot(d, d)
-            w = d * safe_div(1.0, jnp.sqrt(r2))[:, None]
-            cos_x, cos_y = dot(g.n, w), dot(yn, -w)
-            fx = bsdf_eval(scene, g.mat, g.n, g.wo, w)
-            fy = bsdf_eval(scene, ymat, yn, ywo, -w)
-            G = safe_div(jnp.abs(cos_x) * jnp.abs(cos_y), r2)
-            C = beta * fx * fy * ybeta * G[:, None]
-            attempt = g.hit & yalive & (r2 > 0)
+            yn, ywo, ymat = lrec["n"][i], lrec["wo"][i], lrec["mat"][i]
+            C, w, r2, cos_x, cos_y = _connection(scene, g, beta, lrec["x"][i], yn, ywo, ymat, lrec["beta"][i])
+            attempt = g.hit & lrec["alive"][i] & (r2 > 0)
             live = attempt & (luminance(C) > 0)
-            # the four pdfs this strategy changes
-            cr_s = _put(_put(cr, j, bsdf_pdf(scene, ymat, yn, ywo, -w) * safe_div(jnp.abs(cos_x), r2)), j - 1,
-                        bsdf_pdf(scene, g.mat, g.n, w, g.wo) * cgeo)
-            ygeo = _prev_geo(lrec, i)
-            lr_s = _put(_put(lr_all, i, bsdf_pdf(scene, g.mat, g.n, g.wo, w) * safe_div(jnp.abs(cos_y), r2)), i - 1,
-                        bsdf_pdf(scene, ymat, yn, -w, ywo) * ygeo)
+            cr_s, lr_s = _connection_pdfs(scene, j, g, cr, cgeo, i, lr_all, yn, ywo, ymat, _prev_geo(lrec, i), w, r2,
+                                          cos_x, cos_y)
             wgt = sel(mis_weight(cf, cr_s, j + 1, lf_all, lr_s, s, delta_light, beta2, cam_lo), s, j + 1)
             if use_lvc:
                 wgt = wgt * (1.0 - share * (lvc_keys[i - 1] == key_x))
-            CV, _n_r, cc, rec_s = con_vis(j, g.x, g.n, w, jnp.sqrt(r2), live, C * wgt[:, None])
+            CV, cc, rec_s = con_vis(j, g.x, g.n, w, jnp.sqrt(r2), live, C * wgt[:, None])
             if rec is not None:  # the cache learns from each vertex's s = 2 connection (one record row per x_j)
                 rec = jax.tree.map(lambda a, r_: jnp.where(s == 2, r_, a), rec, rec_s)
             return acc + CV, q + jnp.sum(attempt).astype(jnp.int32), cnt + cc, rec
@@ -595,8 +606,7 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
         own connection keeps the rest: the two share w_{s,t}, so the weights still sum to one)."""
         M = lvc_sorted.shape[0]
         if lvc == "scene":  # one key: the run is every live entry, sorted first
-            lo = jnp.zeros(n_px, jnp.int32)
-            n_e = jnp.broadcast_to(jnp.sum(lvc_sorted != jnp.uint32(_NO_KEY), dtype=jnp.int32), (n_px,))
+            lo, n_e = jnp.zeros(n_px, jnp.int32), jnp.broadcast_to(n_live, (n_px,))
         else:  # the binary search unrolled: one kernel, not a loop of ~log2(M) launches
             lo = jnp.searchsorted(lvc_sorted, key_x, side="left", method="scan_unrolled").astype(jnp.int32)
             n_e = jnp.searchsorted(lvc_sorted, key_x, side="right", method="scan_unrolled").astype(jnp.int32) - lo
@@ -604,15 +614,9 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
 
         def entry(e):
             i, lane = e // n_px + 1, e % n_px
-            yx, yn = lrec["x"][i, lane], lrec["n"][i, lane]
-            ywo, ymat = lrec["wo"][i, lane], lrec["mat"][i, lane]
-            d = yx - g.x
-            r2 = dot(d, d)
-            w = d * safe_div(1.0, jnp.sqrt(r2))[:, None]
-            cos_x, cos_y = dot(g.n, w), dot(yn, -w)
-            G = safe_div(jnp.abs(cos_x) * jnp.abs(cos_y), r2)
-            C = beta * bsdf_eval(scene, g.mat, g.n, g.wo, w) * bsdf_eval(scene, ymat, yn, ywo, -w) * \
-                lrec["beta"][i, lane] * G[:, None]
+            yn, ywo, ymat = lrec["n"][i, lane], lrec["wo"][i, lane], lrec["mat"][i, lane]
+            C, w, r2, cos_x, cos_y = _connection(scene, g, beta, lrec["x"][i, lane], yn, ywo, ymat,
+                                                 lrec["beta"][i, lane])
             ok = can & lrec["alive"][i, lane] & (r2 > 0) & (i <= b + 1 - j)
             return jnp.where(ok[:, None], C, 0.0), (i, lane, yn, ywo, ymat, w, r2, cos_x, cos_y)
 
@@ -631,16 +635,12 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
         C, (i, lane, yn, ywo, ymat, w, r2, cos_x, cos_y) = entry(e)
         live = can & (wsum > 0) & (lum_y > 0)
         # MIS: the path x_0 ... x_j y_{s-1} ... y_0 of light path ``lane`` (s = i + 1 per lane)
-        cr_s = _put(_put(cr, j, bsdf_pdf(scene, ymat, yn, ywo, -w) * safe_div(jnp.abs(cos_x), r2)), j - 1,
-                    bsdf_pdf(scene, g.mat, g.n, w, g.wo) * cgeo)
-        dp = lrec["x"][i, lane] - lrec["x"][i - 1, lane]
-        ygeo = safe_div(jnp.abs(dot(lrec["n"][i - 1, lane], ywo)), dot(dp, dp))
-        lr_s = _put_lanes(_put_lanes(lr_all[lane], i, bsdf_pdf(scene, g.mat, g.n, g.wo, w) *
-                                     safe_div(jnp.abs(cos_y), r2)), i - 1, bsdf_pdf(scene, ymat, yn, -w, ywo) * ygeo)
+        cr_s, lr_s = _connection_pdfs(scene, j, g, cr, cgeo, i, lr_all[lane], yn, ywo, ymat, _prev_geo(lrec, i, lane),
+                                      w, r2, cos_x, cos_y)
         s = i + 1
         wgt = sel(mis_weight(cf, cr_s, j + 1, lf_all[lane], lr_s, s, delta_light[lane], beta2, cam_lo), s, j + 1)
         scale = n_e.astype(jnp.float32) / n_px * safe_div(wsum, k_lvc * lum_y)
-        L, _n_r, cc, _rec = con_vis(j, g.x, g.n, w, jnp.sqrt(r2), live, C * (wgt * share * scale)[:, None])
+        L, cc, _rec = con_vis(j, g.x, g.n, w, jnp.sqrt(r2), live, C * (wgt * share * scale)[:, None])
         return L, jnp.sum(can).astype(jnp.int32), cc
 
     def vertex(c):
