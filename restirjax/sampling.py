@@ -64,6 +64,13 @@ def sample_cosine_hemisphere(u):
     return jnp.stack([r * jnp.cos(phi), r * jnp.sin(phi), z], axis=-1)
 
 
+def sample_disk(u):
+    """Uniform point (x, y, 0) on the unit disk (polar map: r = sqrt(u_0)); area density 1/pi."""
+    r = jnp.sqrt(u[..., 0])
+    phi = 2.0 * jnp.pi * u[..., 1]
+    return jnp.stack([r * jnp.cos(phi), r * jnp.sin(phi), jnp.zeros_like(r)], axis=-1)
+
+
 def cosine_hemisphere_pdf(cos_theta):
     return jnp.maximum(cos_theta, 0.0) * INV_PI
 

@@ -43,19 +43,21 @@ def _strategies(k, lt):
     return list(range(k + 1 if lt and k >= 2 else k))
 
 
-def _direct_weights(pL, pC, beta, delta, lt=False):
-    """w_s = p_s^beta / sum_i p_i^beta for a path of k edges, vertices v_0 (on the light) ... v_k (= x_0):
+def _direct_weights(pL, pC, beta, delta, lt=False, count=1.0):
+    """w_s = (n_s p_s)^beta / sum_i (n_i p_i)^beta for a path of k edges, vertices v_0 (on the light) ... v_k (= x_0):
     p_s = prod_{i<s} pL[i] prod_{s<=i<k} pC[i] (x_0's own density is common to every strategy), strategies
-    ``_strategies(k, lt)``, s = 0 impossible for a delta light."""
+    ``_strategies(k, lt)``, s = 0 impossible for a delta light; n_s = ``count`` for the t = 1 strategy (s = k), else
+    1 (Veach's sample counts: ``bdpt.light_paths``)."""
     k = pL.shape[-1] - 1  # pL, pC: (N, k + 1), column k (= x_0) unused
     ss = _strategies(k, lt)
-    ps = np.stack([np.prod(pL[:, :s], axis=1) * np.prod(pC[:, s:k], axis=1) for s in ss], axis=1)
+    ps = np.stack([np.prod(pL[:, :s], axis=1) * np.prod(pC[:, s:k], axis=1) * (count if s == k else 1.0)
+                   for s in ss], axis=1)
     ok = np.array([not (delta and s == 0) for s in ss])
     q = np.where(ok, ps ** beta, 0.0)
     return q / q.sum(axis=1, keepdims=True), ok
 
 
-def _ratio_walk_weights(pL, pC, beta, delta, lt=False):
+def _ratio_walk_weights(pL, pC, beta, delta, lt=False, count=1.0):
     """The same weights through ``bdpt.mis_weight`` in the integrator's layout: camera vertex x_m = v_{k-m}
     (cf[m] = pC[k-m], cr[m] = pL[k-m]), light vertex y_i = v_i (lf[i] = pL[i], lr[i] = pC[i])."""
     n, kp1 = pL.shape
@@ -74,25 +76,28 @@ def _ratio_walk_weights(pL, pC, beta, delta, lt=False):
             lf[:, i], lr[:, i] = pL[:, i], pC[:, i]
         w = BD.mis_weight(jnp.asarray(cf, jnp.float32), jnp.asarray(cr, jnp.float32), jnp.int32(t),
                           jnp.asarray(lf, jnp.float32), jnp.asarray(lr, jnp.float32), jnp.int32(s),
-                          jnp.full((n,), delta), jnp.asarray(beta == 2), cam_lo=1 if lt else 2)
+                          jnp.full((n,), delta), jnp.asarray(beta == 2), cam_lo=1 if lt else 2,
+                          lt_count=jnp.float32(count))
         out.append(np.asarray(w, np.float64))
     return np.stack(out, axis=1)
 
 
-@pytest.mark.parametrize("beta,delta,lt", list(itertools.product((1, 2), (False, True), (False, True))))
-def test_T12_mis_weights_sum_to_one_on_random_paths(beta, delta, lt):
+@pytest.mark.parametrize("beta,delta,lt,count", [c + (1.0,) for c in itertools.product((1, 2), (False, True),
+                                                                                         (False, True))] +
+                         [(1, False, True, 0.25), (2, True, True, 0.0625)])
+def test_T12_mis_weights_sum_to_one_on_random_paths(beta, delta, lt, count):
     """Random paths of 1 ... 8 edges with pdfs log-uniform over 6 decades: the ratio walk's weights equal the
     direct p_s^beta / sum p_i^beta to 1e-5 (float32 products of up to 8 ratios) and sum to 1 +- 1e-5 over the
-    strategies of each path (t = 1 among them with light tracing, ``lt``); a delta light's s = 0 weight is 0;
-    k = 1 (s + t = 2) is 1."""
+    strategies of each path (t = 1 among them with light tracing, ``lt``, with the sample count ``count`` of
+    ``bdpt.light_paths``); a delta light's s = 0 weight is 0; k = 1 (s + t = 2) is 1."""
     rng = np.random.default_rng(100 * beta + delta + 10 * lt)
     for k in range(1, 9):
         if delta and k == 1:
             continue  # a directly seen point light does not exist
         pL = 10.0 ** rng.uniform(-3, 3, (512, k + 1))
         pC = 10.0 ** rng.uniform(-3, 3, (512, k + 1))
-        w = _ratio_walk_weights(pL, pC, beta, delta, lt)
-        want, ok = _direct_weights(pL, pC, beta, delta, lt)
+        w = _ratio_walk_weights(pL, pC, beta, delta, lt, count)
+        want, ok = _direct_weights(pL, pC, beta, delta, lt, count)
         w = np.where(ok, w, 0.0)  # a strategy that cannot sample the path contributes nothing
         np.testing.assert_allclose(w.sum(axis=1), 1.0, atol=1e-5, err_msg=f"k={k}")
         np.testing.assert_allclose(w, want, atol=1e-5, err_msg=f"k={k}")
@@ -145,7 +150,8 @@ def test_T1_furnace():
     assert not bad, (f"|z| >= {zc:.2f}", bad)
 
 
-LT_FURNACE_GRID = [(0.5, 0, 1), (0.5, 1, 1), (0.9, 3, 1), (0.9, 3, 2), (1.0, 1, 2)]
+LT_FURNACE_GRID = [(0.5, 0, 1, 1.0), (0.5, 1, 1, 1.0), (0.9, 3, 1, 1.0), (0.9, 3, 2, 1.0), (1.0, 1, 2, 1.0),
+                   (0.9, 3, 1, 0.25), (0.5, 1, 2, 0.1)]  # rho, b, mis_beta, bdpt.light_paths
 RR_FURNACE_GRID = [(0.5, 3, 2, 0.95), (1.0, 3, 1, 0.95), (1.0, 3, 1, 1.0), (0.9, 3, 3, 0.5)]  # rho, b, start, pmax
 
 
@@ -170,19 +176,20 @@ def test_T1_furnace_with_russian_roulette():
 
 @pytest.mark.stat(1)
 def test_T1_furnace_with_light_tracing():
-    """The closed-cube furnace with ``bdpt.light_tracing`` (rho, b, mis_beta in ``LT_FURNACE_GRID``): every light
-    vertex is splatted to the camera, so the image mean tests the splat's normalisation over the whole screen.
-    Image mean of 256 frames against L_e (1 - rho^{b+2}) / (1 - rho), Sidak over the 5 cases at ALPHA (|z| <
-    3.09)."""
+    """The closed-cube furnace with ``bdpt.light_tracing`` (rho, b, mis_beta, light_paths in ``LT_FURNACE_GRID``):
+    every light vertex is splatted to the camera, so the image mean tests the splat's normalisation over the whole
+    screen, with M = N and with fewer light paths (the splat weight N / M, the t = 1 strategy's MIS count M / N).
+    Image mean of 256 frames against L_e (1 - rho^{b+2}) / (1 - rho), Sidak over the 7 cases at ALPHA (|z| <
+    3.19)."""
     cfg, sc, accel = _furnace_setup(True)
     res = []
-    for i, (rho, b, beta) in enumerate(LT_FURNACE_GRID):
-        p = render.make_params(3000 + i, cfg, pt={"bounces": b}, bdpt={"mis_beta": beta})
+    for i, (rho, b, beta, f) in enumerate(LT_FURNACE_GRID):
+        p = render.make_params(3000 + i, cfg, pt={"bounces": b}, bdpt={"mis_beta": beta, "light_paths": f})
         (m, _lo, _hi, nf), tot = frame_means(cfg, with_albedo(sc, rho), accel, p, jnp.uint32(0))
         assert int(np.sum(nf)) == 0 and 0 < int(tot.shadow_rays) <= int(tot.vis_queries)
         m = np.asarray(m, np.float64)
         t = truth(rho, b)
-        res.append(((rho, b, beta), m.mean(), t, (m.mean() - t) / (m.std(ddof=1) / np.sqrt(len(m)))))
+        res.append(((rho, b, beta, f), m.mean(), t, (m.mean() - t) / (m.std(ddof=1) / np.sqrt(len(m)))))
     zc = _z_crit(len(res))
     print("bdpt light-tracing furnace", [(c, round(z, 2)) for c, _, _, z in res], f"crit {zc:.2f}")
     assert all(abs(r[3]) < zc for r in res), res
@@ -288,8 +295,8 @@ def test_T12_bdpt_equals_pt_per_pixel_slow(scene):
 @pytest.mark.stat(1)
 @pytest.mark.parametrize("lt", [False, True])
 def test_T12_every_light_type_slow(lt):
-    """test_rng's scene with an emissive quad, a point light, the sun and a sky (the infinite lights by NEE and the
-    escaped BSDF ray, see bdpt's docstring) at b = 2, light tracing off and on: bdpt vs pt per pixel, 192
+    """test_rng's scene with an emissive quad, a point light, the sun and a sky (every light starts light subpaths)
+    at b = 2, light tracing off and on: bdpt vs pt per pixel, 192
     comparisons per case (its own stat test), Sidak at ALPHA (|z| < 4.04)."""
     from test_rng import _scene
 
@@ -308,6 +315,134 @@ def test_T12_every_light_type_slow(lt):
         out.append((m, np.maximum(S2 / SLOW_FRAMES - m * m, 0.0) * SLOW_FRAMES / (SLOW_FRAMES - 1)))
     z = _pixel_z(out[0], out[1], SLOW_FRAMES)
     _check_t12([(2, float(np.max(np.abs(z))), z)], RES * RES * 3)
+
+
+@pytest.mark.stat(1)
+def test_T12_fewer_light_paths_equal_pt():
+    """``bdpt.light_paths`` = 0.25 (M = 16 light paths for 64 pixels: four pixels share each, the splats weigh N / M
+    and light tracing's MIS count is M / N) on cornell_1al at b = 1, 3, light tracing off and on: bdpt vs pt per
+    pixel, 4 x 192 comparisons, Sidak at ALPHA (|z| < 4.36); and the light walk traces about a quarter of the rays."""
+    res, rays = [], {}
+    for lt in (False, True):
+        cfg, sc, accel = _setup("bdpt", "cornell_1al", MAXB, lt)
+        for b in (1, 3):
+            for f in ((0.25, 1.0) if b == 3 and not lt else (0.25,)):
+                p = render.make_params(700 + b + 10 * lt, cfg, pt={"bounces": b}, bdpt={"light_paths": f})
+                mv, tot = pixel_moments(cfg, sc, accel, p, T12_FRAMES)
+                if f == 0.25:
+                    z = _pixel_z(mv, _moments("pt", "cornell_1al", b, T12_FRAMES, 202 + b), T12_FRAMES)
+                    res.append(((b, lt), float(np.max(np.abs(z))), z))
+                if b == 3 and not lt:
+                    rays[f] = int(tot.rays) - int(tot.shadow_rays)  # camera + BSDF rays of both walks
+    _check_t12(res, 4 * RES * RES * 3)
+    pt_tot = pixel_moments(*_setup("pt", "cornell_1al"), render.make_params(
+        1, _setup("pt", "cornell_1al")[0], pt={"bounces": 3, "rr": False}), T12_FRAMES)[1]
+    # the camera walks trace about pt's rays (same b, no roulette; only escapes through the box's open front differ):
+    # the rest is the light walks'; a quarter of the light paths trace about a quarter of their rays
+    light = {f: r - (int(pt_tot.rays) - int(pt_tot.shadow_rays)) for f, r in rays.items()}
+    assert 0.2 < light[0.25] / light[1.0] < 0.3, light
+
+
+# ---------------------------------------------------------------------------------------------------
+# Light subpaths from the sun and the environment (§5: the disk of radius R outside the scene)
+
+
+def sunlit_block(kind: str):
+    """An open scene lit only by infinite lights: an 8 x 8 floor, a 2 x 2 x 1.4 block floating 0.6 above it and a
+    wall behind it, lifted as well (no concave corners: a connection strategy alone, at weight 1, carries the
+    unclamped G = cos cos / r^2, whose tail at a corner makes the per-pixel z test over-reject; measured: |z| 9 at
+    k = 2 with the block on the floor).  ``kind`` = sun_sky: a 2 deg sun and a gradient sky; env_map: an 8 x 16
+    equirect map with one bright texel (``env_sample``'s importance sampling)."""
+    from restirjax.scene.scene import CameraSpec, Environment, Material, Sun, make_scene
+
+    V, F = [], []
+
+    def quad(*c):
+        k = len(V)
+        V.extend(c)
+        F.extend([[k, k + 1, k + 2], [k, k + 2, k + 3]])
+    quad([-4, 0, -4], [-4, 0, 4], [4, 0, 4], [4, 0, -4])
+    quad([-1, 2, -1], [1, 2, -1], [1, 2, 1], [-1, 2, 1])
+    quad([-1, .6, -1], [1, .6, -1], [1, 2, -1], [-1, 2, -1])
+    quad([-1, .6, -1], [-1, 2, -1], [-1, 2, 1], [-1, .6, 1])
+    quad([1, .6, -1], [1, .6, 1], [1, 2, 1], [1, 2, -1])
+    quad([-4, .6, 3], [4, .6, 3], [4, 3, 3], [-4, 3, 3])
+    if kind == "sun_sky":
+        lights = {"sun": Sun(direction=(0.4, 1.0, -0.5), radiance=(800.0, 700.0, 600.0), angular_radius_deg=2.0),
+                  "env": Environment(zenith=(0.2, 0.3, 0.6), horizon=(0.5, 0.5, 0.5), ground=(0.1, 0.1, 0.1))}
+    else:
+        m = np.full((8, 16, 3), 0.2)
+        m[1, 3], m[5:] = (30.0, 25.0, 20.0), 0.05
+        lights = {"env": Environment(map=m)}
+    mats = [Material(albedo=(0.7, 0.6, 0.5)), Material(albedo=(0.3, 0.6, 0.8))]
+    return make_scene(np.array(V, float), np.array(F), np.array([0, 0] + [1] * 8 + [0, 0]), mats,
+                      CameraSpec(origin=(0, 4, -7), target=(0, 0.5, 0)), name="sunlit_block_" + kind, **lights)
+
+
+@functools.lru_cache(maxsize=None)
+def _inf_moments(variant: str, kind: str, b: int, frames: int, seed: int, lt: bool = False, only: int = -1):
+    """Per-pixel moments on ``sunlit_block(kind)``: b bounces, or (``only`` = s >= 0) bounce b alone (bdpt: strategy
+    s alone)."""
+    extra = {"bdpt": BD.BDPTStatic(light_tracing=lt)} if variant == "bdpt" else {}
+    cfg = render.RenderConfig(variant=variant, width=RES, height=RES, pt=PTStatic(MAXB), **extra)
+    sc = render.prepare(sunlit_block(kind), cfg)
+    ob = b if only >= 0 else -1
+    kw = {"pt": {"bounces": b, "rr": False, "only_bounce": ob}} if variant == "pt" else \
+        {"pt": {"bounces": b, "only_bounce": ob}, "bdpt": {"only_s": only}}
+    return pixel_moments(cfg, sc, build_accel(sc), render.make_params(seed, cfg, **kw), frames)
+
+
+INF_FRAMES = 4096
+
+
+def _inf_t12(kind):
+    res = []
+    for b in (0, 1, 3):
+        mp = _inf_moments("pt", kind, b, INF_FRAMES, 600 + b)[0]
+        for lt in (False, True):
+            (mb, _v), tot = _inf_moments("bdpt", kind, b, INF_FRAMES, 610 + b + 5 * lt, lt)
+            z = _pixel_z((mb, _v), mp, INF_FRAMES)
+            res.append(((b, lt), float(np.max(np.abs(z))), z))
+    return res
+
+
+@pytest.mark.stat(1)
+def test_T12_sun_and_sky_light_subpaths_equal_pt():
+    """The sun and a gradient sky start light subpaths (the disk start; y_0 a direction, its densities in solid
+    angle, the sun without s = 0): bdpt vs pt per pixel at b = 0, 1, 3 with light tracing off and on, 6 x 192
+    comparisons, Sidak at ALPHA (|z| < 4.45).  The light paths connect: bdpt traces more rays than pt at b >= 1.
+    Positive control (run by hand, not kept): scaling the disk density in NEE's reverse pdf by 3 gives |z| 4.2 to
+    14 (weights that no longer sum to one)."""
+    res = _inf_t12("sun_sky")
+    _check_t12(res, 6 * RES * RES * 3)
+    rays = {lt: int(_inf_moments("bdpt", "sun_sky", 1, INF_FRAMES, 611 + 5 * lt, lt)[1].rays) for lt in (False, True)}
+    assert rays[True] > rays[False] > int(_inf_moments("pt", "sun_sky", 1, INF_FRAMES, 601)[1].rays)
+
+
+@pytest.mark.slow
+@pytest.mark.stat(1)
+def test_T12_env_map_light_subpaths_equal_pt_slow():
+    """The equirect map's light subpaths (direction from ``env_sample``, density ``env_pdf``; the escaped ray's s = 0
+    weighted by the whole ratio walk): as the sun / sky test, 6 x 192 comparisons, Sidak at ALPHA (|z| < 4.45)."""
+    _check_t12(_inf_t12("env_map"), 6 * RES * RES * 3)
+
+
+@pytest.mark.slow
+@pytest.mark.stat(1)
+@pytest.mark.parametrize("kind", ["sun_sky", "env_map"])
+def test_T12_infinite_light_strategies_alone_slow(kind):
+    """The disk start's normalisation without MIS: light tracing alone (y_1 and y_2 of a sun / sky path splatted,
+    bounce 0 and 1) and the s = 2 connection alone at bounce 1, each at weight 1 against pt's only_bounce image, per
+    2 x 2 pixel block (``_blocks``) and channel: 3 x 48 comparisons, Sidak at ALPHA (|z| < 3.98).  Blocks, because a
+    strategy alone is a rare event in a corner pixel (the s = 0 test's failure mode): per pixel, the env map's y_2
+    splats gave |z| 5.7 at one corner pixel (bdpt 0.0008 against pt 0.0034 there, image means within 0.1 %, two
+    other seeds 2.7 and 3.4)."""
+    res = []
+    for k, s, lt in ((0, 2, True), (1, 3, True), (1, 2, False)):
+        z = _pixel_z(_blocks(_inf_moments("bdpt", kind, k, STRAT_FRAMES, 620 + 10 * k + s, lt, s)[0], 2),
+                     _blocks(_inf_moments("pt", kind, k, STRAT_FRAMES, 630 + k, False, 0)[0], 2), STRAT_FRAMES)
+        res.append(((k, s), float(np.max(np.abs(z))), z))
+    _check_t12(res, 3 * (RES // 2) ** 2 * 3)
 
 
 @pytest.mark.stat(1)
@@ -375,8 +510,8 @@ def test_T12_positive_control_unnormalised_connection_weight_is_rejected(monkeyp
     program stays out of the other tests' jit caches."""
     real = BD.mis_weight
 
-    def broken(cf, cr, t, lf, lr, s, delta_light, beta2, cam_lo=2):
-        w = real(cf, cr, t, lf, lr, s, delta_light, beta2, cam_lo)
+    def broken(cf, cr, t, lf, lr, s, delta_light, beta2, cam_lo=2, lt_count=1.0):
+        w = real(cf, cr, t, lf, lr, s, delta_light, beta2, cam_lo, lt_count)
         return jnp.where(jnp.asarray(s) >= 2, 1.0, w)
 
     monkeypatch.setattr(BD, "mis_weight", broken)
@@ -559,8 +694,8 @@ def test_T4_traced_knobs_never_recompile():
 
 
 def test_every_light_type_runs_finite_and_counts_rays():
-    """A scene with an emissive quad, a point light, the sun and a sky: bdpt renders finite values (the sun /
-    sky by the camera strategies, see bdpt's docstring); rays = N + shadow + bsdf with the light paths' rays in
+    """A scene with an emissive quad, a point light, the sun and a sky: bdpt renders finite values (every light
+    starts light subpaths); rays = N + shadow + bsdf with the light paths' rays in
     bsdf (more than pt's BSDF rays at equal b)."""
     from test_rng import _scene
 
@@ -585,7 +720,8 @@ def test_bdpt_knobs_round_trip():
     c = K.configure("bdpt", {"pt.bounces": 2, "pt.max_bounces": 3, "bdpt.mis_beta": 2}, 8, 8)
     assert c.cfg.variant == "bdpt" and c.cfg.pt.max_bounces == 3 and c.cfg.bdpt == BD.BDPTStatic()
     assert c.effective == {"pt.bounces": 2, "pt.max_bounces": 3, "bdpt.mis_beta": 2, "bdpt.light_tracing": False,
-                           "pt.only_bounce": -1, "bdpt.only_s": -1, "bdpt.rr": False, "bdpt.lvc": "off", "camera_orbit": 0.0}
+                           "pt.only_bounce": -1, "bdpt.only_s": -1, "bdpt.rr": False, "bdpt.lvc": "off", "bdpt.light_paths": 1.0,
+                           "camera_orbit": 0.0}
     assert int(c.params.bdpt.mis_beta) == 2 and int(c.params.pt.bounces) == 2
     assert "bdpt" in render.VARIANTS
 
@@ -595,7 +731,8 @@ def test_bdpt_knobs_round_trip():
     ({"bdpt.light_tracing": "yes"}, "bdpt.light_tracing"), ({"bdpt.light_tracing": 1}, "bdpt.light_tracing"),
     ({"pt.bounces": 9}, "pt.bounces"), ({"pt.max_bounces": 2, "pt.bounces": 3}, "pt.bounces"),
     ({"pt.rr": True}, "pt.rr"), ({"sampler": "uniform"}, "sampler"), ({"pt.di_secondary": "ris"}, "pt.di_secondary"),
-    ({"bdpt.nope": 1}, "bdpt.nope"), ({"bdpt.only_s": -2}, "bdpt.only_s"), ({"bdpt.only_s": 67}, "bdpt.only_s"),
+    ({"bdpt.nope": 1}, "bdpt.nope"), ({"bdpt.only_s": -2}, "bdpt.only_s"), ({"bdpt.light_paths": 0.0}, "bdpt.light_paths"),
+    ({"bdpt.light_paths": 1.5}, "bdpt.light_paths"), ({"bdpt.only_s": 67}, "bdpt.only_s"),
     ({"pt.only_bounce": 1.5}, "pt.only_bounce"),
     ({"bdpt.rr": True, "bdpt.rr_pmax": 0.0}, "bdpt.rr_pmax"), ({"bdpt.rr": True, "bdpt.rr_start": 0}, "bdpt.rr_start"),
 ])

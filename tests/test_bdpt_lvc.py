@@ -39,30 +39,33 @@ def _setup(scene: str, lvc: str, res: int = RES, max_bounces: int = MAXB):
 # ---------------------------------------------------------------------------------------------------
 # T1: the closed-cube furnace (the image mean tests the cache's n / N normalisation over the whole screen)
 
-FURNACE_GRID = [("scene", 0.9, 3, 0.5, 4), ("scene", 0.5, 1, 1.0, 1), ("scene", 1.0, 3, 1.0, 8),
-                ("cell", 0.9, 3, 0.5, 4), ("cell", 1.0, 1, 1.0, 8), ("cell", 0.5, 3, 1.0, 2)]  # scope, rho, b, share, k
+FURNACE_GRID = [("scene", 0.9, 3, 0.5, 4, 1.0), ("scene", 0.5, 1, 1.0, 1, 1.0), ("scene", 1.0, 3, 1.0, 8, 1.0),
+                ("cell", 0.9, 3, 0.5, 4, 1.0), ("cell", 1.0, 1, 1.0, 8, 1.0), ("cell", 0.5, 3, 1.0, 2, 1.0),
+                ("scene", 0.9, 3, 1.0, 4, 0.25)]  # scope, rho, b, share, k, bdpt.light_paths (the cache's n / M)
 
 
 @pytest.mark.stat(1)
 def test_T1_furnace_with_the_cache():
-    """Both scopes (rho, b, bdpt.lvc_share, bdpt.k_lvc in ``FURNACE_GRID``; share 1: every connection that the cache
-    can produce comes from the cache alone): the image mean of 256 frames (16 x 16) against L_e (1 - rho^{b+2}) /
-    (1 - rho), Sidak over the 6 cases at ALPHA (|z| < 3.14).  The cache connections trace shadow rays: more than
-    the same frames without the cache."""
+    """Both scopes (rho, b, bdpt.lvc_share, bdpt.k_lvc, bdpt.light_paths in ``FURNACE_GRID``; share 1: every
+    connection that the cache can produce comes from the cache alone; light_paths 0.25: the cache of M = N / 4 light
+    paths): the image mean of 256 frames (16 x 16) against L_e (1 - rho^{b+2}) / (1 - rho), Sidak over the 7 cases at
+    ALPHA (|z| < 3.19).  The cache connections trace shadow rays: more than the same frames without the cache."""
     res = []
-    for i, (scope, rho, b, share, k) in enumerate(FURNACE_GRID):
+    for i, (scope, rho, b, share, k, f) in enumerate(FURNACE_GRID):
         cfg, sc, accel = _setup("furnace", scope, 16, 4)
         p = render.make_params(5000 + i, cfg, pt={"bounces": b},
-                               bdpt={"lvc_share": share, "k_lvc": k, **({"lvc_footprint": FP} if scope == "cell" else {})})
+                               bdpt={"lvc_share": share, "k_lvc": k, "light_paths": f,
+                                     **({"lvc_footprint": FP} if scope == "cell" else {})})
         (m, _lo, _hi, nf), tot = frame_means(cfg, with_albedo(sc, rho), accel, p, jnp.uint32(0))
         assert int(np.sum(nf)) == 0 and 0 < int(tot.shadow_rays) <= int(tot.vis_queries)
         cfg0, sc0, accel0 = _setup("furnace", "off", 16, 4)
-        _m0, tot0 = frame_means(cfg0, with_albedo(sc0, rho), accel0, render.make_params(5000 + i, cfg0, pt={"bounces": b}),
+        _m0, tot0 = frame_means(cfg0, with_albedo(sc0, rho), accel0,
+                                render.make_params(5000 + i, cfg0, pt={"bounces": b}, bdpt={"light_paths": f}),
                                 jnp.uint32(0))
         assert int(tot.shadow_rays) > int(tot0.shadow_rays)
         m = np.asarray(m, np.float64)
         t = truth(rho, b)
-        res.append(((scope, rho, b, share, k), (m.mean() - t) / (m.std(ddof=1) / np.sqrt(len(m)))))
+        res.append(((scope, rho, b, share, k, f), (m.mean() - t) / (m.std(ddof=1) / np.sqrt(len(m)))))
     zc = _z_crit(len(res))
     print("bdpt cache furnace", [(c, round(z, 2)) for c, z in res], f"crit {zc:.2f}")
     assert all(abs(z) < zc for _, z in res), res

@@ -2,8 +2,11 @@
 
 Estimator.  Per pixel one camera subpath x_0 x_1 ... (x_0 the pinhole, x_1 the G-buffer hit, x_{j+1} from
 the BSDF sample at x_j: ``pt``'s camera path, its streams ``rng.NEE_SAMPLE`` / ``rng.BSDF_SAMPLE`` at x_1 and
-``rng.PT_NEE_SAMPLE`` / ``rng.PT_BSDF_SAMPLE`` at x_{j >= 2}) and one light subpath y_0 y_1 ... (capacity N =
-the pixel count; lane p connects to light path p), light chosen by the context-free ``power`` sampler, stream
+``rng.PT_NEE_SAMPLE`` / ``rng.PT_BSDF_SAMPLE`` at x_{j >= 2}) and M = round(f N) light subpaths y_0 y_1 ... (f =
+``bdpt.light_paths``, traced, default 1; static capacity N = the pixel count, lanes 0 ... M - 1 start one; pixel p
+connects to light path p mod M: each camera path still meets exactly one light path, so the connection strategies'
+weights are unchanged, while light tracing splats M paths over N pixels, weighs each splat N / M and enters the MIS
+with the sample count M / N, Veach's n_i), light chosen by the context-free ``power`` sampler, stream
 ``rng.BDPT_LIGHT_SAMPLE``.  y_0 per the §5 table: a triangle light gives a uniform point (area density
 pmf / A) and a cosine direction about its normal (two-sided: the side chosen with probability 1/2), a point
 light its position (delta) and a uniform-sphere direction; y_{i+1} comes from the BSDF sample at y_i with
@@ -31,14 +34,16 @@ ratio that would turn it into a camera-hit (s = 0) is dropped (pbrt's ``IsDeltaL
 ratios stop at x_2); with it they run down to x_1, whose pdf_fwd is the camera's density p_cam |cos_1| / d_1^2,
 and a t = 1 strategy's walk replaces the pdf_rev of y_{s-1} (the camera generating it) and y_{s-2}.
 
-Infinite lights (sun, environment).  Light subpaths start only at local lights: a light path whose power-
-sampler draw is the sun or the environment is empty (its lane connects nothing; its pmf stays in the
-densities, so the local lights' y_0 density is the same pmf / A as NEE's).  Paths that end at an infinite
-light are therefore estimated by the camera strategies alone: NEE (s = 1) and, for the environment, the
-BSDF ray that escapes (s = 0), weighted against each other with h_beta in solid angle (the sun: NEE only,
-weight 1), which is ``pt``'s two-technique MIS.  Weights still sum to one over the strategies that sample
-each path, so the estimator stays unbiased; what is missing is the §5 disk-start for the sun / sky
-(a light path from outside the scene), i.e. a variance, not an expectation, difference.
+Infinite lights (sun, environment): light subpaths start on a disk (§5, pbrt-v4's infinite lights).  The
+direction w towards the light comes from NEE's density (the sun: uniform in its cone; the environment:
+``env_sample``), a point on the disk of radius R (the scene's bounding sphere: half the bounding box's diagonal,
+about its centre) perpendicular to w at distance R from the centre, density 1 / (pi R^2) (``_disk_pdf``), and the
+ray travels along -w: beta_L = L(w) pi R^2 / (pmf p(w)).  y_0 is a direction: its pdf_fwd is pmf p(w) and its
+pdf_rev the BSDF's at y_1, both in solid angle (no area conversion on either side of y_0); y_1's pdf_fwd is the disk's
+density projected along parallel rays, |cos_1| / (pi R^2), and so is the reverse density that NEE (s = 1) and the
+escaped BSDF ray (s = 0) substitute at the camera vertex next to the light.  The camera strategies of infinite lights
+are then weighted by the same ratio walk as the local lights' (before, by NEE against the escaped ray alone).  The
+sun has no s = 0 strategy (BSDF rays never find it, as in ``pt``): its y_0 ratio is dropped like a point light's.
 
 The light-vertex cache (static ``bdpt.lvc`` = cell | scene, off by default; step 50).  Every live light vertex
 y_1 ... y_b of the frame's N light paths is an entry, keyed (``lvc_key``) by its grid cell (scope cell: the level
@@ -47,7 +52,7 @@ position alone) or by one key for all (scope scene: Davidovic et al. 2014's ligh
 the entries by key.  At each camera vertex x_j (j <= b) ``lvc_connect`` draws ``bdpt.k_lvc`` entries uniformly from
 the run of x_j's key, resamples one by its unshadowed connection and traces one shadow ray; the estimate is
 unbiased because every light path is independent of the pixel's camera path and the run's size n is known (the
-(n / N) factor).  MIS: a connection strategy (s, t)'s weight w_{s,t} is shared between the pixel's own connection
+(n / M) factor, M the frame's light paths).  MIS: a connection strategy (s, t)'s weight w_{s,t} is shared between the pixel's own connection
 (1 - ``bdpt.lvc_share``) and the cache connection (``bdpt.lvc_share``) wherever the cache can produce the path (its
 y_{s-1} under x_{t-1}'s key: a deterministic function of the path), so the weights still sum to one; the share is a
 fixed proxy (the cache connection's density, a resampled one, has no closed form).  Counters: the cache
@@ -60,8 +65,7 @@ pair); ``viscache.mode`` = cv_rr keeps the expectation (V^ = mu + [traced] (V - 
 rows say so.  The table learns from each camera vertex's s = 2 connection (one record row per x_j, into the frame's
 one update); NEE (s = 1) and light tracing always trace.
 
-Not implemented: light subpaths from the sun / environment disk,
-``bdpt.light_paths`` != 1 (one light path per pixel, static capacity N), light-subpath roulette from the cache's
+Not implemented: more light paths than pixels (``bdpt.light_paths`` > 1), light-subpath roulette from the cache's
 cell statistics, lane compaction and the per-bounce counter table (``FrameStats.pt_vertex`` is None for bdpt).
 
 Russian roulette (``bdpt.rr``, traced, off by default as in the references): the camera path's BSDF ray from x_j,
@@ -104,11 +108,11 @@ from .. import rayquery, rng
 from ..restir import hashgrid
 from ..bsdf import bsdf_eval, bsdf_pdf, bsdf_sample
 from ..knobs import checked_values, knob
-from ..lights.lights import emitted, env_pdf, env_radiance, sample_li
+from ..lights.lights import emitted, env_pdf, env_radiance, env_sample, sample_li
 from ..lights.samplers import light_pmf, sample_light
 from ..pipeline import Counters
-from ..sampling import (INV_4PI, INV_PI, dot, luminance, safe_div, sample_cosine_hemisphere, sample_triangle,
-                        sample_uniform_sphere, to_world)
+from ..sampling import (INV_4PI, INV_PI, dot, luminance, safe_div, sample_cosine_hemisphere, sample_disk,
+                        sample_triangle, sample_uniform_cone, sample_uniform_sphere, to_world, uniform_cone_pdf)
 from ..types import pytree_dataclass
 from ..viscache import query as vc_query
 from ..viscache import stage as vc_stage
@@ -180,6 +184,11 @@ class BDPTParams:
                                  "per-strategy check; with pt.only_bounce = k that is the (s, t = k + 3 - s) "
                                  "strategy alone, unbiased for bounce k where t >= 2, or t = 1 with light tracing); -1: every strategy, "
                                  "MIS-weighted.  The paths and counters do not change")
+    light_paths: jax.Array = knob(1.0, "bdpt.light_paths", "float", 1e-4, 1.0, used_by=BDPT,
+                                  doc="light subpaths per frame as a fraction f of the pixel count N (M = max(1, "
+                                      "round(f N)) of the static capacity N): pixel p connects to light path p mod M, "
+                                      "light tracing splats each of the M paths with the weight N / M, and the t = 1 "
+                                      "strategy's MIS count is M / N (the other strategies' is 1)")
     k_lvc: jax.Array = knob(4, "bdpt.k_lvc", "int", 1, LVC_K_MAX, used_by=BDPT, when=_lvc_on,
                             when_doc="bdpt.lvc=cell|scene",
                             doc="cache entries drawn uniformly (with replacement) from the camera vertex's key per "
@@ -197,7 +206,7 @@ class BDPTParams:
                                         "level of a cache entry and of a camera vertex, both from their position)")
 
 
-PARAM_DTYPES = {"mis_beta": jnp.int32, "only_s": jnp.int32, "rr": jnp.bool_, "rr_start": jnp.int32,
+PARAM_DTYPES = {"mis_beta": jnp.int32, "only_s": jnp.int32, "light_paths": jnp.float32, "rr": jnp.bool_, "rr_start": jnp.int32,
                 "rr_pmax": jnp.float32, "k_lvc": jnp.int32, "lvc_share": jnp.float32, "lvc_footprint": jnp.float32}
 
 
@@ -232,22 +241,32 @@ def _ratio_sum(fwd, rev, lo, hi, beta2):
     return jnp.sum(jnp.where((k >= lo) & (k <= hi), P, 0.0), axis=1)
 
 
-def mis_weight(cf, cr, t, lf, lr, s, delta_light, beta2, cam_lo=2):
+def mis_weight(cf, cr, t, lf, lr, s, delta_light, beta2, cam_lo=2, lt_count=1.0):
     """w_{s,t} of pbrt-v4's ``MISWeight``.  ``cf``/``cr`` (N, T): pdf_fwd / pdf_rev (area
     measure) of camera vertex x_k in column k, with the strategy's x_{t-1}, x_{t-2} entries replaced;
     ``lf``/``lr`` (N, S): the same for light vertex y_i (column i), with y_{s-1}, y_{s-2} replaced.  The camera
     ratios run over x_{t-1} ... x_{cam_lo}: ``cam_lo`` = 2 without light tracing (x_1's ratio would be the t = 1
     strategy: excluded), 1 with it (x_1's pdf_fwd is then the camera's density of x_1); the light ratios over
     y_{s-1} ... y_0 (y_0's, the s = 0 strategy, dropped for a delta light).  ``beta2``: power heuristic
-    (else balance).  s + t = 2 has weight 1 (no ratio applies)."""
+    (else balance).  ``lt_count`` = M / N: the t = 1 strategy's sample count per pixel (``bdpt.light_paths``; the
+    other strategies' is 1), the balance / power heuristic's n_i: its density in every walk is scaled by it (x_1's
+    ratio, the t = 1 term of a camera walk, times lt_count; for a t = 1 strategy, y_{s-1}'s ratio, a factor of every
+    term, over it).  s + t = 2 has weight 1 (no ratio applies)."""
+    if cam_lo == 1:  # light tracing: the camera walk's last ratio (x_1's) is the t = 1 strategy's
+        cr = jnp.where(jnp.arange(cr.shape[1])[None, :] == 1, cr * lt_count, cr)
+        col = jnp.atleast_1d(jnp.asarray(s) - 1)[:, None]
+        lr = jnp.where((jnp.arange(lr.shape[1])[None, :] == col) & jnp.atleast_1d(jnp.asarray(t) == 1)[:, None],
+                       lr / lt_count, lr)
     sum_c = _ratio_sum(cf, cr, cam_lo, t - 1, beta2)
     sum_l = _ratio_sum(lf, lr, jnp.where(delta_light, 1, 0), s - 1, beta2)
     return jnp.where(s + t == 2, 1.0, 1.0 / (1.0 + sum_c + sum_l))
 
 
-def _heur(p, q, beta2):
-    """h_beta(p, q) (p, q solid-angle densities of two techniques)."""
-    return jnp.where(beta2, safe_div(p * p, p * p + q * q), safe_div(p, p + q))
+def _disk_pdf(scene):
+    """1 / (pi R^2): the area density of the point on the disk of radius R (the scene's bounding sphere: half the
+    bounding box's diagonal) where a sun / environment light subpath starts, the parallel rays' density per unit
+    area perpendicular to them (pbrt-v4's infinite lights)."""
+    return 1.0 / (jnp.pi * (0.5 * scene.scale) ** 2)
 
 
 def _put(arr, k, val):
@@ -272,7 +291,9 @@ def _prev_geo(lrec, i, lane=None):
     light path lane[n] for row n, i then per row too (the cache's entries); None: every lane's own."""
     at = (lambda a, r: a[r]) if lane is None else (lambda a, r: a[r, lane])
     d = at(lrec["x"], i) - at(lrec["x"], i - 1)
-    return safe_div(jnp.abs(dot(at(lrec["n"], i - 1), at(lrec["wo"], i))), dot(d, d))
+    geo = safe_div(jnp.abs(dot(at(lrec["n"], i - 1), at(lrec["wo"], i))), dot(d, d))
+    inf = lrec["inf"] if lane is None else lrec["inf"][lane]
+    return jnp.where((i == 1) & inf, 1.0, geo)  # y_0 of the sun / environment is a direction: pdfs stay solid-angle
 
 
 def _connection(scene, g, beta, yx, yn, ywo, ymat, ybeta):
@@ -307,13 +328,17 @@ def _tri_light_area(scene, li):
 # The light subpath
 
 
-def light_subpaths(scene, accel, n_px: int, b, max_bounces: int, seed, frame, extra: int = 0, rr=None):
+def light_subpaths(scene, accel, n_px: int, b, max_bounces: int, seed, frame, extra: int = 0, rr=None, n_paths=None):
     """N light subpaths y_0 ... y_{b+extra} (stacked (S, N, ...) records, S = max_bounces + 1 + extra, vertex i in
     row i; ``extra`` = 1 with light tracing, whose t = 1 strategy at s = b + 2 needs y_{b+1}):
     x, n (geometric, facing the previous vertex; y_0: the emitting side's normal, a point light: the first
-    direction), wo (unit, back to y_{i-1}), mat, beta (the throughput arriving at y_i; y_0: L_e or I over its
-    densities), fwd / rev (pdf_fwd, pdf_rev in area measure; rev of y_i set once y_{i+2} is sampled), alive.
-    Returns (records dict, delta_light (N,) bool, rays traced)."""
+    direction, the sun / environment: the point on its disk and the direction of travel -w), wo (unit, back to
+    y_{i-1}), mat, beta (the throughput arriving at y_i; y_0: L_e or I over its densities), fwd / rev (pdf_fwd,
+    pdf_rev in area measure; rev of y_i set once y_{i+2} is sampled; on ``inf`` lanes y_0's are solid-angle densities
+    of the direction w, pbrt-v4's convention for infinite lights), alive, and ``inf`` (N,) (the sun or the
+    environment started the lane).  ``n_paths`` (traced, <= N; None: N): only lanes 0 ... n_paths - 1 start a light
+    path (``bdpt.light_paths``).  Returns (records dict, delta_light (N,) bool (a point light or the sun: no s = 0
+    strategy), rays traced)."""
     f = scene.features
     S = max_bounces + 1 + extra
     u0 = rng.uniform(rng.BDPT_LIGHT_SAMPLE, seed, frame, (n_px, 6), 0)
@@ -354,23 +379,58 @@ def light_subpaths(scene, accel, n_px: int, b, max_bounces: int, seed, frame, ex
         pdf_dir = jnp.where(is_point, INV_4PI, pdf_dir)
         fwd0 = jnp.where(is_point, pmf, fwd0)
         alive0 = alive0 | is_point
-    # the sun / environment start no light subpath (see the module docstring): those lanes stay empty
+    no_s0 = jnp.zeros(n_px, bool)
+    inf = jnp.zeros(n_px, bool)  # lanes whose y_0 is the sun or the environment (a direction, "at infinity")
+    pdf_pos = jnp.zeros(n_px)  # the disk's area density 1 / (pi R^2) on those lanes
+    if f.has_sun or f.has_env:
+        # §5: direction w towards the light (its NEE density), a point on the disk of radius R (the scene's bounding
+        # sphere) perpendicular to w, outside the scene, area density 1 / (pi R^2); the ray travels along -w
+        w_i, pd_i, L_i = zero3, jnp.zeros(n_px), zero3
+        if f.has_sun:
+            is_sun = (idx == f.sun_index) & (pmf > 0)
+            ws = to_world(sample_uniform_cone(u0[:, 3:5], scene.sun_cos_max), jnp.broadcast_to(scene.sun_dir, (n_px, 3)))
+            w_i = jnp.where(is_sun[:, None], ws, w_i)
+            pd_i = jnp.where(is_sun, uniform_cone_pdf(scene.sun_cos_max), pd_i)
+            L_i = jnp.where(is_sun[:, None], scene.sun_radiance, L_i)
+            inf = inf | is_sun
+            no_s0 = is_sun  # BSDF rays never find the sun (no s = 0 strategy): y_0's ratio is dropped, as a delta's
+        if f.has_env:
+            is_env = (idx == f.env_index) & (pmf > 0)
+            we, pde = env_sample(scene, u0[:, 3:5])
+            w_i = jnp.where(is_env[:, None], we, w_i)
+            pd_i = jnp.where(is_env, pde, pd_i)
+            L_i = jnp.where(is_env[:, None], env_radiance(scene, we), L_i)
+            inf = inf | is_env
+        R = 0.5 * scene.scale
+        disk = 0.5 * (scene.bounds_lo + scene.bounds_hi) + R * w_i + R * to_world(sample_disk(u0[:, 1:3]), w_i)
+        bt = L_i * safe_div(1.0, _disk_pdf(scene) * pmf * pd_i)[:, None]
+        x0 = jnp.where(inf[:, None], disk, x0)
+        n0 = jnp.where(inf[:, None], -w_i, n0)
+        w0 = jnp.where(inf[:, None], -w_i, w0)
+        beta1 = jnp.where(inf[:, None], bt, beta1)
+        pdf_pos = jnp.where(inf, _disk_pdf(scene), 0.0)
+        fwd0 = jnp.where(inf, pmf * pd_i, fwd0)  # a solid-angle density: y_0 is a direction (pbrt's infinite light)
+        alive0 = alive0 | (inf & (pd_i > 0))
+
+    if n_paths is not None:
+        alive0 = alive0 & (jnp.arange(n_px) < n_paths)
 
     def row(a):
         return jnp.zeros((S,) + a.shape, a.dtype).at[0].set(a)
     rec = {"x": row(x0), "n": row(n0), "wo": row(zero3), "mat": row(jnp.zeros(n_px, jnp.int32)),
-           "beta": row(zero3), "fwd": row(fwd0), "rev": jnp.zeros((S, n_px)), "alive": row(alive0)}
+           "beta": row(zero3), "fwd": row(fwd0), "rev": jnp.zeros((S, n_px)), "alive": row(alive0), "inf": inf}
     g0 = GBuffer(hit=alive0, x=x0, n=n0, tri=jnp.full(n_px, -1), mat=jnp.zeros(n_px, jnp.int32), wo=zero3,
                  depth=jnp.zeros(n_px), Le=zero3)
     if max_bounces + extra == 0:
-        return rec, is_point, jnp.int32(0)
+        return rec, is_point | no_s0, jnp.int32(0)
     traced = alive0 & (b + extra >= 1)
     h, rays = rayquery.closest(accel, scene, x0, n0, w0, traced)
     alive1 = traced & (h.tri >= 0) & jnp.any(beta1 > 0, axis=-1)
     g1 = _next_vertex(scene, g0, w0, h, alive1)
     d = g1.x - x0
     r2 = dot(d, d)
-    fwd1 = pdf_dir * safe_div(jnp.abs(dot(g1.n, w0)), r2)
+    # y_1's area density: the emitted direction's, or (sun / environment) the disk's projected along parallel rays
+    fwd1 = jnp.where(inf, pdf_pos, pdf_dir * safe_div(1.0, r2)) * jnp.abs(dot(g1.n, w0))
 
     def put(rec, i, g, beta, fwd, alive):
         return {**rec, "x": rec["x"].at[i].set(g.x), "n": rec["n"].at[i].set(g.n), "wo": rec["wo"].at[i].set(g.wo),
@@ -402,14 +462,15 @@ def light_subpaths(scene, accel, n_px: int, b, max_bounces: int, seed, frame, ex
         # pdf_rev of y_{i-1}: the camera side's BSDF sample at y_i (coming from y_{i+1}) landing on y_{i-1}
         prev_x, prev_n = rec["x"][i - 1], rec["n"][i - 1]
         dp = g.x - prev_x
-        rev = bsdf_pdf(scene, g.mat, g.n, wi, g.wo) * safe_div(jnp.abs(dot(prev_n, g.wo)), dot(dp, dp))
+        geo = jnp.where((i == 1) & inf, 1.0, safe_div(jnp.abs(dot(prev_n, g.wo)), dot(dp, dp)))  # y_0 a direction
+        rev = bsdf_pdf(scene, g.mat, g.n, wi, g.wo) * geo
         rec = put(rec, i + 1, gn, beta_n, fwd, alive)
         rec = {**rec, "rev": rec["rev"].at[i - 1].set(jnp.where(ok & alive, rev, 0.0))}
         return rec, rays + n_r, T * weight * inv_p[:, None]
 
     T0 = jnp.ones((n_px, 3), jnp.float32)
     rec, rays, _T = jax.lax.fori_loop(1, jnp.minimum(b, max_bounces) + extra, body, (rec, rays, T0))
-    return rec, is_point, rays
+    return rec, is_point | no_s0, rays
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -511,9 +572,19 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
     rr_on = jnp.asarray(bp.rr, jnp.bool_)
     rr_start = jnp.asarray(bp.rr_start, jnp.int32)
     rr_pmax = jnp.asarray(bp.rr_pmax, jnp.float32)
+    # bdpt.light_paths: M = round(f N) light paths (lanes 0 ... M - 1); pixel p connects to light path p mod M
+    n_paths = jnp.clip(jnp.round(jnp.asarray(bp.light_paths, jnp.float32) * n_px).astype(jnp.int32), 1, n_px)
+    lt_count = n_paths.astype(jnp.float32) / n_px  # light tracing's samples per pixel (its MIS count)
     lrec, delta_light, light_rays = light_subpaths(scene, accel, n_px, b, B, seed, frame, extra=int(lt),
-                                                   rr=(rr_on, rr_start, rr_pmax))
-    lf_all, lr_all = lrec["fwd"].T, lrec["rev"].T  # (N, S)
+                                                   rr=(rr_on, rr_start, rr_pmax), n_paths=n_paths)
+    lf_all, lr_all = lrec["fwd"].T, lrec["rev"].T  # (N, S) by light path
+    own = jnp.arange(n_px) % n_paths  # the light path each pixel connects to (the identity at f = 1)
+    prec = {k: (a[own] if k == "inf" else a[:, own]) for k, a in lrec.items()}  # ... its records, by pixel
+    plf, plr, pdelta = lf_all[own], lr_all[own], delta_light[own]
+
+    def mis(cf, cr, t, lf, lr, s, delta):
+        return mis_weight(cf, cr, t, lf, lr, s, delta, beta2, cam_lo, lt_count)
+    pdf_disk = _disk_pdf(scene)  # the sun's / environment's light-path start (area)
     vc_on = qr is not None and qr.vc.answers("nee")
 
     def con_vis(j, x, n, w, dist, live, C):
@@ -531,6 +602,7 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
     if use_lvc:
         lvc_keys, lvc_sorted, lvc_order = lvc_build(scene, lrec, b, B, cam, screen.height, bp.lvc_footprint, lvc)
         n_live = jnp.sum(lvc_keys != jnp.uint32(_NO_KEY), dtype=jnp.int32)  # entries (the scene scope's one run)
+        pkeys = lvc_keys[:, own]  # the keys of each pixel's own light vertices
         share = jnp.clip(jnp.asarray(bp.lvc_share, jnp.float32), 0.0, 1.0)
         k_lvc = jnp.clip(jnp.asarray(bp.k_lvc, jnp.int32), 1, LVC_K_MAX)
 
@@ -561,11 +633,13 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
             A = _tri_light_area(scene, idx) if f.n_emissive > 0 else jnp.ones(n_px)
             lf1 = jnp.where(is_tri, safe_div(pmf, A), pmf)[:, None]
             lr1 = (bsdf_pdf(scene, g.mat, g.n, g.wo, ls.wi) * safe_div(cos_l, r2))[:, None]
-            w_loc = mis_weight(cf, cr1, j + 1, lf1, lr1, 1, ls.delta | ~is_tri, beta2, cam_lo)
+            w_loc = mis(cf, cr1, j + 1, lf1, lr1, 1, ls.delta | ~is_tri)
             w = jnp.where(local, w_loc, w)
-        if f.has_env:
-            is_env = idx == f.env_index
-            w = jnp.where(is_env, _heur(p_light, bsdf_pdf(scene, g.mat, g.n, g.wo, ls.wi), beta2), w)
+        if f.has_sun or f.has_env:  # y_0 a direction: its densities solid-angle, x_j's reverse one the disk's
+            cr1 = _put(_put(cr, j, pdf_disk * jnp.abs(cos_x)), j - 1, bsdf_pdf(scene, g.mat, g.n, ls.wi, g.wo) * cgeo)
+            lr1 = bsdf_pdf(scene, g.mat, g.n, g.wo, ls.wi)[:, None]
+            no_s0 = (idx == f.sun_index) if f.has_sun else jnp.zeros(n_px, bool)  # BSDF rays never find the sun
+            w = jnp.where(idx >= f.n_local, mis(cf, cr1, j + 1, p_light[:, None], lr1, 1, no_s0), w)
         w = sel(w, 1, j + 1)
         c = jnp.where((live & vis)[:, None], beta * unshadowed * w[:, None], 0.0)
         return c, jnp.sum(g.hit).astype(jnp.int32), rays
@@ -577,15 +651,15 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
         def body(s, c):
             acc, q, cnt, rec = c
             i = s - 1
-            yn, ywo, ymat = lrec["n"][i], lrec["wo"][i], lrec["mat"][i]
-            C, w, r2, cos_x, cos_y = _connection(scene, g, beta, lrec["x"][i], yn, ywo, ymat, lrec["beta"][i])
-            attempt = g.hit & lrec["alive"][i] & (r2 > 0)
+            yn, ywo, ymat = prec["n"][i], prec["wo"][i], prec["mat"][i]
+            C, w, r2, cos_x, cos_y = _connection(scene, g, beta, prec["x"][i], yn, ywo, ymat, prec["beta"][i])
+            attempt = g.hit & prec["alive"][i] & (r2 > 0)
             live = attempt & (luminance(C) > 0)
-            cr_s, lr_s = _connection_pdfs(scene, j, g, cr, cgeo, i, lr_all, yn, ywo, ymat, _prev_geo(lrec, i), w, r2,
+            cr_s, lr_s = _connection_pdfs(scene, j, g, cr, cgeo, i, plr, yn, ywo, ymat, _prev_geo(prec, i), w, r2,
                                           cos_x, cos_y)
-            wgt = sel(mis_weight(cf, cr_s, j + 1, lf_all, lr_s, s, delta_light, beta2, cam_lo), s, j + 1)
+            wgt = sel(mis(cf, cr_s, j + 1, plf, lr_s, s, pdelta), s, j + 1)
             if use_lvc:
-                wgt = wgt * (1.0 - share * (lvc_keys[i - 1] == key_x))
+                wgt = wgt * (1.0 - share * (pkeys[i - 1] == key_x))
             CV, cc, rec_s = con_vis(j, g.x, g.n, w, jnp.sqrt(r2), live, C * wgt[:, None])
             if rec is not None:  # the cache learns from each vertex's s = 2 connection (one record row per x_j)
                 rec = jax.tree.map(lambda a, r_: jnp.where(s == 2, r_, a), rec, rec_s)
@@ -597,11 +671,11 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
 
     def lvc_connect(j, g, beta, cf, cr, cgeo, key_x):
         """The cache connection at x_j (t = j + 1, j <= b): ``bdpt.k_lvc`` entries drawn uniformly from the run of
-        x_j's key (n entries, of this frame's N light paths), resampled by weighted reservoir sampling with the
+        x_j's key (n entries, of this frame's M light paths), resampled by weighted reservoir sampling with the
         target p^ = luminance of the unshadowed connection C (beta f_x G f_y beta_L), one shadow ray to the winner
-        Y = y_{s-1} of light path ``lane``.  One uniform draw estimates sum_paths sum_{y of the key} C(y) / N without
-        bias by (n / N) C (every light path independent of this pixel's camera path); RIS over k draws makes it
-        C(Y) (n / N) sum_q p^(y_q) / (k p^(Y)).  Entries with s + t > b + 3 have p^ = 0.  The winner's MIS weight:
+        Y = y_{s-1} of light path ``lane``.  One uniform draw estimates sum_paths sum_{y of the key} C(y) / M without
+        bias by (n / M) C (every light path independent of this pixel's camera path); RIS over k draws makes it
+        C(Y) (n / M) sum_q p^(y_q) / (k p^(Y)).  Entries with s + t > b + 3 have p^ = 0.  The winner's MIS weight:
         its strategy's w_{s,t} from the ratio walk over light path ``lane``'s densities, times bdpt.lvc_share (the
         own connection keeps the rest: the two share w_{s,t}, so the weights still sum to one)."""
         M = lvc_sorted.shape[0]
@@ -638,8 +712,8 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
         cr_s, lr_s = _connection_pdfs(scene, j, g, cr, cgeo, i, lr_all[lane], yn, ywo, ymat, _prev_geo(lrec, i, lane),
                                       w, r2, cos_x, cos_y)
         s = i + 1
-        wgt = sel(mis_weight(cf, cr_s, j + 1, lf_all[lane], lr_s, s, delta_light[lane], beta2, cam_lo), s, j + 1)
-        scale = n_e.astype(jnp.float32) / n_px * safe_div(wsum, k_lvc * lum_y)
+        wgt = sel(mis(cf, cr_s, j + 1, lf_all[lane], lr_s, s, delta_light[lane]), s, j + 1)
+        scale = n_e.astype(jnp.float32) / n_paths * safe_div(wsum, k_lvc * lum_y)
         L, cc, _rec = con_vis(j, g.x, g.n, w, jnp.sqrt(r2), live, C * (wgt * share * scale)[:, None])
         return L, jnp.sum(can).astype(jnp.int32), cc
 
@@ -688,14 +762,14 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
             pmf = light_pmf(LIGHT_SAMPLER, scene, g.x, g.n, li)
             cr0 = _put(_put(cr, j + 1, safe_div(pmf, _tri_light_area(scene, li))), j,
                        _emit_dir_pdf(scene, li, -wi) * cgeo_n)
-            w0 = sel(mis_weight(cf, cr0, j + 2, lf_all[:, :1], lr_all[:, :1], 0, delta_light, beta2, cam_lo), 0,
-                     j + 2)
+            w0 = sel(mis(cf, cr0, j + 2, plf[:, :1], plr[:, :1], 0, pdelta), 0, j + 2)
             L_emit = jnp.where(is_l[:, None], beta_n * Le * w0[:, None], 0.0)
-        if f.has_env:
+        if f.has_env:  # the escaped ray: x_{j+1} is the direction wi (pdf_fwd p_b, pdf_rev the light's, solid angle)
             miss = ok & (h.tri < 0)
             p_l = light_pmf(LIGHT_SAMPLER, scene, g.x, g.n, jnp.full(n_px, f.env_index)) * env_pdf(scene, wi)
-            L_emit = L_emit + jnp.where(miss[:, None], beta_n * env_radiance(scene, wi) *
-                                        sel(_heur(p_b, p_l, beta2), 0, j + 2)[:, None], 0.0)
+            cre = _put(_put(cr, j + 1, p_l), j, pdf_disk * jnp.abs(cos_b))
+            w0 = sel(mis(_put(cf, j + 1, p_b), cre, j + 2, plf[:, :1], plr[:, :1], 0, pdelta), 0, j + 2)
+            L_emit = L_emit + jnp.where(miss[:, None], beta_n * env_radiance(scene, wi) * w0[:, None], 0.0)
         alive = hit & (j <= b) & jnp.any(beta_n > 0, axis=-1)
         gn = gn.replace(hit=alive)
         cnt = (cnt + c_con).add(vis_queries=q_nee + q_con, shadow_rays=sh_nee, bsdf_rays=n_bsdf)
@@ -716,7 +790,7 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
     _, _, _, _, _, _, L, cnt, recs = jax.lax.while_loop(cond, vertex, c0)
     if lt:
         L_lt, q_lt, sh_lt = light_trace(scene, accel, lrec, lf_all, lr_all, delta_light, b, B, cam, screen, cf0,
-                                        beta2, sel)
+                                        beta2, sel, lt_count)
         L = L + L_lt
         cnt = cnt.add(vis_queries=q_lt, shadow_rays=sh_lt)
     if recs is not None:
@@ -724,13 +798,15 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
     return L, cnt, recs
 
 
-def light_trace(scene, accel, lrec, lf_all, lr_all, delta_light, b, B, cam, screen, cf0, beta2, sel):
+def light_trace(scene, accel, lrec, lf_all, lr_all, delta_light, b, B, cam, screen, cf0, beta2, sel, lt_count=1.0):
     """The t = 1 strategies: light vertex y_i (i = 1 ... b + 1, s = i + 1) connected to the pinhole by one shadow ray
     and splatted to the pixel it projects to.  Its contribution to that pixel's measurement (the box-filtered mean
     radiance over the pixel, one light path per pixel) is beta_L(y_i) f(y_i) |cos_y| p_cam(w) / d^2, p_cam the
     camera's solid-angle density of the direction w (``camera_pdf_w``): pbrt-v4's We / pdf with the film's 1/spp.
     The ratio walk's reversed densities at y_i (the camera generating it: p_cam |cos_y| / d^2) and y_{i-1} (the BSDF
-    at y_i sampled from the camera's direction) replace the light path's.  Returns (image (N, 3), attempts, rays)."""
+    at y_i sampled from the camera's direction) replace the light path's.  ``lt_count`` = M / N (``bdpt.light_paths``):
+    M light paths splat onto N pixels, so each splat weighs 1 / lt_count and the strategy's MIS count is lt_count.
+    Returns (image (N, 3), attempts, rays)."""
     n_px = screen.n
     W, H = screen.width, screen.height
     R = B + 1  # rows y_1 ... y_{B+1}
@@ -749,14 +825,14 @@ def light_trace(scene, accel, lrec, lf_all, lr_all, delta_light, b, B, cam, scre
         pix = jnp.clip(jnp.floor(row), 0, H - 1).astype(jnp.int32) * W + \
             jnp.clip(jnp.floor(col), 0, W - 1).astype(jnp.int32)
         cos_y = jnp.abs(dot(yn, w))
-        C = ybeta * bsdf_eval(scene, ymat, yn, ywo, w) * safe_div(cos_y * p_cam, d2)[:, None]
+        C = ybeta * bsdf_eval(scene, ymat, yn, ywo, w) * safe_div(cos_y * p_cam, d2 * lt_count)[:, None]
         attempt = yalive & inside & (d2 > 0)
         live = attempt & (luminance(C) > 0)
         vis, n_r = rayquery.shadow(accel, scene, yx, yn, w, d, live)
         ygeo = _prev_geo(lrec, i)
         lr_s = _put(_put(lr_all, i, p_cam * safe_div(cos_y, d2)), i - 1, bsdf_pdf(scene, ymat, yn, w, ywo) * ygeo)
         s = i + 1
-        wgt = sel(mis_weight(cf0, cf0, 1, lf_all, lr_s, s, delta_light, beta2, 1), s, 1)
+        wgt = sel(mis_weight(cf0, cf0, 1, lf_all, lr_s, s, delta_light, beta2, 1, lt_count), s, 1)
         val = jnp.where((live & vis)[:, None], C * wgt[:, None], 0.0)
         pix_buf = pix_buf.at[i - 1].set(jnp.where(live & vis, pix, n_px))
         val_buf = val_buf.at[i - 1].set(val)
