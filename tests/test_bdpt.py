@@ -583,7 +583,8 @@ def test_T12_each_strategy_alone_matches_pt_only_bounce():
 def test_T12_light_tracing_alone_matches_pt_only_bounce():
     """The t = 1 strategy alone (``bdpt.light_tracing``, ``bdpt.only_s`` = k + 2, ``pt.only_bounce`` = k: every light
     vertex y_{k+1} splatted at weight 1) against pt's bounce-k image for k = 0, 1, 2: checks the splat's pixel, its
-    normalisation (the camera's We / pdf, one light path per pixel) and its shadow ray.  3 x 192 comparisons, Sidak
+    normalisation (the camera's We / pdf, one light path per pixel at the default bdpt.light_paths) and its shadow
+    ray.  3 x 192 comparisons, Sidak
     at ALPHA (|z| < 4.30); bdpt seeds 500 + k, pt seeds 400 + k (the per-strategy test's pt images)."""
     res = [(k, _pixel_z(_only_moments("bdpt", k, k + 2, STRAT_FRAMES, 500 + k, lt=True),
                         _only_moments("pt", k, -1, STRAT_FRAMES, 400 + k), STRAT_FRAMES)) for k in range(MAXB)]

@@ -21,12 +21,13 @@ same path set as ``pt`` at b = ``pt.bounces``, so E[bdpt] = E[pt] at equal b):
   the pinhole by one shadow ray and splatted to the pixel it projects to (``light_trace``; the light walk then
   runs one vertex further, to y_{b+1}).  Its contribution to that pixel is beta_L f |cos_y| p_cam(w) / d^2, with
   p_cam = 1 / (A cos^3 theta) the camera's solid-angle density over the image plane of area A at distance 1
-  (pbrt-v4's We / pdf and the film's 1 / spp, one light path per pixel); splats are summed deterministically
-  (``splat_sum``: a stable sort by pixel and a segmented scan; no float scatter-add).  s = t = 1 is no strategy
-  (pbrt's rule).
+  (pbrt-v4's We / pdf and the film's 1 / spp), times N / M (M light paths for N pixels); splats are summed
+  deterministically (``splat_sum``: a stable sort by pixel and a segmented scan; no float scatter-add).  s = t = 1
+  is no strategy (pbrt's rule).
 
 Each contribution is weighted by w_{s,t} = 1 / (1 + sum_{i != s} (p_i / p_s)^beta) from pbrt-v4's ratio walk
-(``mis_weight``) over the vertices' pdf_fwd / pdf_rev in area measure; the four pdfs a strategy changes (at
+(``mis_weight``) over the vertices' pdf_fwd / pdf_rev in area measure (solid angle at an infinite light's y_0 and
+at the direction an escaped ray leaves along: see below); the four pdfs a strategy changes (at
 x_{t-1}, x_{t-2}, y_{s-1}, y_{s-2}) are replaced for its walk.  A point light's y_0 is a delta vertex: the
 ratio that would turn it into a camera-hit (s = 0) is dropped (pbrt's ``IsDeltaLight``).  beta =
 ``bdpt.mis_beta`` (traced; 1 = balance, pbrt-v4's default; 2 = Veach's power heuristic; selected, not
@@ -46,13 +47,14 @@ are then weighted by the same ratio walk as the local lights' (before, by NEE ag
 sun has no s = 0 strategy (BSDF rays never find it, as in ``pt``): its y_0 ratio is dropped like a point light's.
 
 The light-vertex cache (static ``bdpt.lvc`` = cell | scene, off by default; step 50).  Every live light vertex
-y_1 ... y_b of the frame's N light paths is an entry, keyed (``lvc_key``) by its grid cell (scope cell: the level
+y_1 ... y_b of the frame's M light paths is an entry, keyed (``lvc_key``) by its grid cell (scope cell: the level
 whose cell spans ``bdpt.lvc_footprint`` pixels at its distance from the camera, so the key is a function of the
 position alone) or by one key for all (scope scene: Davidovic et al. 2014's light vertex cache); ``lvc_build`` sorts
 the entries by key.  At each camera vertex x_j (j <= b) ``lvc_connect`` draws ``bdpt.k_lvc`` entries uniformly from
 the run of x_j's key, resamples one by its unshadowed connection and traces one shadow ray; the estimate is
 unbiased because every light path is independent of the pixel's camera path and the run's size n is known (the
-(n / M) factor, M the frame's light paths).  MIS: a connection strategy (s, t)'s weight w_{s,t} is shared between the pixel's own connection
+(n / M) factor, M the frame's light paths).  MIS: a connection strategy (s, t)'s weight w_{s,t} is shared between
+the pixel's own connection
 (1 - ``bdpt.lvc_share``) and the cache connection (``bdpt.lvc_share``) wherever the cache can produce the path (its
 y_{s-1} under x_{t-1}'s key: a deterministic function of the path), so the weights still sum to one; the share is a
 fixed proxy (the cache connection's density, a resampled one, has no closed form).  Counters: the cache
@@ -80,7 +82,8 @@ fuses the GGX arithmetic differently).
 
 Knobs: ``pt.bounces`` (b, traced) and ``pt.max_bounces`` (its static capacity) are shared with ``pt``, so a
 ladder step sweeps b over both integrators and every bdpt row is scored against ``pt``'s reference at its b;
-``bdpt.mis_beta`` (traced) and ``bdpt.light_tracing`` (static) are bdpt's own.  ``pt.only_bounce`` = k (traced)
+``bdpt.mis_beta``, ``bdpt.light_paths`` (traced) and ``bdpt.light_tracing`` (static) are bdpt's own.
+``pt.only_bounce`` = k (traced)
 keeps only the contributions of paths with k indirect bounces (s + t = k + 3), as ``pt``'s; ``bdpt.only_s`` = s
 (traced) keeps only strategy s, at weight 1 instead of its MIS weight: with both set, the (s, t = k + 3 - s)
 strategy alone, which T12 checks against ``pt``'s only_bounce image (an unbiased estimator of that bounce
@@ -243,7 +246,8 @@ def _ratio_sum(fwd, rev, lo, hi, beta2):
 
 def mis_weight(cf, cr, t, lf, lr, s, delta_light, beta2, cam_lo=2, lt_count=1.0):
     """w_{s,t} of pbrt-v4's ``MISWeight``.  ``cf``/``cr`` (N, T): pdf_fwd / pdf_rev (area
-    measure) of camera vertex x_k in column k, with the strategy's x_{t-1}, x_{t-2} entries replaced;
+    measure; solid angle for a direction: an infinite light's y_0, an escaped ray's last column) of camera vertex x_k
+    in column k, with the strategy's x_{t-1}, x_{t-2} entries replaced;
     ``lf``/``lr`` (N, S): the same for light vertex y_i (column i), with y_{s-1}, y_{s-2} replaced.  The camera
     ratios run over x_{t-1} ... x_{cam_lo}: ``cam_lo`` = 2 without light tracing (x_1's ratio would be the t = 1
     strategy: excluded), 1 with it (x_1's pdf_fwd is then the camera's density of x_1); the light ratios over
@@ -253,10 +257,10 @@ def mis_weight(cf, cr, t, lf, lr, s, delta_light, beta2, cam_lo=2, lt_count=1.0)
     ratio, the t = 1 term of a camera walk, times lt_count; for a t = 1 strategy, y_{s-1}'s ratio, a factor of every
     term, over it).  s + t = 2 has weight 1 (no ratio applies)."""
     if cam_lo == 1:  # light tracing: the camera walk's last ratio (x_1's) is the t = 1 strategy's
-        cr = jnp.where(jnp.arange(cr.shape[1])[None, :] == 1, cr * lt_count, cr)
+        cr = jnp.where(jnp.arange(cr.shape[1])[None, :] == 1, _remap0(cr) * lt_count, cr)  # remapped first
         col = jnp.atleast_1d(jnp.asarray(s) - 1)[:, None]
         lr = jnp.where((jnp.arange(lr.shape[1])[None, :] == col) & jnp.atleast_1d(jnp.asarray(t) == 1)[:, None],
-                       lr / lt_count, lr)
+                       _remap0(lr) / lt_count, lr)
     sum_c = _ratio_sum(cf, cr, cam_lo, t - 1, beta2)
     sum_l = _ratio_sum(lf, lr, jnp.where(delta_light, 1, 0), s - 1, beta2)
     return jnp.where(s + t == 2, 1.0, 1.0 / (1.0 + sum_c + sum_l))
@@ -329,7 +333,8 @@ def _tri_light_area(scene, li):
 
 
 def light_subpaths(scene, accel, n_px: int, b, max_bounces: int, seed, frame, extra: int = 0, rr=None, n_paths=None):
-    """N light subpaths y_0 ... y_{b+extra} (stacked (S, N, ...) records, S = max_bounces + 1 + extra, vertex i in
+    """Light subpaths y_0 ... y_{b+extra} on the first ``n_paths`` of N lanes (stacked (S, N, ...) records,
+    S = max_bounces + 1 + extra, vertex i in
     row i; ``extra`` = 1 with light tracing, whose t = 1 strategy at s = b + 2 needs y_{b+1}):
     x, n (geometric, facing the previous vertex; y_0: the emitting side's normal, a point light: the first
     direction, the sun / environment: the point on its disk and the direction of travel -w), wo (unit, back to
@@ -388,9 +393,11 @@ def light_subpaths(scene, accel, n_px: int, b, max_bounces: int, seed, frame, ex
         w_i, pd_i, L_i = zero3, jnp.zeros(n_px), zero3
         if f.has_sun:
             is_sun = (idx == f.sun_index) & (pmf > 0)
-            ws = to_world(sample_uniform_cone(u0[:, 3:5], scene.sun_cos_max), jnp.broadcast_to(scene.sun_dir, (n_px, 3)))
+            ws = to_world(sample_uniform_cone(u0[:, 3:5], scene.sun_cos_max),
+                          jnp.broadcast_to(scene.sun_dir, (n_px, 3)))
             w_i = jnp.where(is_sun[:, None], ws, w_i)
-            pd_i = jnp.where(is_sun, uniform_cone_pdf(scene.sun_cos_max), pd_i)
+            pd_s = uniform_cone_pdf(scene.sun_cos_max)  # 0 where the radius rounds to 0: a directional light, as
+            pd_i = jnp.where(is_sun, jnp.where(pd_s > 0, pd_s, 1.0), pd_i)  # sample_li's (pdf 1, w = sun_dir)
             L_i = jnp.where(is_sun[:, None], scene.sun_radiance, L_i)
             inf = inf | is_sun
             no_s0 = is_sun  # BSDF rays never find the sun (no s = 0 strategy): y_0's ratio is dropped, as a delta's
@@ -801,8 +808,9 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
 def light_trace(scene, accel, lrec, lf_all, lr_all, delta_light, b, B, cam, screen, cf0, beta2, sel, lt_count=1.0):
     """The t = 1 strategies: light vertex y_i (i = 1 ... b + 1, s = i + 1) connected to the pinhole by one shadow ray
     and splatted to the pixel it projects to.  Its contribution to that pixel's measurement (the box-filtered mean
-    radiance over the pixel, one light path per pixel) is beta_L(y_i) f(y_i) |cos_y| p_cam(w) / d^2, p_cam the
-    camera's solid-angle density of the direction w (``camera_pdf_w``): pbrt-v4's We / pdf with the film's 1/spp.
+    radiance over the pixel, M light paths for N pixels) is beta_L(y_i) f(y_i) |cos_y| p_cam(w) / d^2, p_cam the
+    camera's solid-angle density of the direction w (``camera_pdf_w``): pbrt-v4's We / pdf with the film's 1/spp,
+    over lt_count.
     The ratio walk's reversed densities at y_i (the camera generating it: p_cam |cos_y| / d^2) and y_{i-1} (the BSDF
     at y_i sampled from the camera's direction) replace the light path's.  ``lt_count`` = M / N (``bdpt.light_paths``):
     M light paths splat onto N pixels, so each splat weighs 1 / lt_count and the strategy's MIS count is lt_count.
