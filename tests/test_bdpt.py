@@ -343,6 +343,56 @@ def test_T12_fewer_light_paths_equal_pt():
     assert 0.2 < light[0.25] / light[1.0] < 0.3, light
 
 
+def _near_ceiling_scene():
+    """Sixteen small up-facing emissive quads (6 cm) 0.4 m below a 6 x 6 m ceiling, a floor, the camera below the
+    emitters looking up (vfov 60): the configuration where light tracing was found biased (session 14)."""
+    from restirjax.scene.proxies import _Mesh
+    from restirjax.scene.scene import CameraSpec, Material, make_scene
+
+    m = _Mesh()
+    m.add(np.array([[-3, 3, -3], [3, 3, -3], [3, 3, 3], [-3, 3, 3]], float), np.array([[0, 1, 2], [0, 2, 3]]), 0)
+    m.add(np.array([[-3, 0, -3], [-3, 0, 3], [3, 0, 3], [3, 0, -3]], float), np.array([[0, 1, 2], [0, 2, 3]]), 1)
+    r = 0.03
+    for x in np.linspace(-1.5, 1.5, 4):
+        for z in np.linspace(-1.5, 1.5, 4):
+            q = np.array([[-r, 0, -r], [r, 0, -r], [r, 0, r], [-r, 0, r]]) + np.array([x, 2.6, z])
+            m.add(q, np.array([[0, 2, 1], [0, 3, 2]]), 2)  # normal +y: the emitters light the ceiling
+    v, f, fm = m.arrays()
+    mats = [Material((0.7, 0.66, 0.6)), Material((0.5, 0.4, 0.3)), Material((0.9,) * 3, emission=(95.0, 68.0, 34.0))]
+    return make_scene(v, f, fm, mats, CameraSpec(origin=(0, 1.6, -2.8), target=(0, 2.2, 1.0), vfov_deg=60.0),
+                      name="near_ceiling")
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="known bias, not yet found (session 14): light tracing alone overestimates the "
+                                       "direct light of a surface 0.4 m from small emitters by ~40 % (bdpt_lt's "
+                                       "+1.2 % on bistro_interior_proxy); with the ceiling 5.4 m away it agrees to "
+                                       "0.04 %.  NEE alone agrees with pt.  Remove the mark with the fix.")
+def test_light_tracing_near_field_direct_light_matches_pt():
+    """Light tracing alone (s = 2, t = 1) against pt at bounce 0 on ``_near_ceiling_scene``: the image means of 8192
+    frames at 16 x 16 (standard errors from 8 chunk means) must agree within 5 standard errors (|z| < 5: a
+    false-alarm rate below 1e-6 for a normal z).  Measured: +39.9 %, z 87."""
+    means = {}
+    sc0 = _near_ceiling_scene()
+    for label, variant, extra, kw in (
+            ("pt", "pt", {"sampler": "power"}, {"pt": {"bounces": 0, "rr": False, "only_bounce": 0}}),
+            ("lt", "bdpt", {"bdpt": BD.BDPTStatic(light_tracing=True)},
+             {"pt": {"bounces": 0, "only_bounce": 0}, "bdpt": {"only_s": 2}})):
+        cfg = render.RenderConfig(variant=variant, width=16, height=16, pt=PTStatic(1), **extra)
+        sc = render.prepare(sc0, cfg)
+        accel = build_accel(sc)
+        p = render.make_params(9 if label == "lt" else 5, cfg, **kw)
+        st, chunk = render.init_state(cfg, sc), []
+        for c in range(8):
+            st, S, _S2, _t = render.accumulate(cfg, sc, accel, st, p, jnp.uint32(c * 1024), 1024)
+            chunk.append(float(np.asarray(S, np.float64)[..., 0].mean()) / 1024)
+        means[label] = (np.mean(chunk), np.std(chunk, ddof=1) / np.sqrt(len(chunk)))
+    (a, sa), (b, sb) = means["lt"], means["pt"]
+    z = (a - b) / np.hypot(sa, sb)
+    print(f"near-field light tracing: lt {a:.5f} pt {b:.5f} ({100 * (a - b) / b:+.2f} %, z {z:.1f})")
+    assert abs(z) < 5.0, (a, b, z)
+
+
 # ---------------------------------------------------------------------------------------------------
 # Light subpaths from the sun and the environment (§5: the disk of radius R outside the scene)
 

@@ -58,7 +58,10 @@ ray_missing = (shutil.which("ray", path=str(Path(sys.executable).parent)) is Non
 def ray_cluster(tmp_path):
     """A Ray head (1 CPU) and a worker node (1 CPU) on 127.0.0.1, stopped (their process groups) after."""
     ray = str(Path(sys.executable).parent / "ray")
-    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+    # RAY_AUTH_MODE=disabled: this loopback cluster must not depend on the machine's ~/.ray/auth_token (Ray 2.61's
+    # token authentication: `ray start --head` aborts without a token, and on a fresh machine whether one exists
+    # depended on the test order: another test's bare ray.init() creates it; seen in a CI rehearsal)
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "RAY_AUTH_MODE": "disabled"}
     common = ["--num-cpus=1", "--num-gpus=0", "--node-ip-address=127.0.0.1", "--disable-usage-stats", "--block"]
     procs, temps = [], []
     try:
@@ -121,7 +124,8 @@ def test_ray_cluster_two_jobs_on_two_workers(tmp_path, ray_cluster):
     cmd = [sys.executable, "-m", "ladder", "-m", "hydra/launcher=ladder_ray",
            f"hydra.launcher.ray.init.address={ray_cluster}", "hydra.launcher.ray.init._node_ip_address=127.0.0.1",
            *TINY, "spp=1,2", "name=ray", f"results_dir={tmp_path}", f"jax_cache_dir={tmp_path / 'jc'}"]
-    p = subprocess.run(cmd, cwd=ROOT, env=_env(tmp_path), capture_output=True, text=True, timeout=500)
+    p = subprocess.run(cmd, cwd=ROOT, env=_env(tmp_path, RAY_AUTH_MODE="disabled"), capture_output=True, text=True,
+                       timeout=500)
     print(f"ray sweep: {time.time() - t0:.1f} s")
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     infos = _check_sweep(tmp_path / "step_00" / "multirun_ray", 2)
