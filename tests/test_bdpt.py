@@ -345,7 +345,8 @@ def test_T12_fewer_light_paths_equal_pt():
 
 def _near_ceiling_scene():
     """Sixteen small up-facing emissive quads (6 cm) 0.4 m below a 6 x 6 m ceiling, a floor, the camera below the
-    emitters looking up (vfov 60): the configuration where light tracing was found biased (session 14)."""
+    emitters looking up (vfov 60): the ceiling sees most emitters at grazing angles, where the shadow rays' bias
+    shows (session 14)."""
     from restirjax.scene.proxies import _Mesh
     from restirjax.scene.scene import CameraSpec, Material, make_scene
 
@@ -364,14 +365,18 @@ def _near_ceiling_scene():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="known bias, not yet found (session 14): light tracing alone overestimates the "
-                                       "direct light of a surface 0.4 m from small emitters by ~40 % (bdpt_lt's "
-                                       "+1.2 % on bistro_interior_proxy); with the ceiling 5.4 m away it agrees to "
-                                       "0.04 %.  NEE alone agrees with pt.  Remove the mark with the fix.")
+@pytest.mark.xfail(strict=True, reason="known bias in the shadow rays (session 14, not fixed yet): "
+                                       "rayquery.shadow starts at the offset origin but keeps the direction from the "
+                                       "surface point, so at grazing light angles the ray meets the light's own plane "
+                                       "before t_max and the light occludes itself: NEE (pt) loses 29 % here.  Light "
+                                       "tracing and BSDF-hit-only are right.  Remove the mark with the fix.")
 def test_light_tracing_near_field_direct_light_matches_pt():
     """Light tracing alone (s = 2, t = 1) against pt at bounce 0 on ``_near_ceiling_scene``: the image means of 8192
     frames at 16 x 16 (standard errors from 8 chunk means) must agree within 5 standard errors (|z| < 5: a
-    false-alarm rate below 1e-6 for a normal z).  Measured: +39.9 %, z 87."""
+    false-alarm rate below 1e-6 for a normal z).  Measured: light tracing +39.9 % over pt (z 87).  The numerical
+    integral of the direct light (8 x 8 points per emitter, 64 jittered rays per pixel) is 0.0820 against light
+    tracing's 0.0811 and BSDF-hit-only's 0.0824; pt's 0.0580 is the wrong one.  Its NEE with every shadow ray forced
+    visible, or aimed from the offset origin at the light point, gives 0.0814."""
     means = {}
     sc0 = _near_ceiling_scene()
     for label, variant, extra, kw in (

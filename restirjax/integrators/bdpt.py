@@ -23,10 +23,10 @@ same path set as ``pt`` at b = ``pt.bounces``, so E[bdpt] = E[pt] at equal b):
   p_cam = 1 / (A cos^3 theta) the camera's solid-angle density over the image plane of area A at distance 1
   (pbrt-v4's We / pdf and the film's 1 / spp), times N / M (M light paths for N pixels); splats are summed
   deterministically (``splat_sum``: a stable sort by pixel and a segmented scan; no float scatter-add).  s = t = 1
-  is no strategy (pbrt's rule).  **Known bias (session 14, cause not found):** light tracing overestimates the
-  direct light of surfaces close to small emitters (+40 % 0.4 m above 6 cm quads; +1.2 % on bistro_interior_proxy's
-  image; the far field agrees); ``tests/test_bdpt.py::test_light_tracing_near_field_direct_light_matches_pt``
-  (a strict xfail) holds the repro.
+  is no strategy (pbrt's rule).  **Known bias (session 14, in ``rayquery.shadow``, not fixed yet):** a shadow ray
+  toward a light point at a grazing angle to the light meets the light's own plane before t_max (the origin is
+  offset, the direction is not re-aimed), so NEE and the connections lose light near small emitters.  Light tracing
+  is right there; ``tests/test_bdpt.py::test_light_tracing_near_field_direct_light_matches_pt`` is a strict xfail.
 
 Each contribution is weighted by w_{s,t} = 1 / (1 + sum_{i != s} (p_i / p_s)^beta) from pbrt-v4's ratio walk
 (``mis_weight``) over the vertices' pdf_fwd / pdf_rev in area measure (solid angle at an infinite light's y_0 and
