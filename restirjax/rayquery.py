@@ -10,8 +10,8 @@ Queries (N lanes; non-live lanes are not traced: their t_max is 0, they count 0 
 
 - ``shadow(accel, scene, x, n, wi, dist, live) -> (visible (N,) bool, rays)``: is the light point at
   distance ``dist`` along ``wi`` visible from the surface point ``x`` (normal ``n``)?  The origin is
-  offset off the surface (``geometry.offset_origin``) and the ray stops short of the light
-  (``geometry.shadow_t_max``).  Non-live lanes read as visible; callers mask them with ``live``.
+  offset off the surface and the ray is aimed from there at the light point, stopping short of it
+  (``geometry.shadow_ray``).  Non-live lanes read as visible; callers mask them with ``live``.
 - ``closest(accel, scene, x, n, wi, live) -> (Hit, rays)``: the first surface along ``wi`` from the
   surface point (a BSDF / BRDF-candidate ray; t_max = inf on live lanes).
 - ``camera(accel, o, d) -> (Hit, rays)``: primary rays from the camera (every lane is traced).
@@ -41,7 +41,7 @@ from .accel import Hit
 from .accel import closest_hit as _closest_hit
 from .types import pytree_dataclass
 from .accel import occluded as _occluded
-from .geometry import offset_origin, shadow_t_max
+from .geometry import offset_origin, shadow_ray
 
 
 def _count(live) -> jax.Array:
@@ -53,9 +53,8 @@ def shadow(accel, scene, x, n, wi, dist, live) -> tuple[jax.Array, jax.Array]:
     """Shadow rays from surface points ``x`` (normals ``n``) towards light points at ``dist`` along
     ``wi`` (inf: a light at infinity).  Only ``live`` lanes are traced.  Returns (visible, rays)."""
     lanes = x.shape[0]
-    o = offset_origin(scene, x, n, wi)
-    t_max = jnp.where(live, shadow_t_max(scene, dist), 0.0)
-    blocked = _occluded(accel, o, wi, jnp.zeros(lanes), t_max)
+    o, d, t_max = shadow_ray(scene, x, n, wi, dist)
+    blocked = _occluded(accel, o, d, jnp.zeros(lanes), jnp.where(live, t_max, 0.0))
     return ~blocked, _count(live)
 
 

@@ -365,11 +365,6 @@ def _near_ceiling_scene():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="known bias in the shadow rays (session 14, not fixed yet): "
-                                       "rayquery.shadow starts at the offset origin but keeps the direction from the "
-                                       "surface point, so at grazing light angles the ray meets the light's own plane "
-                                       "before t_max and the light occludes itself: NEE (pt) loses 29 % here.  Light "
-                                       "tracing and BSDF-hit-only are right.  Remove the mark with the fix.")
 def test_light_tracing_near_field_direct_light_matches_pt():
     """Light tracing alone (s = 2, t = 1) against pt at bounce 0 on ``_near_ceiling_scene``: the image means of 8192
     frames at 16 x 16 (standard errors from 8 chunk means) must agree within 5 standard errors (|z| < 5: a

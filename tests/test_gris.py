@@ -154,9 +154,9 @@ def test_reconnection_round_trip(scene):
     # the rc vertex is kept; the visibility rays end at it (positions to 1e-4 scale, spec T11)
     scale = float(scene.scale)
     for s in (s1, s2):
-        end = np.asarray(s.ray_o + s.ray_d * s.dist[:, None], np.float64)[v]
-        assert np.abs(end - x_k[v]).max() <= 1e-4 * scale
         reach = np.linalg.norm(x_k[v] - np.asarray(s.ray_o)[v], axis=-1)
+        end = np.asarray(s.ray_o, np.float64)[v] + np.asarray(s.ray_d, np.float64)[v] * reach[:, None]
+        assert np.abs(end - x_k[v]).max() <= 1e-4 * scale  # aimed at x_k from the offset origin
         assert np.all(np.asarray(s.ray_tmax)[v] < reach)
     # J's three factors multiply to J; F' p̂ consistency
     np.testing.assert_allclose(np.asarray(s1.J_prev * s1.J_geom * s1.J_rc)[v], np.asarray(s1.J)[v], rtol=1e-6)

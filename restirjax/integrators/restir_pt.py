@@ -65,7 +65,6 @@ import jax.numpy as jnp
 
 from .. import rayquery, rng
 from ..bsdf import bsdf_eval, bsdf_pdf, bsdf_sample
-from ..geometry import offset_origin
 from ..knobs import checked_values, knob
 from ..lights.lights import emitted, env_pdf, env_radiance, sample_li, triangle_light_pdf
 from ..lights.samplers import light_pmf, sample_light
@@ -291,16 +290,14 @@ def _edge(scene, x, tri, b1, b2):
 
 def visible(scene, accel, y_x, y_n, x_k, ng_k, live):
     """V(y, x_k) for the reconnection edge: a shadow ray from y's offset origin aimed at x_k's point offset towards
-    y, stopping short of it.  (Aiming the ray along y -> x_k from an offset origin misses x_k by eps / cos θ_k and
-    hits x_k's own triangle at grazing angles.)  Returns (visible, rays)."""
+    y, stopping short of it (``rayquery.shadow`` aims from the offset origin at the point it is given; offsetting
+    x_k as well keeps a margin of eps along x_k's normal, pbrt's SpawnRayTo).  Returns (visible, rays)."""
     d0 = x_k - y_x
-    o = offset_origin(scene, y_x, y_n, d0)
     n_k = jnp.where((dot(ng_k, -d0) >= 0)[:, None], ng_k, -ng_k)
-    d = x_k + n_k * scene.eps - o
+    d = x_k + n_k * scene.eps - y_x
     dist = jnp.sqrt(dot(d, d))
     wi = d * safe_div(1.0, dist)[:, None]
-    # rayquery.shadow offsets the same origin (dot(n, wi) keeps its sign) and stops at (dist + eps - eps)(1 - 1e-4)
-    return rayquery.shadow(accel, scene, y_x, y_n, wi, dist + scene.eps, live & (dot(y_n, wi) * dot(y_n, d0) > 0))
+    return rayquery.shadow(accel, scene, y_x, y_n, wi, dist, live & (dot(y_n, wi) * dot(y_n, d0) > 0))
 
 
 def _sel(m, a, b):

@@ -41,7 +41,7 @@ import jax
 import jax.numpy as jnp
 
 from ..bsdf import bsdf_eval, bsdf_pdf
-from ..geometry import offset_origin, shadow_t_max
+from ..geometry import shadow_ray
 from ..sampling import dot, luminance, safe_div
 from ..types import pytree_dataclass
 
@@ -195,7 +195,7 @@ class Shift:
     wi: jax.Array  # (N, 3) ω'_{k-1}: unit direction y_{k-1} -> x_k
     dist: jax.Array  # (N,) |x_k - y_{k-1}| (inf for an env rc edge)
     ray_o: jax.Array  # (N, 3) visibility ray origin (y_{k-1} offset along its normal)
-    ray_d: jax.Array  # (N, 3) its direction (= wi)
+    ray_d: jax.Array  # (N, 3) its direction (aimed from ray_o at x_k: geometry.shadow_ray; wi for an env rc edge)
     ray_tmax: jax.Array  # (N,) its extent (stops short of x_k's surface; inf for an env rc edge; 0 where invalid)
 
 
@@ -268,11 +268,11 @@ def reconnect(scene, y_x, y_n, y_mat, y_wo, x_k, ng_k, mat_k, rc_wi, rc_L, p_pre
     valid = ((p_prev > 0) & (p_y > 0) & (cos_y > 0) & (env | surf_ok) & jnp.isfinite(J) & (J > 0)
              & jnp.all(jnp.isfinite(F), axis=-1))
     z = lambda a: jnp.where(valid.reshape(valid.shape + (1,) * (a.ndim - 1)), a, jnp.zeros_like(a))  # noqa: E731
-    ray_o = offset_origin(scene, y_x, y_n, wi)
-    tmax = jnp.where(valid, shadow_t_max(scene, dist), 0.0)
+    ray_o, ray_d, tmax = shadow_ray(scene, y_x, y_n, wi, dist)
+    tmax = jnp.where(valid, tmax, 0.0)
     return Shift(valid=valid, J=z(J), J_prev=z(J_prev), J_geom=z(J_geom), J_rc=z(J_rc), F=z(F), mis=z(mis),
                  p_prev=z(p_y), p_rc=z(jnp.where(env, 0.0, p_k)), g_rc=z(jnp.where(env, 1.0, g_new)), wi=z(wi),
-                 dist=jnp.where(valid, dist, 0.0), ray_o=z(ray_o), ray_d=z(wi), ray_tmax=tmax)
+                 dist=jnp.where(valid, dist, 0.0), ray_o=z(ray_o), ray_d=z(ray_d), ray_tmax=tmax)
 
 
 def reconnect_reservoir(scene, y_x, y_n, y_mat, y_wo, r: PathReservoir, mis_beta=2.0) -> Shift:
