@@ -345,8 +345,8 @@ def test_T12_fewer_light_paths_equal_pt():
 
 def _near_ceiling_scene():
     """Sixteen small up-facing emissive quads (6 cm) 0.4 m below a 6 x 6 m ceiling, a floor, the camera below the
-    emitters looking up (vfov 60): the ceiling sees most emitters at grazing angles, where the shadow rays' bias
-    shows (session 14)."""
+    emitters looking up (vfov 60): the ceiling sees the near emitters at grazing angles, where shadow rays that kept
+    the un-offset direction crossed the emitter's own plane (session 14; ``geometry.shadow_ray``)."""
     from restirjax.scene.proxies import _Mesh
     from restirjax.scene.scene import CameraSpec, Material, make_scene
 
@@ -368,10 +368,9 @@ def _near_ceiling_scene():
 def test_light_tracing_near_field_direct_light_matches_pt():
     """Light tracing alone (s = 2, t = 1) against pt at bounce 0 on ``_near_ceiling_scene``: the image means of 8192
     frames at 16 x 16 (standard errors from 8 chunk means) must agree within 5 standard errors (|z| < 5: a
-    false-alarm rate below 1e-6 for a normal z).  Measured: light tracing +39.9 % over pt (z 87).  The numerical
-    integral of the direct light (8 x 8 points per emitter, 64 jittered rays per pixel) is 0.0820 against light
-    tracing's 0.0811 and BSDF-hit-only's 0.0824; pt's 0.0580 is the wrong one.  Its NEE with every shadow ray forced
-    visible, or aimed from the offset origin at the light point, gives 0.0814."""
+    false-alarm rate below 1e-6 for a normal z).  The numerical integral of the direct light (8 x 8 points per emitter,
+    64 jittered rays per pixel) is 0.0820.  Before ``geometry.shadow_ray`` aimed the ray at the light point, pt gave
+    0.0580 here (light tracing +39.9 %, z 87); measured since: lt 0.08112, pt 0.08088 (z 0.9)."""
     means = {}
     sc0 = _near_ceiling_scene()
     for label, variant, extra, kw in (
