@@ -23,10 +23,7 @@ same path set as ``pt`` at b = ``pt.bounces``, so E[bdpt] = E[pt] at equal b):
   p_cam = 1 / (A cos^3 theta) the camera's solid-angle density over the image plane of area A at distance 1
   (pbrt-v4's We / pdf and the film's 1 / spp), times N / M (M light paths for N pixels); splats are summed
   deterministically (``splat_sum``: a stable sort by pixel and a segmented scan; no float scatter-add).  s = t = 1
-  is no strategy (pbrt's rule).  **Known bias (session 14, in ``rayquery.shadow``, not fixed yet):** a shadow ray
-  toward a light point at a grazing angle to the light meets the light's own plane before t_max (the origin is
-  offset, the direction is not re-aimed), so NEE and the connections lose light near small emitters.  Light tracing
-  is right there; ``tests/test_bdpt.py::test_light_tracing_near_field_direct_light_matches_pt`` is a strict xfail.
+  is no strategy (pbrt's rule).
 
 Each contribution is weighted by w_{s,t} = 1 / (1 + sum_{i != s} (p_i / p_s)^beta) from pbrt-v4's ratio walk
 (``mis_weight``) over the vertices' pdf_fwd / pdf_rev in area measure (solid angle at an infinite light's y_0 and
@@ -335,6 +332,13 @@ def _tri_light_area(scene, li):
 # The light subpath
 
 
+def _is_sun(scene, idx):
+    """Light index ``idx`` is the sun: BSDF rays never find it (a cone of zero solid angle to them, as pt's
+    escaped rays see no sun), so it has no s = 0 strategy and its y_0 ratio is dropped from the walk, as a delta
+    light's."""
+    return (idx == scene.features.sun_index) if scene.features.has_sun else jnp.zeros(idx.shape, bool)
+
+
 def light_subpaths(scene, accel, n_px: int, b, max_bounces: int, seed, frame, extra: int = 0, rr=None, n_paths=None):
     """Light subpaths y_0 ... y_{b+extra} on the first ``n_paths`` of N lanes (stacked (S, N, ...) records,
     S = max_bounces + 1 + extra, vertex i in
@@ -393,24 +397,10 @@ def light_subpaths(scene, accel, n_px: int, b, max_bounces: int, seed, frame, ex
     if f.has_sun or f.has_env:
         # §5: direction w towards the light (its NEE density), a point on the disk of radius R (the scene's bounding
         # sphere) perpendicular to w, outside the scene, area density 1 / (pi R^2); the ray travels along -w
-        w_i, pd_i, L_i = zero3, jnp.zeros(n_px), zero3
-        if f.has_sun:
-            is_sun = (idx == f.sun_index) & (pmf > 0)
-            ws = to_world(sample_uniform_cone(u0[:, 3:5], scene.sun_cos_max),
-                          jnp.broadcast_to(scene.sun_dir, (n_px, 3)))
-            w_i = jnp.where(is_sun[:, None], ws, w_i)
-            pd_s = uniform_cone_pdf(scene.sun_cos_max)  # 0 where the radius rounds to 0: a directional light, as
-            pd_i = jnp.where(is_sun, jnp.where(pd_s > 0, pd_s, 1.0), pd_i)  # sample_li's (pdf 1, w = sun_dir)
-            L_i = jnp.where(is_sun[:, None], scene.sun_radiance, L_i)
-            inf = inf | is_sun
-            no_s0 = is_sun  # BSDF rays never find the sun (no s = 0 strategy): y_0's ratio is dropped, as a delta's
-        if f.has_env:
-            is_env = (idx == f.env_index) & (pmf > 0)
-            we, pde = env_sample(scene, u0[:, 3:5])
-            w_i = jnp.where(is_env[:, None], we, w_i)
-            pd_i = jnp.where(is_env, pde, pd_i)
-            L_i = jnp.where(is_env[:, None], env_radiance(scene, we), L_i)
-            inf = inf | is_env
+        ls = sample_li(scene, idx, zero3, u0[:, 3:5], types=("sun", "env"))  # NEE's direction and density
+        no_s0 = _is_sun(scene, idx) & (pmf > 0)
+        inf = no_s0 | ((idx == f.env_index) & (pmf > 0) if f.has_env else False)
+        w_i, pd_i, L_i = ls.wi, jnp.where(inf, ls.pdf, 0.0), ls.L
         R = 0.5 * scene.scale
         disk = 0.5 * (scene.bounds_lo + scene.bounds_hi) + R * w_i + R * to_world(sample_disk(u0[:, 1:3]), w_i)
         bt = L_i * safe_div(1.0, _disk_pdf(scene) * pmf * pd_i)[:, None]
@@ -589,8 +579,16 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
                                                    rr=(rr_on, rr_start, rr_pmax), n_paths=n_paths)
     lf_all, lr_all = lrec["fwd"].T, lrec["rev"].T  # (N, S) by light path
     own = jnp.arange(n_px) % n_paths  # the light path each pixel connects to (the identity at f = 1)
-    prec = {k: (a[own] if k == "inf" else a[:, own]) for k, a in lrec.items()}  # ... its records, by pixel
-    plf, plr, pdelta = lf_all[own], lr_all[own], delta_light[own]
+
+    def by_pixel(t):
+        """(records (S, N, ...), arrays (N, ...)) of the light paths, read by pixel: gathered by ``own``, or passed
+        through when every pixel has its own light path (f = 1, the default: no gather)."""
+        def gather(t):
+            return jax.tree.map(lambda a: a[:, own], t[0]), jax.tree.map(lambda a: a[own], t[1])
+        return jax.lax.cond(n_paths == n_px, lambda t: t, gather, t)
+    recs, (inf_p, plf, plr, pdelta) = by_pixel(({k: a for k, a in lrec.items() if k != "inf"},
+                                                (lrec["inf"], lf_all, lr_all, delta_light)))
+    prec = dict(recs, inf=inf_p)  # each pixel's light path's records
 
     def mis(cf, cr, t, lf, lr, s, delta):
         return mis_weight(cf, cr, t, lf, lr, s, delta, beta2, cam_lo, lt_count)
@@ -648,7 +646,7 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
         if f.has_sun or f.has_env:  # y_0 a direction: its densities solid-angle, x_j's reverse one the disk's
             cr1 = _put(_put(cr, j, pdf_disk * jnp.abs(cos_x)), j - 1, bsdf_pdf(scene, g.mat, g.n, ls.wi, g.wo) * cgeo)
             lr1 = bsdf_pdf(scene, g.mat, g.n, g.wo, ls.wi)[:, None]
-            no_s0 = (idx == f.sun_index) if f.has_sun else jnp.zeros(n_px, bool)  # BSDF rays never find the sun
+            no_s0 = _is_sun(scene, idx)
             w = jnp.where(idx >= f.n_local, mis(cf, cr1, j + 1, p_light[:, None], lr1, 1, no_s0), w)
         w = sel(w, 1, j + 1)
         c = jnp.where((live & vis)[:, None], beta * unshadowed * w[:, None], 0.0)
