@@ -580,15 +580,8 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
     lf_all, lr_all = lrec["fwd"].T, lrec["rev"].T  # (N, S) by light path
     own = jnp.arange(n_px) % n_paths  # the light path each pixel connects to (the identity at f = 1)
 
-    def by_pixel(t):
-        """(records (S, N, ...), arrays (N, ...)) of the light paths, read by pixel: gathered by ``own``, or passed
-        through when every pixel has its own light path (f = 1, the default: no gather)."""
-        def gather(t):
-            return jax.tree.map(lambda a: a[:, own], t[0]), jax.tree.map(lambda a: a[own], t[1])
-        return jax.lax.cond(n_paths == n_px, lambda t: t, gather, t)
-    recs, (inf_p, plf, plr, pdelta) = by_pixel(({k: a for k, a in lrec.items() if k != "inf"},
-                                                (lrec["inf"], lf_all, lr_all, delta_light)))
-    prec = dict(recs, inf=inf_p)  # each pixel's light path's records
+    prec = {k: (a[own] if k == "inf" else a[:, own]) for k, a in lrec.items()}  # ... its records, by pixel
+    plf, plr, pdelta = lf_all[own], lr_all[own], delta_light[own]
 
     def mis(cf, cr, t, lf, lr, s, delta):
         return mis_weight(cf, cr, t, lf, lr, s, delta, beta2, cam_lo, lt_count)
