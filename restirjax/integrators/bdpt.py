@@ -111,11 +111,11 @@ from .. import rayquery, rng
 from ..restir import hashgrid
 from ..bsdf import bsdf_eval, bsdf_pdf, bsdf_sample
 from ..knobs import checked_values, knob
-from ..lights.lights import emitted, env_pdf, env_radiance, env_sample, sample_li
+from ..lights.lights import emitted, env_pdf, env_radiance, sample_li
 from ..lights.samplers import light_pmf, sample_light
 from ..pipeline import Counters
 from ..sampling import (INV_4PI, INV_PI, dot, luminance, safe_div, sample_cosine_hemisphere, sample_disk,
-                        sample_triangle, sample_uniform_cone, sample_uniform_sphere, to_world, uniform_cone_pdf)
+                        sample_triangle, sample_uniform_sphere, to_world)
 from ..types import pytree_dataclass
 from ..viscache import query as vc_query
 from ..viscache import stage as vc_stage
@@ -579,7 +579,6 @@ def trace_bdpt(scene, accel, g: GBuffer, st: PTStatic, p: PTParams, bp: BDPTPara
                                                    rr=(rr_on, rr_start, rr_pmax), n_paths=n_paths)
     lf_all, lr_all = lrec["fwd"].T, lrec["rev"].T  # (N, S) by light path
     own = jnp.arange(n_px) % n_paths  # the light path each pixel connects to (the identity at f = 1)
-
     prec = {k: (a[own] if k == "inf" else a[:, own]) for k, a in lrec.items()}  # ... its records, by pixel
     plf, plr, pdelta = lf_all[own], lr_all[own], delta_light[own]
 
