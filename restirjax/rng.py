@@ -228,6 +228,13 @@ RPT_SPATIAL = declare("restir_pt.spatial", RESTIR_PT, 102, 1, "(max_neighbours +
 RPT_CELL = declare("restir_pt.cell", RESTIR_PT, 103, 1,
                    "(max_neighbours + 1, N, 3): world-space neighbours: slot choice of neighbour i at [i, :, 0], the "
                    "pixel's cell jitter at [max_neighbours]")
+RPT_SUFFIX_MAX = 8  # most suffix reservoirs a secondary vertex gathers (restir_pt.k_suffix <= this)
+RPT_SUFFIX_CELL = declare("restir_pt.suffix_cell", RESTIR_PT, 104, 1,
+                          "(RPT_SUFFIX_MAX + 1, N, 3): suffix reuse's neighbours at x_2: slot choice of neighbour i "
+                          "at [i, :, 0], the secondary vertex's cell jitter at [RPT_SUFFIX_MAX]")
+RPT_SUFFIX_SELECT = declare("restir_pt.suffix_select", RESTIR_PT, 105, 1,
+                            "(RPT_SUFFIX_MAX + 1, N): suffix reuse's selections (neighbour i at [i], the pixel's "
+                            "own suffix at [RPT_SUFFIX_MAX])")
 
 
 # ---- Keys ----------------------------------------------------------------------------------------

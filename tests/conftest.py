@@ -13,7 +13,7 @@ same outcome; the rate is that of a seed change or of a code change that reshuff
 Suite-level false-alarm rate, union bound (number of statistical tests x ALPHA), at ALPHA = 0.01:
 the run's summary line counts the ``stat`` marks of the tests that ran (the full suite on 2026-12-15:
 82 tests x 0.01 <= 0.82; the estimator files test_bsdf, test_envmap, test_vanilla, test_samplers,
-test_reference, test_restir, test_viscache_render and the path tracer's test_pt* files carry them).
+test_reference, test_restir, test_viscache_render, test_restir_pt and the path tracer's test_pt* files carry them).
 
 0.01 is the rate the tests were written for; a smaller ALPHA would lower the suite-level rate but
 widen every acceptance band (less power to see a real bias) and make the power tests below harder

@@ -283,6 +283,15 @@ def test_step50_plans_each_cache_variant_over_its_sweep_and_bdpt_once(make_cfg, 
                                                              "bdpt_lvc_cell_cv": 3, "bdpt_cv_coarse": 1})
 
 
+def test_step47_plans_suffix_reuse_over_k_suffix_and_off_once(make_cfg, tmp_path):
+    """Step 47: restir_pt.k_suffix is inert with suffix reuse off (one run); the suffix variant one per k_suffix,
+    and the rows record the switch."""
+    runs = _planned_counts(make_cfg, tmp_path, 47, "cornell_3al", {"off": 1, "suffix": 2})
+    kd = {(r.variant, r.knob_dict().get("restir_pt.k_suffix")): r.knob_dict() for r in runs}
+    assert set(kd) == {("off", None), ("suffix", 1), ("suffix", 4)}
+    assert kd[("suffix", 4)]["restir_pt.suffix_reuse"] is True and kd[("off", None)]["restir_pt.suffix_reuse"] is False
+
+
 def test_variant_filter_prefers_labels_over_integrators(make_cfg, tmp_path):
     """``variant=`` names that are labels of the step select those labels only (step 50's five variants all have the
     integrator bdpt, and one of them is labelled bdpt); a name that is no label selects its integrator's variants."""

@@ -109,7 +109,7 @@ def test_T11_identity_and_round_trip(name, shift):
         cam = camera_at(sc, 0, 0.0)
         g0 = primary(sc, acc, c.cfg.screen, seed, jnp.uint32(0), cam)
         g1 = primary(sc, acc, c.cfg.screen, seed, jnp.uint32(1), cam)
-        _di, r, _c = RP.canonical(sc, acc, g0, "power", st, rp, jnp.int32(3), 3, seed, jnp.uint32(0))
+        _di, r, _c, _s = RP.canonical(sc, acc, g0, "power", st, rp, jnp.int32(3), 3, seed, jnp.uint32(0))
         _y, F_id, J_id, _c1 = RP.shift(sc, acc, g0, r, "power", st, rp, 3, seed)
         y, _F, J, _c2 = RP.shift(sc, acc, g1, r, "power", st, rp, 3, seed)
         _yb, F_back, J_back, _c3 = RP.shift(sc, acc, g0, y, "power", st, rp, 3, seed)
@@ -204,6 +204,7 @@ def test_T11_all_shifts_fail_is_canonical_only(monkeypatch):
 # Unbiasedness: canonical only vs pt; reuse vs pt and vs the furnace's truth (T1)
 
 
+@pytest.mark.stat(1)
 def test_canonical_only_equals_pt_per_pixel():
     """Reuse off: DI(x_1) + F(Y) W over the 2b candidates has pt's expectation per pixel (cornell_3al, b = 2, 8192
     frames each, independent seeds; Sidak over 192 channel-pixels at ALPHA)."""
@@ -234,7 +235,8 @@ def test_T1_furnace_with_reuse():
     assert abs(means.mean() / truth(0.5, B) - 1.0) < 0.02  # and close: the cube's estimator has little variance
 
 
-REUSE = {"temporal": {"restir_pt.spatial": False}, "spatial": {"restir_pt.temporal": False}, "both": {}}
+REUSE = {"temporal": {"restir_pt.spatial": False}, "spatial": {"restir_pt.temporal": False}, "both": {},
+         "none": {"restir_pt.temporal": False, "restir_pt.spatial": False}}
 
 
 def _reuse_vs_pt(name, which, knobs=None, seeds=24, frames=32):
@@ -243,6 +245,7 @@ def _reuse_vs_pt(name, which, knobs=None, seeds=24, frames=32):
     return np.abs(t).max(), crit, tot
 
 
+@pytest.mark.stat(1)
 def test_T11_reuse_unbiased_cornell_3al_both():
     """Temporal + spatial reuse (hybrid, talbot / pairwise) vs pt per pixel (cornell_3al, b = 2): 24 chains x 32
     frames against 4096 pt frames, Sidak over 192 channel-pixels at ALPHA (t, 23 dof)."""
@@ -251,6 +254,7 @@ def test_T11_reuse_unbiased_cornell_3al_both():
     assert int(tot.rpt_shifts) > 0
 
 
+@pytest.mark.stat(1)
 @pytest.mark.slow
 @pytest.mark.parametrize("name,which,knobs", [
     ("cornell_3al", "temporal", None), ("cornell_3al", "spatial", None),
@@ -266,6 +270,7 @@ def test_T11_reuse_unbiased_slow(name, which, knobs):
     assert tmax < crit, (tmax, crit)
 
 
+@pytest.mark.stat(1)
 def test_T11_reuse_unbiased_world_space_neighbours():
     """Spatial reuse with world-space neighbours (``neighbour_source = cell``, k_world 4, pairwise) vs pt, as above
     (cornell_3al, b = 2, 24 chains x 32 frames, Sidak over 192 channel-pixels at ALPHA)."""
@@ -296,6 +301,86 @@ def test_cell_neighbours_share_the_jittered_cell():
     d = np.linalg.norm(x[q] - x[None], axis=-1)
     assert np.all(d[act] <= (1.5 * np.sqrt(3.0) * np.broadcast_to(size, q.shape))[act])
     assert np.all(((nrm[q] >= 0) == (nrm[None] >= 0)).all(-1)[act])  # the key's normal-octant tag
+
+
+SUFFIX = {"restir_pt.suffix_reuse": True, "restir_pt.k_suffix": 8}
+
+
+@pytest.mark.stat(1)
+def test_T11_suffix_reuse_unbiased_cornell_3al_both():
+    """Conditional suffix reuse at x_2 (k_suffix 8, pairwise) beside temporal + spatial path reuse vs pt per pixel
+    (cornell_3al, b = 2: the suffix reservoirs hold the length-4 paths), as the reuse tests above: 24 chains x 32
+    frames against 4096 pt frames, Sidak over 192 channel-pixels at ALPHA (t, 23 dof)."""
+    tmax, crit, tot = _reuse_vs_pt("cornell_3al", "both", SUFFIX)
+    assert tmax < crit, (tmax, crit)
+    assert int(tot.rpt_shifts) > 0
+
+
+@pytest.mark.stat(1)
+@pytest.mark.slow
+@pytest.mark.parametrize("name,which,knobs", [
+    ("cornell_glossy", "both", SUFFIX), ("cornell_3al", "none", {**SUFFIX, "restir_pt.k_suffix": 1}),
+    ("cornell_glossy", "none", {**SUFFIX, "restir_pt.suffix_cell_px": 64.0}),
+])
+def test_T11_suffix_reuse_unbiased_slow(name, which, knobs):
+    """As the test above on cornell_glossy, without path reuse, with one neighbour and with large cells."""
+    tmax, crit, _tot = _reuse_vs_pt(name, which, knobs)
+    assert tmax < crit, (tmax, crit)
+
+
+def _gris_weight_without_mis(m, p_hat_c, W, J):
+    return p_hat_c * W * J  # every technique weighted 1: the weights sum to K + 1, not one
+
+
+@pytest.mark.stat(1)
+def test_T11_suffix_reuse_without_mis_is_biased_positive_control(monkeypatch):
+    """The suffix gather with every MIS weight replaced by 1 (``gris.resampling_weight`` patched; temporal and
+    spatial reuse off, so only the gather calls it) must be rejected by the same per-pixel test (a power test:
+    rejecting is the expected outcome), on the same chains as an unpatched run that must pass."""
+    try:
+        jax.clear_caches()
+        monkeypatch.setattr(RP.gris, "resampling_weight", _gris_weight_without_mis)
+        tmax, crit, _tot = _reuse_vs_pt("cornell_3al", "none", SUFFIX)
+    finally:
+        monkeypatch.undo()
+        jax.clear_caches()  # no other test may reuse the patched trace
+    assert tmax > crit, (tmax, crit)
+    tmax, crit, _tot = _reuse_vs_pt("cornell_3al", "none", SUFFIX)
+    assert tmax < crit, (tmax, crit)
+
+
+def test_T11_all_suffix_shifts_fail_is_own_suffix(monkeypatch):
+    """Every suffix shift failing (``suffix_shift`` replaced by one that returns F' = 0, |J| = 0) makes the gather
+    return the pixel's own suffix sample with its own weight: the image equals DI + F W of the length-3 reservoir +
+    F W of the own suffix reservoir from ``canonical`` (reuse of paths off), to 1e-6 relative (m_c = (1 + K)/(K + 1)
+    rounds in the last bits)."""
+    sc, acc = _scene("cornell_glossy", "restir_pt")
+
+    def failing(scene, accel, y2, beta2, r):
+        n = y2.hit.shape[0]
+        base_ok = jnp.sum(r.valid & y2.hit).astype(jnp.int32)
+        z = jnp.zeros((n,), jnp.float32)
+        out = r.replace(F=jnp.zeros((n, 3), jnp.float32), p_hat=z, len=jnp.zeros((n,), jnp.uint8))
+        return out, jnp.zeros((n, 3), jnp.float32), z, Counters.zeros().set(rpt_shifts=base_ok, rpt_shift_fails=base_ok)
+
+    c = K.configure("restir_pt", {"pt.max_bounces": B, "pt.bounces": B, **REUSE["none"], **SUFFIX}, RES, RES, 4)
+    try:
+        jax.clear_caches()
+        monkeypatch.setattr(RP, "suffix_shift", failing)
+        state = render.init_state(c.cfg, sc)
+        _state, L, st = render.frame(c.cfg, sc, acc, state, c.params, jnp.uint32(0))
+    finally:
+        monkeypatch.undo()
+        jax.clear_caches()
+    cam = camera_at(sc, 0, 0.0)
+    g = primary(sc, acc, c.cfg.screen, c.params.seed, jnp.uint32(0), cam)
+    DI, r, _c, (r_s, _y2, _b2) = RP.canonical(sc, acc, g, c.cfg.sampler, c.cfg.rpt, c.params.rpt, jnp.int32(B), B,
+                                              c.params.seed, jnp.uint32(0))
+    want = DI + jnp.where(g.hit[:, None], r.F * r.W[:, None] + r_s.F * r_s.W[:, None], 0.0)
+    want = np.asarray(want).reshape(np.asarray(L).shape)
+    assert int(st.rpt_shifts) > 0 and int(st.rpt_shifts) == int(st.rpt_shift_fails)
+    assert np.abs(np.asarray(L) - want).max() <= 1e-6 * np.abs(want).max()
+    assert np.abs(np.asarray(r_s.F * r_s.W[:, None])).max() > 0  # the own suffixes carry light
 
 
 def test_T11_constant_mis_is_biased_positive_control():
@@ -342,7 +427,9 @@ def test_T4_traced_knobs_never_recompile():
     ({"restir_pt.shift": "teleport"}, "restir_pt.shift"),
     ({"restir_pt.neighbour_source": "sphere"}, "restir_pt.neighbour_source"),
     ({"restir_pt.neighbour_source": "cell", "restir_pt.k_world": 9}, "restir_pt.k_world"),
-    ({"restir_pt.suffix_reuse": True}, "restir_pt.suffix_reuse"),
+    ({"restir_pt.suffix_reuse": 1}, "restir_pt.suffix_reuse"),
+    ({"restir_pt.suffix_reuse": True, "restir_pt.k_suffix": 9}, "restir_pt.k_suffix"),
+    ({"restir_pt.suffix_reuse": True, "restir_pt.suffix_cell_px": 0.0}, "restir_pt.suffix_cell_px"),
     ({"restir_pt.neighbours": 9}, "restir_pt.neighbours"),
     ({"restir_pt.m_cap": 0.5}, "restir_pt.m_cap"),
     ({"restir_pt.rc_spec_max": 2.0}, "restir_pt.rc_spec_max"),
@@ -364,5 +451,7 @@ def test_restir_pt_knobs_round_trip_and_inert_switch_knobs():
         K.configure("restir_pt", {"restir_pt.spatial": False, "restir_pt.radius": 5.0}, 8, 8)
     with pytest.raises(K.KnobError, match="neighbour_source=cell"):  # k_world is inert with screen neighbours
         K.configure("restir_pt", {"restir_pt.k_world": 2}, 8, 8)
+    with pytest.raises(K.KnobError, match="suffix_reuse=true"):  # k_suffix is inert without suffix reuse
+        K.configure("restir_pt", {"restir_pt.k_suffix": 2}, 8, 8)
     with pytest.raises(K.KnobError, match="vanilla does not consume"):
         K.configure("vanilla", {"restir_pt.shift": "replay"}, 8, 8)

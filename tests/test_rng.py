@@ -170,6 +170,8 @@ def _max_configs():
 
     cfg = next(c for n, c in out if n == "restir_pt")
     out.append(("restir_pt+cell", dataclasses.replace(cfg, rpt=RestirPTStatic(neighbour_source="cell"))))
+    # and its suffix reuse (the secondary vertices' slot choice, cell jitter and selections)
+    out.append(("restir_pt+suffix", dataclasses.replace(cfg, rpt=RestirPTStatic(suffix_reuse=True))))
     # bdpt's light-vertex cache (its entry draws) with the visibility cache on its connections
     from restirjax.integrators.bdpt import BDPTStatic
 

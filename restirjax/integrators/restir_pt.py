@@ -48,8 +48,19 @@ this frame's pixels are the pool; cells of ~``restir_pt.cell_px`` pixels), one r
 ``restir_pt.spatial_mis``: pairwise (2K shifts), talbot (K^2 + K shifts: every candidate shifted into every
 neighbour's domain) or constant (biased).  The spatial output is the next frame's previous reservoir.
 
-Not implemented: suffix reuse (``restir_pt.suffix_reuse = true`` is refused, naming the key), a persistent
-world-space path-reservoir pool (§4.4's 32 slots a cell with Bayer-phase writers; ``cell`` neighbours are this
+Suffix reuse (§4.4, static ``restir_pt.suffix_reuse``, off by default; step 47).  With it on, the domain splits at
+x_2: the path reservoir (and so temporal and spatial reuse) keeps the length-3 candidates (last edge from x_2), and
+every candidate of length >= 4 streams instead into the pixel's *suffix reservoir*, whose rc vertex is x_3 (k_rc = 3)
+whatever the shift's rule.  ``suffix_gather`` then resamples, conditional on the pixel's own prefix x_0 x_1 x_2, its
+own suffix reservoir (the canonical technique) and ``restir_pt.k_suffix`` suffix reservoirs of other pixels whose
+x_2 lies in its jittered world-space cell (``cell_neighbours`` on the secondary vertices, cells of
+``restir_pt.suffix_cell_px`` pixels at the path length to x_2), each reconnected y_2 -> x_3 (``suffix_shift``:
+``gris.reconnect``'s three PSS Jacobian factors, V(y_2, x_3) traced) with pairwise MIS.  pixel = L_e + DI(x_1) +
+F(Y) W + F(Y_s) W_s.  The gather is deferred by one bounce from the primary hit (at x_2) to decorrelate, as
+Conditional ReSTIR's final gather; its pool is this frame's secondary vertices (nothing kept across frames).  Its
+shifts count in ``rpt_shifts`` / ``rpt_shift_fails`` / ``rpt_rc_shifts`` (all reconnections).
+
+Not implemented: a persistent world-space path-reservoir pool (§4.4's 32 slots a cell with Bayer-phase writers; ``cell`` neighbours are this
 frame's pixels), DI at x_1 by a ReSTIR variant (x_1's DI is vanilla's), RIS or pool NEE inside paths, vertex-conditioned light samplers, the per-bounce
 counter table.
 
@@ -120,7 +131,9 @@ class RestirPTStatic:
                                      "around the pixel) | cell (restir_pt.k_world pixels whose primary hit lies in "
                                      "the pixel's jittered world-space grid cell)")
     suffix_reuse: bool = knob(False, "restir_pt.suffix_reuse", "bool", used_by=RPT,
-                              doc="conditional suffix reuse at x_2 (not implemented: only false is accepted)")
+                              doc="conditional suffix reuse at the secondary vertex: paths longer than x_2's edges "
+                                  "come from a per-frame pairwise GRIS over restir_pt.k_suffix suffixes of x_2's "
+                                  "world-space cell, reconnected y_2 -> x_3 (the path reservoir keeps length 3)")
 
     def __post_init__(self):
         E = RestirPTConfigError
@@ -135,8 +148,6 @@ class RestirPTStatic:
         m = self.max_neighbours
         if isinstance(m, bool) or not isinstance(m, int) or not 1 <= m <= MAX_NEIGHBOURS:
             raise E("restir_pt.max_neighbours", m, f"an integer in [1, {MAX_NEIGHBOURS}]")
-        if self.suffix_reuse:
-            raise E("restir_pt.suffix_reuse", True, "false (suffix reuse is not implemented in this version)")
 
 
 def _source(src: str) -> dict:
@@ -178,10 +189,18 @@ class RestirPTParams:
     rc_distance: jax.Array = knob(0.0025, "restir_pt.rc_distance", "float", 0.0, 1.0, used_by=RPT,
                                   when=lambda st: st.shift == "hybrid", when_doc="restir_pt.shift=hybrid",
                                   doc="d_rc = rc_distance x scene scale: the shortest reconnectable edge")
+    k_suffix: jax.Array = knob(4, "restir_pt.k_suffix", "int", 1, rng.RPT_SUFFIX_MAX, used_by=RPT,
+                               when=lambda st: st.suffix_reuse, when_doc="restir_pt.suffix_reuse=true",
+                               doc="suffix reservoirs a secondary vertex gathers from its world-space cell")
+    suffix_cell_px: jax.Array = knob(8.0, "restir_pt.suffix_cell_px", "float", 0.5, 4096.0, used_by=RPT,
+                                     when=lambda st: st.suffix_reuse, when_doc="restir_pt.suffix_reuse=true",
+                                     doc="suffix cells: ~this many pixels' footprint at the path length |x_1 - x_0| + "
+                                         "|x_2 - x_1| (the grid level nearest to it)")
 
 
-PARAM_DTYPES = {"neighbours": jnp.int32, "k_world": jnp.int32, "cell_px": jnp.float32, "radius": jnp.float32, "m_cap": jnp.float32, "rc_roughness": jnp.float32,
-                "rc_spec_max": jnp.float32, "rc_distance": jnp.float32}
+PARAM_DTYPES = {"neighbours": jnp.int32, "k_world": jnp.int32, "cell_px": jnp.float32, "radius": jnp.float32,
+                "m_cap": jnp.float32, "rc_roughness": jnp.float32, "rc_spec_max": jnp.float32, "rc_distance": jnp.float32,
+                "k_suffix": jnp.int32, "suffix_cell_px": jnp.float32}
 
 
 def check_params(st: RestirPTStatic, values: dict) -> dict:
@@ -318,7 +337,11 @@ def _rule(scene, rp, x_prev, rough_prev, g):
 
 def canonical(scene, accel, g: GBuffer, sampler, st: RestirPTStatic, rp: RestirPTParams, b, max_bounces, seed,
               frame):
-    """(DI(x_1) with L_e (N, 3), the canonical path reservoir (M = 1 on shaded lanes), Counters)."""
+    """(DI(x_1) with L_e (N, 3), the canonical path reservoir (M = 1 on shaded lanes), Counters, suffix).
+
+    ``suffix`` is None unless ``restir_pt.suffix_reuse``; then the path reservoir holds the length-3 candidates only
+    (last edge from x_2) and ``suffix`` = (the suffix reservoir over the candidates of length >= 4, its rc vertex
+    x_3 for every sample (k_rc = 3), M = 1 where x_2 was hit; x_2 as a GBuffer; beta_2, the throughput into x_2)."""
     f = scene.features
     n = g.hit.shape[0]
     pix = jnp.arange(n, dtype=jnp.int32)
@@ -338,11 +361,12 @@ def canonical(scene, accel, g: GBuffer, sampler, st: RestirPTStatic, rp: RestirP
     rough1 = gris.rough(scene, g.mat, rp.rc_spec_max, rp.rc_roughness)
     bound = max_bounces + 2
     hybrid, recon = st.shift == "hybrid", st.shift == "reconnection"
+    suffix = st.suffix_reuse
 
     # carry: j, x_j, beta_j, p_b into x_j, |cos|/t^2 at x_j, (tri, b1, b2) of x_j, x_{j-1} pos, rough(x_{j-1}),
     # k, rc capture (tri, bary, p_prev, g_rc, omega_k, p_rc, beta_{k+1}), reservoir, counters
     def body(c):
-        (j, gj, beta, p_in, gin, tri, b1, b2, xp, rp_prev, k, rc, r, cnt) = c
+        (j, gj, beta, p_in, gin, tri, b1, b2, xp, rp_prev, k, rc, r, cnt, rcs, r_s) = c
         live = gj.hit
         rough_j = jnp.zeros((n,), bool)
         if hybrid:
@@ -365,16 +389,30 @@ def canonical(scene, accel, g: GBuffer, sampler, st: RestirPTStatic, rp: RestirP
         wo_pos = xp - x_jb
         wo_pos = wo_pos * safe_div(1.0, jnp.sqrt(dot(wo_pos, wo_pos)))[:, None]
 
-        def cand(F, is_nee, lt, rcL_last, wi_last, p_rc_last, p_l):
-            """A candidate of length j + 1 (last edge from x_j) as a PathReservoir sample."""
-            rcL = jnp.where(at_k[:, None], rcL_last, safe_div(F, rc_b1))
+        def cand(F, is_nee, lt, rcL_last, wi_last, p_rc_last, p_l, kk=None, rcx=None, at=None, bef=None):
+            """A candidate of length j + 1 (last edge from x_j) as a PathReservoir sample (rc vertex x_k with the
+            capture ``rcx``; default: the shift's k)."""
+            kk, at, bef = (k, at_k, before) if kk is None else (kk, at, bef)
+            x_tri, x_bary, x_pprev, x_g, x_w, x_prc, x_b1 = (rc_tri, rc_bary, rc_pprev, rc_g, rc_w, rc_prc,
+                                                               rc_b1) if rcx is None else rcx
+            rcL = jnp.where(at[:, None], rcL_last, safe_div(F, x_b1))
             return gris.empty(n).replace(
                 F=F, len=jnp.where(live, j + 1, 0).astype(jnp.uint8),
-                k_rc=jnp.where(at_k | before, k, 0).astype(jnp.uint8),
+                k_rc=jnp.where(at | bef, kk, 0).astype(jnp.uint8),
                 flags=gris.make_flags(is_nee, lt).astype(jnp.uint16) * jnp.ones((n,), jnp.uint16),
-                src_pix=pix, src_frame=fr, rc_tri=jnp.where(k >= 2, rc_tri, -1), rc_bary=rc_bary,
-                rc_wi=jnp.where(at_k[:, None], wi_last, rc_w), rc_L=jnp.where((at_k | before)[:, None], rcL, 0.0),
-                p_prev=rc_pprev, p_rc=jnp.where(at_k, p_rc_last, rc_prc), g_rc=rc_g, p_l=p_l)
+                src_pix=pix, src_frame=fr, rc_tri=jnp.where(kk >= 2, x_tri, -1), rc_bary=x_bary,
+                rc_wi=jnp.where(at[:, None], wi_last, x_w), rc_L=jnp.where((at | bef)[:, None], rcL, 0.0),
+                p_prev=x_pprev, p_rc=jnp.where(at, p_rc_last, x_prc), g_rc=x_g, p_l=p_l)
+
+        if suffix:  # the suffix reservoir's rc vertex is x_3, whatever the shift's rule says
+            at_s, bef_s = live & (j == 3), live & (j > 3)
+            s_tri, s_bary, s_pprev, s_g, s_w, s_prc, s_b1 = rcs
+            s_tri = jnp.where(at_s, tri, s_tri)
+            s_bary = jnp.where(at_s[:, None], jnp.stack([b1, b2], -1), s_bary)
+            s_pprev = jnp.where(at_s, p_in, s_pprev)
+            s_g = jnp.where(at_s, gin, s_g)
+            rcs = (s_tri, s_bary, s_pprev, s_g, s_w, s_prc, s_b1)
+            k3 = jnp.full((n,), 3, jnp.int32)
 
         u_l = path_u(seed, fr, pix, j, NEE_U)
         Fn, rcLn, wn, pbn, pln, ltn, shn, qn = nee_at(scene, accel, gj, sampler, u_l, live)
@@ -388,8 +426,19 @@ def canonical(scene, accel, g: GBuffer, sampler, st: RestirPTStatic, rp: RestirP
         pbb_k = bsdf_pdf(scene, gj.mat, gj.n, wo_pos, wb)
         cn = cand(Fn, True, ltn, rcLn, wn, pbn_k, pln)
         cb = cand(Fb, False, ltb, Le, wb, pbb_k, plb)
-        r = gris.stream(r, cn, luminance(Fn), luminance(Fn), us[:, 0], 0.0)
-        r = gris.stream(r, cb, luminance(Fb), luminance(Fb), us[:, 1], 0.0)
+        wt_n, wt_b = luminance(Fn), luminance(Fb)
+        if suffix:  # length >= 4 goes to the suffix reservoir (the same selection numbers: one of the two gets it)
+            to_s = j >= 3
+            sn = cand(Fn, True, ltn, rcLn, wn, pbn_k, pln, k3, rcs, at_s, bef_s)
+            sb = cand(Fb, False, ltb, Le, wb, pbb_k, plb, k3, rcs, at_s, bef_s)
+            r_s = gris.stream(r_s, sn, jnp.where(to_s, wt_n, 0.0), wt_n, us[:, 0], 0.0)
+            r_s = gris.stream(r_s, sb, jnp.where(to_s, wt_b, 0.0), wt_b, us[:, 1], 0.0)
+            wt_n, wt_b = jnp.where(to_s, 0.0, wt_n), jnp.where(to_s, 0.0, wt_b)
+            s_tri, s_bary, s_pprev, s_g, s_w, s_prc, s_b1 = rcs
+            rcs = (s_tri, s_bary, s_pprev, s_g, jnp.where(at_s[:, None], wb, s_w), jnp.where(at_s, pbb_k, s_prc),
+                   jnp.where(at_s[:, None], beta * wgt, s_b1))
+        r = gris.stream(r, cn, wt_n, wt_n, us[:, 0], 0.0)
+        r = gris.stream(r, cb, wt_b, wt_b, us[:, 1], 0.0)
         # x_k's outgoing BSDF sample: omega_k, p_rc, beta_{k+1} for the candidates after x_{k+1}
         rc_w = jnp.where(at_k[:, None], wb, rc_w)
         rc_prc = jnp.where(at_k, pbb_k, rc_prc)
@@ -400,19 +449,24 @@ def canonical(scene, accel, g: GBuffer, sampler, st: RestirPTStatic, rp: RestirP
         p_in_n = bsdf_pdf(scene, gj.mat, gj.n, gj.wo, w_pos)
         cnt = cnt.add(vis_queries=qn, shadow_rays=shn, bsdf_rays=rb)
         return (j + 1, gn.replace(hit=alive), jnp.where(alive[:, None], beta_n, 0.0), p_in_n, gin_n, hb.tri, hb.b1,
-                hb.b2, gj.x, rough_j, k, (rc_tri, rc_bary, rc_pprev, rc_g, rc_w, rc_prc, rc_b1), r, cnt)
+                hb.b2, gj.x, rough_j, k, (rc_tri, rc_bary, rc_pprev, rc_g, rc_w, rc_prc, rc_b1), r, cnt, rcs, r_s)
 
     zf = jnp.zeros((n,), jnp.float32)
     rc0 = (jnp.full((n,), -1, jnp.int32), jnp.zeros((n, 2), jnp.float32), zf, zf, zero3, zf, zero3)
-    c0 = (jnp.int32(2), g2, jnp.where(g2.hit[:, None], weight, 0.0), p_b, g_in, h.tri, h.b1, h.b2, g.x, rough1,
-          jnp.zeros((n,), jnp.int32), rc0, gris.empty(n), cnt)
+    beta2 = jnp.where(g2.hit[:, None], weight, 0.0)
+    c0 = (jnp.int32(2), g2, beta2, p_b, g_in, h.tri, h.b1, h.b2, g.x, rough1,
+          jnp.zeros((n,), jnp.int32), rc0, gris.empty(n), cnt, rc0 if suffix else None,
+          gris.empty(n) if suffix else None)
     if max_bounces == 0:
-        r, cnt = gris.empty(n), cnt
+        r, cnt, r_s = gris.empty(n), cnt, (gris.empty(n) if suffix else None)
     else:
         out = jax.lax.while_loop(lambda c: (c[0] <= b + 1) & jnp.any(c[1].hit), body, c0)
-        r, cnt = out[-2], out[-1]
+        r, cnt, r_s = out[12], out[13], out[15]
     r = gris.finalize(r)
-    return DI, r.replace(M=jnp.where(g.hit, 1.0, 0.0)), cnt
+    sfx = None
+    if suffix:
+        sfx = (gris.finalize(r_s).replace(M=jnp.where(g2.hit, 1.0, 0.0)), g2, beta2)
+    return DI, r.replace(M=jnp.where(g.hit, 1.0, 0.0)), cnt, sfx
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -565,19 +619,23 @@ def _similar(g, q):
         (jnp.abs(g.depth[q] - g.depth[None]) <= DEPTH_REL * g.depth[None])
 
 
-def cell_neighbours(cfg, scene, cam, g, rp, seed, frame, max_k):
+def cell_neighbours(cfg, scene, cam, g, rp, seed, frame, max_k, cell_px=None, k=None, stream=rng.RPT_CELL):
     """(max_k, N) world-space neighbours and their mask (§4.4 ``neighbour_source = cell``): every pixel's primary hit
     is filed under its grid cell (hashgrid key at the level whose cell is nearest ``restir_pt.cell_px`` pixels at
     its depth, normal-octant tagged); a pixel jitters its own point by up to half a cell, and takes
     ``restir_pt.k_world`` pixels uniformly (with replacement) among those filed under the jittered point's cell,
     itself excluded, kept where they pass the screen neighbours' normal / depth tests.  This frame's pixels are the
     pool (every pixel a writer, no slot cap, not kept across frames): a function of the G-buffer and
-    ``rng.RPT_CELL`` only, so value-independent (§4.5 (7)), and a neighbour's domain is its own primary hit."""
+    ``rng.RPT_CELL`` only, so value-independent (§4.5 (7)), and a neighbour's domain is its own primary hit.
+    ``cell_px`` / ``k`` / ``stream`` (default ``rp.cell_px``, ``rp.k_world``, ``rng.RPT_CELL``): suffix reuse files
+    the secondary vertices (``g`` = x_2, ``depth`` = the path length to it) with its own knobs and numbers."""
+    cell_px = rp.cell_px if cell_px is None else cell_px
+    k = rp.k_world if k is None else k
     n = g.hit.shape[0]
     pix = jnp.arange(n, dtype=jnp.int32)
     base = hashgrid.base_size(scene)
     depth = jnp.where(g.hit, g.depth, 1.0)
-    lv = hashgrid.level_of(hashgrid.pixel_size(cam, depth, cfg.height) * jnp.asarray(rp.cell_px, jnp.float32), base)
+    lv = hashgrid.level_of(hashgrid.pixel_size(cam, depth, cfg.height) * jnp.asarray(cell_px, jnp.float32), base)
     tag = hashgrid.normal_tag(g.n)
     miss = jnp.uint32(0x80000000)  # no hit's key has the top bit
 
@@ -585,7 +643,7 @@ def cell_neighbours(cfg, scene, cam, g, rp, seed, frame, max_k):
         h1, _h2 = hashgrid.hash_key(hashgrid.cell_coords(x, lv, base), lv, tag)
         return jnp.where(g.hit, h1 & jnp.uint32(0x7FFFFFFF), miss)
 
-    u = rng.uniform(rng.RPT_CELL, seed, frame, (max_k + 1, n, 3))
+    u = rng.uniform(stream, seed, frame, (max_k + 1, n, 3))
     size = hashgrid.cell_size(lv, base)
     own = key_at(g.x)
     want = key_at(g.x + (u[max_k] - 0.5) * size[:, None])
@@ -595,7 +653,7 @@ def cell_neighbours(cfg, scene, cam, g, rp, seed, frame, max_k):
     cnt = jnp.searchsorted(sk, want, side="right").astype(jnp.int32) - lo
     j = lo[None] + jnp.minimum(jnp.floor(u[:max_k, :, 0] * cnt[None]).astype(jnp.int32), jnp.maximum(cnt - 1, 0)[None])
     q = order[jnp.clip(j, 0, n - 1)]
-    on = jnp.arange(max_k)[:, None] < jnp.asarray(rp.k_world, jnp.int32)
+    on = jnp.arange(max_k)[:, None] < jnp.asarray(k, jnp.int32)
     return q, on & (cnt[None] > 0) & (want != miss)[None] & (q != pix[None]) & _similar(g, q)
 
 
@@ -681,6 +739,85 @@ def spatial(cfg, scene, accel, g, cur, sampler, st, rp, max_bounces, seed, frame
 
 
 # ---------------------------------------------------------------------------------------------------
+# Suffix reuse at the secondary vertex (§4.4 ``suffix_reuse``)
+
+
+def suffix_shift(scene, accel, y2: GBuffer, beta2, r: gris.PathReservoir):
+    """Reconnect each lane's suffix sample ``r`` (rc vertex x_3 of another pixel's path, k_rc = 3) to the offset
+    secondary vertex ``y2`` (throughput ``beta2`` into it): F' = beta2 x ``gris.reconnect``'s F' (from y_2 on) x
+    V(y_2, x_3) (traced), |J| the reconnection's PSS Jacobian.  Returns (the offset sample, F', |J|, Counters)."""
+    base_ok = r.valid & y2.hit
+    sh = gris.reconnect_reservoir(scene, y2.x, y2.n, y2.mat, y2.wo, r, mis_beta=2.0)
+    ok = base_ok & sh.valid
+    x_k, ng_k, _m = gris.rc_vertex(scene, r.rc_tri, r.rc_bary)
+    vis, sr = visible(scene, accel, y2.x, y2.n, x_k, ng_k, ok)
+    F = jnp.where((ok & vis)[:, None], beta2 * sh.F, 0.0)
+    good = ok & vis & (luminance(F) > 0) & jnp.all(jnp.isfinite(F), axis=-1)
+    F = jnp.where(good[:, None], F, 0.0)
+    J = jnp.where(good, sh.J, 0.0)
+    y = gris.apply_shift(r, sh.replace(valid=good), beta2)
+    y = y.replace(F=F, p_hat=jnp.where(good, luminance(F), 0.0))
+    n_base = jnp.sum(base_ok).astype(jnp.int32)
+    cnt = Counters.zeros().set(shadow_rays=sr, vis_queries=jnp.sum(ok).astype(jnp.int32), rpt_shifts=n_base,
+                               rpt_shift_fails=jnp.sum(base_ok & ~good).astype(jnp.int32), rpt_rc_shifts=n_base)
+    return y, F, J, cnt
+
+
+def suffix_gather(cfg, scene, accel, cam, g: GBuffer, sfx, rp, seed, frame):
+    """Conditional suffix reuse (CRIS final gather deferred to x_2): the pixel's own suffix reservoir (the canonical
+    technique) and ``restir_pt.k_suffix`` suffix reservoirs of other pixels whose x_2 lies in its jittered
+    world-space cell (``cell_neighbours`` on the secondary vertices: value-independent) resampled by reconnection
+    y_2 -> x_3 with pairwise MIS (§4.4: 2K shifts, the weights sum to one for every y; a failed shift or inverse
+    gives its technique m = 0).  Conditional on the pixel's prefix x_0 x_1 x_2 the result's F W is an unbiased
+    estimate of pt's paths of length >= 4 (every neighbour's W is a contribution weight in its own prefix's
+    suffix space).  Returns (F W (N, 3), Counters)."""
+    r_c, y2, beta2 = sfx
+    n = g.hit.shape[0]
+    K_max = rng.RPT_SUFFIX_MAX
+    t2 = jnp.where(y2.hit, y2.depth, 0.0)
+    y2d = y2.replace(depth=jnp.where(y2.hit, jnp.where(g.hit, g.depth, 0.0) + t2, jnp.inf))
+    q, act = cell_neighbours(cfg, scene, cam, y2d, rp, seed, frame, K_max, cell_px=rp.suffix_cell_px,
+                             k=rp.k_suffix, stream=rng.RPT_SUFFIX_CELL)
+    act = act & y2.hit[None]
+    k_on = jnp.clip(jnp.asarray(rp.k_suffix, jnp.int32), 0, K_max)
+    K = jnp.sum(act, axis=0).astype(jnp.float32)
+    M_c, pc_yc = r_c.M, r_c.p_hat
+    inv = safe_div(1.0, K + 1.0)
+    Mc_K = safe_div(M_c, K)
+    u = rng.uniform(rng.RPT_SUFFIX_SELECT, seed, frame, (K_max + 1, n))
+    cat = lambda a, b: jax.tree.map(lambda x, y: jnp.concatenate([x, y]), a, b)  # noqa: E731
+
+    def body(i, c):
+        out, csum, cnt = c
+        a_i = act[i]
+        qi = q[i]
+        R_i = _gather(r_c, qi)
+        R_i = R_i.replace(len=jnp.where(a_i, R_i.len, 0).astype(jnp.uint8))
+        cur_i = r_c.replace(len=jnp.where(a_i, r_c.len, 0).astype(jnp.uint8))
+        # the neighbour's suffix onto this pixel's x_2, and this pixel's onto the neighbour's (one 2N-lane call)
+        y, F, J, c1 = suffix_shift(scene, accel, cat(y2, _gather(y2, qi)), jnp.concatenate([beta2, beta2[qi]]),
+                                   cat(R_i, cur_i))
+        y_i, J_i = jax.tree.map(lambda a: a[:n], y), J[:n]
+        pi_yc = luminance(F[n:]) * J[n:]
+        pc_yi = y_i.p_hat
+        pi_yi = safe_div(R_i.p_hat, J_i)
+        M_i = jnp.where(a_i, R_i.M, 0.0)
+        a, bb = M_i * pi_yi, Mc_K * pc_yi
+        m_i = jnp.where(a_i, inv * safe_div(a, a + bb), 0.0)
+        a2, b2 = M_i * pi_yc, Mc_K * pc_yc
+        csum = csum + jnp.where(a_i, safe_div(b2, a2 + b2), 0.0)
+        out = gris.stream(out, y_i, gris.resampling_weight(m_i, pc_yi, R_i.W, J_i), pc_yi, u[i], M_i)
+        return out, csum, cnt + c1
+
+    z = jnp.zeros((n,), jnp.float32)
+    out, csum, cnt = jax.lax.fori_loop(0, k_on, body, (gris.empty(n), z, Counters.zeros()))
+    m_c = inv * (1.0 + csum)
+    out = gris.stream(out, r_c, gris.resampling_weight(m_c, pc_yc, r_c.W, 1.0), pc_yc, u[K_max], M_c)
+    out = gris.finalize(out)
+    return jnp.where((g.hit & y2.hit)[:, None], out.F * out.W[:, None], 0.0), cnt
+
+
+# ---------------------------------------------------------------------------------------------------
 # The pass
 
 
@@ -703,7 +840,7 @@ def restir_pt_pass(cfg, fin, v):
     if scene.features.n_lights == 0:
         n_hit = jnp.sum(g.hit).astype(jnp.int32)
         return v.replace(L=g.Le, counters=v.counters.add(vis_queries=n_hit))
-    DI, r, cnt = canonical(scene, accel, g, cfg.sampler, st, rp, b, B, seed, frame)
+    DI, r, cnt, sfx = canonical(scene, accel, g, cfg.sampler, st, rp, b, B, seed, frame)
     prev, g_prev = fin.state.rpt if fin.state.rpt is not None else init_state(g.hit.shape[0])
     has_prev = fin.state.has_prev if fin.state.has_prev is not None else jnp.asarray(False)
     if st.temporal and B >= 1:
@@ -713,6 +850,10 @@ def restir_pt_pass(cfg, fin, v):
         r, c = spatial(cfg, scene, accel, g, r, cfg.sampler, st, rp, B, seed, frame, cam=v.cam)
         cnt = cnt + c
     L = DI + jnp.where(g.hit[:, None], r.F * r.W[:, None], 0.0)
+    if sfx is not None:
+        L_s, c = suffix_gather(cfg, scene, accel, v.cam, g, sfx, rp, seed, frame)
+        L = L + L_s
+        cnt = cnt + c
     r = r.replace(age=jnp.minimum(r.age.astype(jnp.int32) + 1, 255).astype(jnp.uint8), w_sum=jnp.zeros_like(r.W))
     nxt = v.next.replace(rpt=(r, g), has_prev=jnp.asarray(True))
     return v.replace(L=L, counters=v.counters + cnt, next=nxt)
@@ -720,4 +861,4 @@ def restir_pt_pass(cfg, fin, v):
 
 __all__ = ["MAX_NEIGHBOURS", "NEIGHBOUR_SOURCES", "RPT", "RestirPTConfigError", "RestirPTParams", "RestirPTStatic",
            "SAMPLERS", "SHIFTS", "SPATIAL_MIS", "TEMPORAL_MIS", "canonical", "cell_neighbours", "check_params", "init_state",
-           "make_params", "path_u", "restir_pt_pass", "shift", "spatial", "temporal"]
+           "make_params", "path_u", "restir_pt_pass", "shift", "spatial", "suffix_gather", "suffix_shift", "temporal"]

@@ -20,8 +20,8 @@ What is here (and tested in tests/test_gris.py):
   ``effective_sum`` is the partition-of-unity sum over the techniques that can produce y.
 
 The integrator that uses them is ``integrators/restir_pt.py`` (candidates, random replay, the hybrid walk, temporal
-and spatial passes with screen or world-space cell neighbours, counters); a persistent world-space pool and the
-suffix pools are not implemented.
+and spatial passes with screen or world-space cell neighbours, suffix reuse at x_2, counters); a persistent
+world-space pool is not implemented.
 
 Conventions (pathtracing.md §0, §4.2).  Vertex j of a path is x_j (x_0 the camera, x_1 the primary hit);
 ``len`` is the index of the last vertex (a light sample for NEE, the emitter hit for BSDF emission), so an
