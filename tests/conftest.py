@@ -11,9 +11,11 @@ at the end of a run adds them up over the tests that ran.  Seeds are fixed, so a
 same outcome; the rate is that of a seed change or of a code change that reshuffles random streams.
 
 Suite-level false-alarm rate, union bound (number of statistical tests x ALPHA), at ALPHA = 0.01:
-the run's summary line counts the ``stat`` marks of the tests that ran (the full suite on 2026-12-15:
-82 tests x 0.01 <= 0.82; the estimator files test_bsdf, test_envmap, test_vanilla, test_samplers,
-test_reference, test_restir, test_viscache_render, test_restir_pt and the path tracer's test_pt* files carry them).
+the run's summary line counts the ``stat`` marks of the tests that ran (the full suite on 2026-12-25: 140
+tests x 0.01 = 1.4, a vacuous bound on the chance of any false alarm; 1.4 is the expected number of false alarms
+after a change of seeds or of the stream layout).  The estimator files test_bsdf, test_envmap, test_vanilla,
+test_samplers, test_reference, test_restir, test_viscache_render, test_restir_pt and the path tracer's test_pt*
+files carry the marks.
 
 0.01 is the rate the tests were written for; a smaller ALPHA would lower the suite-level rate but
 widen every acceptance band (less power to see a real bias) and make the power tests below harder
@@ -90,8 +92,8 @@ def pytest_runtest_logreport(report):
 def pytest_terminal_summary(terminalreporter):
     n = _STAT_TESTS[0]
     if n:
-        terminalreporter.write_line(f"statistical tests run: {n} at ALPHA = {ALPHA} each; suite-level false-alarm "
-                                    f"rate <= {n * ALPHA:.2f} (union bound)")
+        terminalreporter.write_line(f"statistical tests run: {n} at ALPHA = {ALPHA} each; expected false alarms "
+                                    f"{n * ALPHA:.2f}, chance of any <= {min(1.0, n * ALPHA):.2f} (union bound)")
 
 
 @pytest.fixture(scope="session")
