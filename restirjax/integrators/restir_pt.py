@@ -331,6 +331,22 @@ def _rule(scene, rp, x_prev, rough_prev, g):
     return rough_prev & rough_j & (jnp.sqrt(dot(d, d)) >= gris.rc_distance_abs(scene, rp.rc_distance)), rough_j
 
 
+def _capture_in(rc, new, tri, b1, b2, p_in, gin):
+    """An rc capture (tri, bary, p_prev, g_rc, omega_k, p_rc, beta_{k+1}) taking x_j as its rc vertex on lanes
+    ``new``: x_j's triangle and barycentrics, p_b into x_j and |cos|/t^2 at x_j (what the shifts recompute)."""
+    r_tri, r_bary, r_pprev, r_g, r_w, r_prc, r_b1 = rc
+    return (jnp.where(new, tri, r_tri), jnp.where(new[:, None], jnp.stack([b1, b2], -1), r_bary),
+            jnp.where(new, p_in, r_pprev), jnp.where(new, gin, r_g), r_w, r_prc, r_b1)
+
+
+def _capture_out(rc, at, wb, p_rc, beta_n):
+    """The capture's outgoing part on lanes ``at`` (at the rc vertex x_k): omega_k = x_k's BSDF direction, its
+    p_rc, and beta_{k+1} for the candidates after x_{k+1}."""
+    r_tri, r_bary, r_pprev, r_g, r_w, r_prc, r_b1 = rc
+    return (r_tri, r_bary, r_pprev, r_g, jnp.where(at[:, None], wb, r_w), jnp.where(at, p_rc, r_prc),
+            jnp.where(at[:, None], beta_n, r_b1))
+
+
 # ---------------------------------------------------------------------------------------------------
 # The canonical path: DI at x_1 and the candidates of x_2 ... x_{b+1}
 
@@ -377,11 +393,7 @@ def canonical(scene, accel, g: GBuffer, sampler, st: RestirPTStatic, rp: RestirP
             rule = jnp.zeros((n,), bool)
         new_k = live & (k == 0) & rule
         k = jnp.where(new_k, j, k)
-        rc_tri, rc_bary, rc_pprev, rc_g, rc_w, rc_prc, rc_b1 = rc
-        rc_tri = jnp.where(new_k, tri, rc_tri)
-        rc_bary = jnp.where(new_k[:, None], jnp.stack([b1, b2], -1), rc_bary)
-        rc_pprev = jnp.where(new_k, p_in, rc_pprev)
-        rc_g = jnp.where(new_k, gin, rc_g)
+        rc_tri, rc_bary, rc_pprev, rc_g, rc_w, rc_prc, rc_b1 = _capture_in(rc, new_k, tri, b1, b2, p_in, gin)
         at_k = live & (k == j)
         before = live & (k >= 2) & (k < j)
         # x_j's BSDF pdfs as the shifts evaluate them at an rc vertex: wo from positions (x_j by barycentrics)
@@ -406,12 +418,7 @@ def canonical(scene, accel, g: GBuffer, sampler, st: RestirPTStatic, rp: RestirP
 
         if suffix:  # the suffix reservoir's rc vertex is x_3, whatever the shift's rule says
             at_s, bef_s = live & (j == 3), live & (j > 3)
-            s_tri, s_bary, s_pprev, s_g, s_w, s_prc, s_b1 = rcs
-            s_tri = jnp.where(at_s, tri, s_tri)
-            s_bary = jnp.where(at_s[:, None], jnp.stack([b1, b2], -1), s_bary)
-            s_pprev = jnp.where(at_s, p_in, s_pprev)
-            s_g = jnp.where(at_s, gin, s_g)
-            rcs = (s_tri, s_bary, s_pprev, s_g, s_w, s_prc, s_b1)
+            rcs = _capture_in(rcs, at_s, tri, b1, b2, p_in, gin)
             k3 = jnp.full((n,), 3, jnp.int32)
 
         u_l = path_u(seed, fr, pix, j, NEE_U)
@@ -434,16 +441,13 @@ def canonical(scene, accel, g: GBuffer, sampler, st: RestirPTStatic, rp: RestirP
             r_s = gris.stream(r_s, sn, jnp.where(to_s, wt_n, 0.0), wt_n, us[:, 0], 0.0)
             r_s = gris.stream(r_s, sb, jnp.where(to_s, wt_b, 0.0), wt_b, us[:, 1], 0.0)
             wt_n, wt_b = jnp.where(to_s, 0.0, wt_n), jnp.where(to_s, 0.0, wt_b)
-            s_tri, s_bary, s_pprev, s_g, s_w, s_prc, s_b1 = rcs
-            rcs = (s_tri, s_bary, s_pprev, s_g, jnp.where(at_s[:, None], wb, s_w), jnp.where(at_s, pbb_k, s_prc),
-                   jnp.where(at_s[:, None], beta * wgt, s_b1))
         r = gris.stream(r, cn, wt_n, wt_n, us[:, 0], 0.0)
         r = gris.stream(r, cb, wt_b, wt_b, us[:, 1], 0.0)
-        # x_k's outgoing BSDF sample: omega_k, p_rc, beta_{k+1} for the candidates after x_{k+1}
-        rc_w = jnp.where(at_k[:, None], wb, rc_w)
-        rc_prc = jnp.where(at_k, pbb_k, rc_prc)
         beta_n = beta * wgt
-        rc_b1 = jnp.where(at_k[:, None], beta_n, rc_b1)
+        rc_tri, rc_bary, rc_pprev, rc_g, rc_w, rc_prc, rc_b1 = _capture_out(
+            (rc_tri, rc_bary, rc_pprev, rc_g, rc_w, rc_prc, rc_b1), at_k, wb, pbb_k, beta_n)
+        if suffix:
+            rcs = _capture_out(rcs, at_s, wb, pbb_k, beta_n)
         alive = gn.hit & (j <= b) & jnp.any(beta_n > 0, axis=-1)
         gin_n, w_pos = _edge(scene, gj.x, hb.tri, hb.b1, hb.b2)
         p_in_n = bsdf_pdf(scene, gj.mat, gj.n, gj.wo, w_pos)
@@ -597,6 +601,16 @@ def temporal(scene, accel, g, g_prev, cur, prev, has_prev, sampler, st, rp, max_
     return gris.finalize(out), cnt
 
 
+def _pairwise_terms(a_i, M_i, pi_yi, pc_yi, pi_yc, pc_yc, Mc_K, inv):
+    """Pairwise MIS (§4.4) for active neighbour i: its sample's weight m_i(y_i) = 1/(K+1) M_i p_<-i / (M_i p_<-i +
+    (M_c/K) p_c), and its term of the canonical weight, (M_c/K) p_c(y_c) / ((M_c/K) p_c(y_c) + M_i p_<-i(y_c))
+    (m_c = 1/(K+1) (1 + the sum of the terms)); both 0 where ``a_i`` is off."""
+    a, bb = M_i * pi_yi, Mc_K * pc_yi
+    m_i = jnp.where(a_i, inv * safe_div(a, a + bb), 0.0)
+    a2, b2 = M_i * pi_yc, Mc_K * pc_yc
+    return m_i, jnp.where(a_i, safe_div(b2, a2 + b2), 0.0)
+
+
 def neighbours(cfg, g, rp, seed, frame, max_k):
     """(max_k, N) neighbour pixels and their mask (i < restir_pt.neighbours, primary hit similar to the pixel's)."""
     W, H = cfg.width, cfg.height
@@ -706,10 +720,8 @@ def spatial(cfg, scene, accel, g, cur, sampler, st, rp, max_bounces, seed, frame
         if mis == "constant":
             m_i = safe_div(M_i, M_all)
         elif mis == "pairwise":
-            a, bb = M_i * pi_yi, Mc_K * pc_yi
-            m_i = jnp.where(a_i, inv * safe_div(a, a + bb), 0.0)
-            a2, b2 = M_i * pi_yc, Mc_K * pc_yc
-            csum = csum + jnp.where(a_i, safe_div(b2, a2 + b2), 0.0)
+            m_i, c_i = _pairwise_terms(a_i, M_i, pi_yi, pc_yi, pi_yc, pc_yc, Mc_K, inv)
+            csum = csum + c_i
         else:  # talbot: m_i(y_i) = M_i p_<-i(y_i) / sum_k M_k p_<-k(y_i), the sum over c and every neighbour
             pi_yc, c2 = from_c(i, cur, a_i)
             cnt = cnt + c2
@@ -753,10 +765,8 @@ def suffix_shift(scene, accel, y2: GBuffer, beta2, r: gris.PathReservoir):
     vis, sr = visible(scene, accel, y2.x, y2.n, x_k, ng_k, ok)
     F = jnp.where((ok & vis)[:, None], beta2 * sh.F, 0.0)
     good = ok & vis & (luminance(F) > 0) & jnp.all(jnp.isfinite(F), axis=-1)
-    F = jnp.where(good[:, None], F, 0.0)
-    J = jnp.where(good, sh.J, 0.0)
-    y = gris.apply_shift(r, sh.replace(valid=good), beta2)
-    y = y.replace(F=F, p_hat=jnp.where(good, luminance(F), 0.0))
+    y = gris.apply_shift(r, sh.replace(valid=good, F=jnp.where(good[:, None], sh.F, 0.0)), beta2)
+    F, J = y.F, jnp.where(good, sh.J, 0.0)
     n_base = jnp.sum(base_ok).astype(jnp.int32)
     cnt = Counters.zeros().set(shadow_rays=sr, vis_queries=jnp.sum(ok).astype(jnp.int32), rpt_shifts=n_base,
                                rpt_shift_fails=jnp.sum(base_ok & ~good).astype(jnp.int32), rpt_rc_shifts=n_base)
@@ -774,11 +784,9 @@ def suffix_gather(cfg, scene, accel, cam, g: GBuffer, sfx, rp, seed, frame):
     r_c, y2, beta2 = sfx
     n = g.hit.shape[0]
     K_max = rng.RPT_SUFFIX_MAX
-    t2 = jnp.where(y2.hit, y2.depth, 0.0)
-    y2d = y2.replace(depth=jnp.where(y2.hit, jnp.where(g.hit, g.depth, 0.0) + t2, jnp.inf))
+    y2d = y2.replace(depth=jnp.where(y2.hit, g.depth + y2.depth, jnp.inf))  # the path length to x_2
     q, act = cell_neighbours(cfg, scene, cam, y2d, rp, seed, frame, K_max, cell_px=rp.suffix_cell_px,
-                             k=rp.k_suffix, stream=rng.RPT_SUFFIX_CELL)
-    act = act & y2.hit[None]
+                             k=rp.k_suffix, stream=rng.RPT_SUFFIX_CELL)  # active only where both x_2 were hit
     k_on = jnp.clip(jnp.asarray(rp.k_suffix, jnp.int32), 0, K_max)
     K = jnp.sum(act, axis=0).astype(jnp.float32)
     M_c, pc_yc = r_c.M, r_c.p_hat
@@ -802,10 +810,8 @@ def suffix_gather(cfg, scene, accel, cam, g: GBuffer, sfx, rp, seed, frame):
         pc_yi = y_i.p_hat
         pi_yi = safe_div(R_i.p_hat, J_i)
         M_i = jnp.where(a_i, R_i.M, 0.0)
-        a, bb = M_i * pi_yi, Mc_K * pc_yi
-        m_i = jnp.where(a_i, inv * safe_div(a, a + bb), 0.0)
-        a2, b2 = M_i * pi_yc, Mc_K * pc_yc
-        csum = csum + jnp.where(a_i, safe_div(b2, a2 + b2), 0.0)
+        m_i, c_i = _pairwise_terms(a_i, M_i, pi_yi, pc_yi, pi_yc, pc_yc, Mc_K, inv)
+        csum = csum + c_i
         out = gris.stream(out, y_i, gris.resampling_weight(m_i, pc_yi, R_i.W, J_i), pc_yi, u[i], M_i)
         return out, csum, cnt + c1
 
